@@ -1,0 +1,1 @@
+"""Skeletons, animation clips, skinning (LBS, DQS, CoR) and blend shapes."""

@@ -1,0 +1,1 @@
+"""The `animkit` command (click). Parses arguments, calls the library, reports. Nothing else."""
