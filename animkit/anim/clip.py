@@ -1,0 +1,145 @@
+"""Animation clips: per-joint TRS keys and blend-shape weight channels, sampled at any time.
+
+Translation, scale and blend-shape weights interpolate linearly; rotation by slerp (eq. 4.53)
+or squad (eqs. 4.54–4.55). Before a time outside the keys the first key holds, after it the last.
+Consecutive rotation keys that lie in opposite hemispheres (q and −q are the same rotation) are
+aligned first, so interpolation never takes the long way round.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from animkit.errors import InputError
+from animkit.math import quat
+
+ROTATION_MODES = ("slerp", "squad")
+
+
+def _channel(name, value, keys, width, *, fill=None):
+    if value is None:
+        return fill
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim != 3 or a.shape[0] != keys or a.shape[2] != width:
+        raise InputError(f"{name}: expected shape ({keys}, J, {width}) (keys, joints, components), got {a.shape}")
+    if not np.isfinite(a).all():
+        k, j = (int(i) for i in np.argwhere(~np.isfinite(a))[0, :2])
+        raise InputError(f"{name}: key {k}, joint {j} is not finite")
+    return a
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Clip:
+    """Keys of a skeletal animation (and its blend-shape weights), in seconds.
+
+    Fields:
+      times                (K,) float64 key times in seconds, strictly increasing (K ≥ 1)
+      joint_names          tuple of J names of the joints the clip drives (matched by name to a
+                           Skeleton; joints it does not name keep their rest transform)
+      translations         (K, J, 3) float64
+      rotations            (K, J, 4) float64 unit quaternions (x, y, z, w)
+      scales               (K, J, 3) float64; None → ones
+      blend_shape_names    tuple of S blend-shape channel names (may be empty)
+      blend_shape_weights  (K, S) float64; None → (K, 0)
+
+    Rotations are normalized on construction (a zero quaternion raises InputError).
+    """
+
+    times: np.ndarray
+    joint_names: tuple
+    translations: np.ndarray
+    rotations: np.ndarray
+    scales: np.ndarray | None = None
+    blend_shape_names: tuple = ()
+    blend_shape_weights: np.ndarray | None = None
+
+    def __post_init__(self):
+        times = np.asarray(self.times, dtype=np.float64)
+        if times.ndim != 1 or times.shape[0] < 1:
+            raise InputError(f"times: expected a 1-D array of at least one key time, got shape {times.shape}")
+        if not np.isfinite(times).all():
+            raise InputError(f"times: key {int(np.flatnonzero(~np.isfinite(times))[0])} is not finite")
+        if times.shape[0] > 1 and not (np.diff(times) > 0).all():
+            k = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
+            raise InputError(f"times: expected strictly increasing key times, key {k} is {times[k]} after {times[k - 1]}")
+        keys = times.shape[0]
+        names = tuple(str(n) for n in self.joint_names)
+        t = _channel("translations", self.translations, keys, 3)
+        r = _channel("rotations", self.rotations, keys, 4)
+        s = _channel("scales", self.scales, keys, 3, fill=np.ones_like(t))
+        for field, a in (("translations", t), ("rotations", r), ("scales", s)):
+            if a.shape[1] != len(names):
+                raise InputError(f"{field}: {a.shape[1]} joints but joint_names has {len(names)}")
+        norm = np.linalg.norm(r, axis=-1)
+        if (norm == 0).any():
+            k, j = (int(i) for i in np.argwhere(norm == 0)[0])
+            raise InputError(f"rotations: key {k}, joint {j} is the zero quaternion")
+        r = r / norm[..., None]
+        shape_names = tuple(str(n) for n in self.blend_shape_names)
+        if self.blend_shape_weights is None:
+            w = np.zeros((keys, len(shape_names)))
+        else:
+            w = np.asarray(self.blend_shape_weights, dtype=np.float64)
+        if w.shape != (keys, len(shape_names)):
+            raise InputError(
+                f"blend_shape_weights: expected shape ({keys}, {len(shape_names)}) (keys, channels), got {w.shape}"
+            )
+        if not np.isfinite(w).all():
+            k, c = (int(i) for i in np.argwhere(~np.isfinite(w))[0])
+            raise InputError(f"blend_shape_weights: key {k}, channel {c} is not finite")
+        set_ = object.__setattr__
+        for field, value in (("times", times), ("joint_names", names), ("translations", t), ("rotations", r),
+                             ("scales", s), ("blend_shape_names", shape_names), ("blend_shape_weights", w)):
+            if isinstance(value, np.ndarray):
+                value.flags.writeable = False
+            set_(self, field, value)
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1] - self.times[0])
+
+    def sample(self, times, *, rotation="slerp") -> "Clip":
+        """The clip evaluated at ``times`` (seconds, any order, 0-D or 1-D), as a Clip whose keys
+        are those times. ``rotation`` is "slerp" or "squad"."""
+        if rotation not in ROTATION_MODES:
+            raise InputError(f"rotation: expected one of {ROTATION_MODES}, got {rotation!r}")
+        t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        if t.ndim != 1 or not np.isfinite(t).all():
+            raise InputError(f"times: expected finite sample times of shape (F,), got shape {t.shape}")
+        keys = self.times.shape[0]
+        rot = aligned_rotations(self.rotations)
+        if keys == 1:
+            take = np.zeros(t.shape[0], dtype=np.int64)
+            return self._with(t, self.translations[take], rot[take], self.scales[take], self.blend_shape_weights[take])
+        i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, keys - 2)
+        s = np.clip((t - self.times[i]) / (self.times[i + 1] - self.times[i]), 0.0, 1.0)
+
+        def lerp(a, s_):
+            return a[i] + s_ * (a[i + 1] - a[i])
+
+        s3 = s[:, None, None]
+        if rotation == "slerp":
+            r = quat.slerp(rot[i], rot[i + 1], s3)
+        else:
+            prev = np.concatenate([rot[:1], rot[:-1]])
+            nxt = np.concatenate([rot[1:], rot[-1:]])
+            tangents = quat.squad_tangent(prev, rot, nxt)
+            r = quat.squad(rot[i], rot[i + 1], tangents[i], tangents[i + 1], s3)
+        return self._with(t, lerp(self.translations, s3), r, lerp(self.scales, s3),
+                          lerp(self.blend_shape_weights, s[:, None]))
+
+    def _with(self, times, translations, rotations, scales, weights):
+        return Clip(times, self.joint_names, translations, rotations, scales, self.blend_shape_names, weights)
+
+
+def aligned_rotations(rotations) -> np.ndarray:
+    """Flip the sign of rotation keys ``(K, J, 4)`` so each lies in the hemisphere of the key
+    before it (same rotations, shortest interpolation paths; squad needs this)."""
+    r = np.asarray(rotations, dtype=np.float64)
+    if r.shape[0] < 2:
+        return r
+    dots = np.einsum("kjc,kjc->kj", r[1:], r[:-1])
+    flips = np.concatenate([np.ones((1,) + dots.shape[1:]), np.cumprod(np.where(dots < 0, -1.0, 1.0), axis=0)])
+    return r * flips[..., None]

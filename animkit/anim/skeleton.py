@@ -1,0 +1,199 @@
+"""A joint hierarchy and its evaluation: local → world → skinning transforms (RTR4 eq. 4.59).
+
+Conventions (data_formats/README.md): column vectors, ``(..., 4, 4)`` float64 affine matrices,
+a child's world transform is ``world[parent] @ local[child]``. The skinning transform of joint
+``i`` at time ``t`` is ``B_i(t) M_i⁻¹``: it takes a point of the bind pose (world space) to the
+posed world position.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from animkit.errors import InputError
+from animkit.math import xform
+
+
+def _matrices(name, value, count):
+    m = np.asarray(value, dtype=np.float64)
+    if m.shape != (count, 4, 4):
+        raise InputError(f"{name}: expected shape ({count}, 4, 4) (one matrix per joint), got {m.shape}")
+    if not np.isfinite(m).all():
+        joint = int(np.argwhere(~np.isfinite(m))[0, 0])
+        raise InputError(f"{name}: joint {joint} has a non-finite matrix entry")
+    return m
+
+
+def topological_order(parents) -> np.ndarray:
+    """A permutation ``order`` with every parent before its children (roots first, input order
+    kept among siblings' levels). Raises InputError for bad parent indices and cycles."""
+    parents = np.asarray(parents)
+    if parents.ndim != 1 or (parents.size and parents.dtype.kind not in "iu"):
+        raise InputError(f"parents: expected a 1-D integer array (-1 for a root), got {parents.dtype} {parents.shape}")
+    count = parents.shape[0]
+    parents = parents.astype(np.int64)
+    bad = np.flatnonzero((parents < -1) | (parents >= count) | (parents == np.arange(count)))
+    if bad.size:
+        j = int(bad[0])
+        raise InputError(
+            f"parents: joint {j} has parent {int(parents[j])}; expected -1 (root) or another joint "
+            f"index in [0, {count})"
+        )
+    # Depth by repeated parent lookup, one vectorized step per level: a joint whose ancestor
+    # chain is longer than the joint count sits on a cycle.
+    depth = np.zeros(count, dtype=np.int64)
+    ancestor = parents.copy()
+    for _ in range(count):
+        alive = ancestor >= 0
+        if not alive.any():
+            break
+        depth[alive] += 1
+        ancestor[alive] = parents[ancestor[alive]]
+    else:
+        if count and (ancestor >= 0).any():
+            j = int(np.flatnonzero(ancestor >= 0)[0])
+            raise InputError(f"parents: joint {j} is on a cycle of parent links (no root above it)")
+    return np.argsort(depth, kind="stable")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Skeleton:
+    """A joint hierarchy, sorted so that every parent precedes its children.
+
+    Construct it in any joint order: ``Skeleton(names, parents, bind_transforms,
+    rest_transforms)`` sorts the joints topologically. ``order[i]`` is the *input* index of the
+    stored joint ``i`` (so stored = input[order]); ``input_to_sorted[j]`` maps an input joint
+    index ``j`` to its stored index — use it to remap influence indices given in the input order.
+
+    Fields (after sorting):
+      names            tuple of J joint names (unique; USD joint paths work)
+      parents          (J,) int64, -1 for roots, ``parents[i] < i``
+      bind_transforms  (J, 4, 4) float64 M_i: the joint's *world-space* transform in the bind pose
+      rest_transforms  (J, 4, 4) float64: the joint's *local* (parent-relative) transform used
+                       for joints an animation does not drive
+      order            (J,) int64 permutation from input order, see above
+      input_to_sorted  (J,) int64 inverse permutation
+    """
+
+    names: tuple
+    parents: np.ndarray
+    bind_transforms: np.ndarray
+    rest_transforms: np.ndarray
+    order: np.ndarray = dataclasses.field(init=False)
+    input_to_sorted: np.ndarray = dataclasses.field(init=False)
+
+    def __post_init__(self):
+        names = tuple(str(n) for n in self.names)
+        count = len(names)
+        if len(set(names)) != count:
+            seen = set()
+            dup = next(n for n in names if n in seen or seen.add(n))
+            raise InputError(f"names: joint name {dup!r} appears more than once")
+        parents = np.asarray(self.parents)
+        if parents.shape != (count,):
+            raise InputError(f"parents: expected shape ({count},) (one per joint name), got {parents.shape}")
+        order = topological_order(parents)
+        bind = _matrices("bind_transforms", self.bind_transforms, count)
+        rest = _matrices("rest_transforms", self.rest_transforms, count)
+        input_to_sorted = np.empty(count, dtype=np.int64)
+        input_to_sorted[order] = np.arange(count)
+        parents = parents.astype(np.int64)[order]
+        parents = np.where(parents >= 0, input_to_sorted[np.maximum(parents, 0)], -1)
+        set_ = object.__setattr__
+        set_(self, "names", tuple(names[i] for i in order))
+        set_(self, "parents", parents)
+        set_(self, "bind_transforms", bind[order])
+        set_(self, "rest_transforms", rest[order])
+        set_(self, "order", order.astype(np.int64))
+        set_(self, "input_to_sorted", input_to_sorted)
+        for a in (self.parents, self.bind_transforms, self.rest_transforms, self.order, self.input_to_sorted):
+            a.flags.writeable = False
+
+    @property
+    def joint_count(self) -> int:
+        return len(self.names)
+
+    def index(self, name) -> int:
+        """Stored index of the joint called ``name`` (InputError if there is none)."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise InputError(f"joint name: {name!r} is not a joint of this skeleton") from None
+
+    def world_transforms(self, local, *, joints=None) -> np.ndarray:
+        """World transforms ``(..., J, 4, 4)`` from local ones ``(..., J, 4, 4)`` (stored order).
+
+        One matrix product per joint over all leading (frame) axes. With ``joints`` (a boolean
+        mask or index array) only those joints and their ancestors are evaluated; the others are
+        left as NaN so that using them by mistake shows.
+        """
+        local = np.asarray(local, dtype=np.float64)
+        count = self.joint_count
+        if local.shape[-3:] != (count, 4, 4):
+            raise InputError(f"local: expected shape (..., {count}, 4, 4), got {local.shape}")
+        needed = self.ancestors_closure(joints)
+        world = np.full(local.shape, np.nan)
+        for j in np.flatnonzero(needed):
+            p = self.parents[j]
+            world[..., j, :, :] = local[..., j, :, :] if p < 0 else world[..., p, :, :] @ local[..., j, :, :]
+        return world
+
+    def skinning_transforms(self, world, *, joints=None) -> np.ndarray:
+        """``B_i(t) M_i⁻¹`` (eq. 4.59) from world transforms ``(..., J, 4, 4)``.
+
+        Joints outside ``joints`` (when given) are left NaN: they influence no vertex.
+        """
+        world = np.asarray(world, dtype=np.float64)
+        inv_bind = xform.affine_inverse(self.bind_transforms)
+        if joints is None:
+            return world @ inv_bind
+        used = self._mask(joints)
+        out = np.full(world.shape, np.nan)
+        out[..., used, :, :] = world[..., used, :, :] @ inv_bind[used]
+        return out
+
+    def ancestors_closure(self, joints=None) -> np.ndarray:
+        """Boolean mask of ``joints`` (mask or indices; None = all) plus all their ancestors."""
+        needed = self._mask(joints).copy()
+        for j in range(self.joint_count - 1, -1, -1):  # children come after parents
+            if needed[j] and self.parents[j] >= 0:
+                needed[self.parents[j]] = True
+        return needed
+
+    def _mask(self, joints):
+        count = self.joint_count
+        if joints is None:
+            return np.ones(count, dtype=bool)
+        joints = np.asarray(joints)
+        if joints.dtype == bool:
+            if joints.shape != (count,):
+                raise InputError(f"joints: expected a boolean mask of shape ({count},), got {joints.shape}")
+            return joints
+        mask = np.zeros(count, dtype=bool)
+        if joints.size and (joints.min() < 0 or joints.max() >= count):
+            raise InputError(f"joints: indices must lie in [0, {count}), got {joints.min()}..{joints.max()}")
+        mask[joints.astype(np.int64)] = True
+        return mask
+
+    def local_transforms(self, clip, times=None, *, rotation="slerp") -> np.ndarray:
+        """Local transforms ``(F, J, 4, 4)`` of ``clip`` sampled at ``times`` (seconds; default
+        its own key times). Joints are matched by name; joints the clip does not animate keep
+        their rest transform."""
+        sample = clip if times is None else clip.sample(times, rotation=rotation)
+        frames = sample.times.shape[0]
+        local = np.broadcast_to(self.rest_transforms, (frames, self.joint_count, 4, 4)).copy()
+        where = np.array([self.index(n) for n in sample.joint_names], dtype=np.int64)
+        if where.size:
+            local[:, where] = xform.compose_trs(sample.translations, sample.rotations, sample.scales)
+        return local
+
+    def evaluate(self, clip, times=None, *, joints=None, rotation="slerp") -> np.ndarray:
+        """Skinning transforms ``(F, J, 4, 4)`` of ``clip`` at ``times`` for every frame at once.
+
+        ``joints`` limits the work to the joints that influence vertices (and their ancestors);
+        the rest are NaN.
+        """
+        local = self.local_transforms(clip, times, rotation=rotation)
+        return self.skinning_transforms(self.world_transforms(local, joints=joints), joints=joints)
