@@ -211,8 +211,14 @@ def log_depth(w, far, *, zero_to_one=False):
 
 
 def look_at(eye, target, up, *, handedness="right", dtype=np.float64):
-    """World → view matrix of a camera at ``eye`` looking at ``target`` (as gluLookAt for
-    "right"; as D3DXMatrixLookAtLH for "left"). Broadcasts over leading axes."""
+    """World → view matrix of a camera at ``eye`` looking at ``target``, y of the image along
+    ``up``. Broadcasts over leading axes.
+
+    The world is right-handed (data_formats/README.md). "right" is gluLookAt: x right, y up, the
+    camera looks down −z. "left" is DirectX's left-handed view space: x right, y up, the camera
+    looks down +z — the right-handed view mirrored in z (a reflection, determinant −1), so that
+    with a left-handed projection it renders the same image, winding included.
+    """
     if handedness not in ("right", "left"):
         raise InputError(f"handedness: expected 'right' or 'left', got {handedness!r}")
     eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
@@ -227,18 +233,14 @@ def look_at(eye, target, up, *, handedness="right", dtype=np.float64):
     if np.any(fl == 0):
         raise InputError("target: equals eye, so the view direction is undefined")
     forward = forward / fl
-    side = np.cross(forward, up) if handedness == "right" else np.cross(up, forward)
+    side = np.cross(forward, up)
     sl = np.linalg.norm(side, axis=-1, keepdims=True)
     if np.any(sl <= 1e-12 * np.linalg.norm(up, axis=-1, keepdims=True)):
         raise InputError("up: parallel to the view direction (or zero), the camera roll is undefined")
     side = side / sl
-    if handedness == "right":
-        true_up = np.cross(side, forward)
-        back = -forward  # the camera looks down −z
-    else:
-        true_up = np.cross(forward, side)
-        back = forward   # the camera looks down +z
-    rot = np.stack([side, true_up, back], axis=-2)
+    true_up = np.cross(side, forward)
+    depth_axis = -forward if handedness == "right" else forward
+    rot = np.stack([side, true_up, depth_axis], axis=-2)
     m = np.zeros(eye.shape[:-1] + (4, 4))
     m[..., :3, :3] = rot
     m[..., :3, 3] = -np.einsum("...ij,...j->...i", rot, eye)

@@ -197,7 +197,8 @@ def test_look_at_puts_the_target_on_the_view_axis(handedness):
     eye, target = np.array([1.0, 2.0, 3.0]), np.array([-2.0, 0.5, 1.0])
     v = pr.look_at(eye, target, [0, 1, 0], handedness=handedness)
     np.testing.assert_allclose(v[:3, :3] @ v[:3, :3].T, np.eye(3), atol=1e-15)
-    assert np.linalg.det(v[:3, :3]) == pytest.approx(1.0)
+    # Right-handed view of a right-handed world: a rotation; left-handed: a reflection.
+    assert np.linalg.det(v[:3, :3]) == pytest.approx(1.0 if handedness == "right" else -1.0)
     dist = np.linalg.norm(target - eye)
     expected = [0, 0, -dist if handedness == "right" else dist]
     np.testing.assert_allclose((v @ np.append(target, 1))[:3], expected, atol=1e-14)
@@ -259,3 +260,14 @@ def test_points_inside_the_frustum_land_inside_the_ndc_cube(l, r, b, t, n, ratio
     # Tolerance: relative rounding of ~1e-13 on coordinates of order 1 after the divide.
     assert np.all(q[:2] >= -1 - 1e-12) and np.all(q[:2] <= 1 + 1e-12)
     assert low - 1e-12 <= q[2] <= 1 + 1e-12
+
+
+def test_directx_form_renders_the_same_image_as_the_opengl_form():
+    eye, target, up = [1.6, 1.0, 3.2], [0.0, 0.2, 0.0], [0, 1, 0]
+    gl = pr.perspective(0.9, 1.5, 0.1, 50.0, convention="gl") @ pr.look_at(eye, target, up)
+    dx = pr.perspective(0.9, 1.5, 0.1, 50.0, convention="dx") @ pr.look_at(eye, target, up, handedness="left")
+    pts = np.array([[0.3, -0.2, 0.5, 1.0], [-1.0, 0.7, -0.4, 1.0], [0.0, 0.0, 0.0, 1.0]]).T
+    cg, cd = gl @ pts, dx @ pts
+    # Same x, y and w (same screen position and winding); depth differs only by the range map.
+    np.testing.assert_allclose(cd[[0, 1, 3]], cg[[0, 1, 3]], atol=1e-14)
+    np.testing.assert_allclose(cd[2] / cd[3], (cg[2] / cg[3] + 1) / 2, atol=1e-14)
