@@ -1,0 +1,205 @@
+"""Affine 4×4 transforms for column vectors (``p' = M p``), RTR4 §4.1.
+
+``M = T R S`` applies scale first, then rotation, then translation; the translation is the last
+column. Every function keeps leading batch axes (broadcasting like NumPy) and follows the
+package's dtype rule: float32 in → float32 out, anything else float64. Point and vector
+transforms return the dtype of the points (float32 vertex data stays float32 under a float64
+matrix) and do the arithmetic in the wider of the two.
+"""
+
+import numpy as np
+
+from animkit.errors import InputError
+
+from . import quat
+from .quat import any_perpendicular, as_float_array, half_way, raise_where, result_dtype, unit_vectors
+
+__all__ = [
+    "compose_trs", "decompose_trs", "affine_inverse", "normal_matrix", "transform_points",
+    "transform_vectors", "rotation_between",
+]
+
+
+def _matrices(m, name, dtype, shapes=((4, 4),)):
+    m = as_float_array(m, name, None, dtype, "matrices")
+    if m.ndim < 2 or m.shape[-2:] not in shapes:
+        want = " or ".join(f"(..., {a}, {b})" for a, b in shapes)
+        raise InputError(f"{name}: expected shape {want}, got {m.shape}")
+    return m
+
+
+def _affine(m, name, dtype):
+    """``m`` as (..., 4, 4) whose last row is (0, 0, 0, 1) (exactly, up to 1e-9 of round-off)."""
+    m = _matrices(m, name, dtype)
+    off = np.abs(m[..., 3, :] - np.array([0, 0, 0, 1], dtype)).max(axis=-1)
+    raise_where(off > 1e-9, name, "last row is not (0, 0, 0, 1): not an affine transform")
+    return m
+
+
+def _cofactors(a):
+    """Cofactor matrix of (..., 3, 3) ``a`` and its determinant: ``a⁻¹ = cof(a)ᵀ / det``.
+
+    Written out (rather than ``np.linalg.inv``) because for batches of 3×3 matrices it is
+    several times faster and gives the inverse transpose (``cof / det``) without a transpose.
+    """
+    a00, a01, a02 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2]
+    a10, a11, a12 = a[..., 1, 0], a[..., 1, 1], a[..., 1, 2]
+    a20, a21, a22 = a[..., 2, 0], a[..., 2, 1], a[..., 2, 2]
+    c = np.empty(a.shape, a.dtype)
+    c[..., 0, 0] = a11 * a22 - a12 * a21
+    c[..., 0, 1] = a12 * a20 - a10 * a22
+    c[..., 0, 2] = a10 * a21 - a11 * a20
+    c[..., 1, 0] = a02 * a21 - a01 * a22
+    c[..., 1, 1] = a00 * a22 - a02 * a20
+    c[..., 1, 2] = a01 * a20 - a00 * a21
+    c[..., 2, 0] = a01 * a12 - a02 * a11
+    c[..., 2, 1] = a02 * a10 - a00 * a12
+    c[..., 2, 2] = a00 * a11 - a01 * a10
+    det = a00 * c[..., 0, 0] + a01 * c[..., 0, 1] + a02 * c[..., 0, 2]
+    return c, det
+
+
+def _inverse_transpose(a, name):
+    cof, det = _cofactors(a)
+    # A singular linear part has no inverse; compare |det| with the scale of the entries so a
+    # tiny but well-conditioned matrix (a scale of 1e-6) is still accepted.
+    scale = np.abs(a).max(axis=(-2, -1))
+    raise_where(~(np.abs(det) > 1e-14 * scale**3) & np.isfinite(det), name,
+                "linear part (upper 3x3) is singular and has no inverse")
+    return cof / det[..., None, None]
+
+
+def compose_trs(translation, rotation_xyzw, scale=None):
+    """``M = T R S`` (..., 4, 4) from translation (..., 3), quaternion (..., 4), scale (..., 3).
+
+    ``scale`` may be None (1) or a scalar; the quaternion need not be unit (eq. 4.45 divides by
+    its norm), but zero raises InputError.
+    """
+    parts = [translation, rotation_xyzw] + ([] if scale is None else [scale])
+    dtype = result_dtype(*parts)
+    t = as_float_array(translation, "translation", 3, dtype, "translations")
+    r = quat.to_matrix(as_float_array(rotation_xyzw, "rotation_xyzw", 4, dtype, "quaternions (x, y, z, w)"))
+    if scale is not None:
+        s = as_float_array(scale, "scale", None, dtype, "scale factors")
+        if s.ndim and s.shape[-1] != 3:
+            raise InputError(f"scale: expected a scalar or shape (..., 3), got shape {s.shape}")
+        r = r * s[..., None, :] if s.ndim else r * s
+    batch = np.broadcast_shapes(t.shape[:-1], r.shape[:-2])
+    m = np.zeros(batch + (4, 4), dtype)
+    m[..., :3, :3] = r
+    m[..., :3, 3] = t
+    m[..., 3, 3] = 1
+    return m
+
+
+def decompose_trs(m):
+    """``(translation (..., 3), rotation_xyzw (..., 4), scale (..., 3))`` with ``m = T R S``.
+
+    The scale is the length of each column of the linear part. A negative determinant (a
+    mirror) cannot be a rotation; by convention it goes into the x scale, which is then
+    negative, so ``compose_trs`` of the result rebuilds ``m``. Shear is not representable: the
+    rotation is then the nearest one :func:`animkit.math.quat.from_matrix` finds. A zero column
+    (zero scale) raises InputError.
+    """
+    m = _affine(m, "m", result_dtype(m))
+    a = m[..., :3, :3]
+    s = np.sqrt((a * a).sum(axis=-2))
+    raise_where((s == 0).any(axis=-1), "m", "a column of the linear part is zero (zero scale)")
+    _, det = _cofactors(a)
+    s[..., 0] = np.where(det < 0, -s[..., 0], s[..., 0])
+    return m[..., :3, 3].copy(), quat.from_matrix(a / s[..., None, :]), s
+
+
+def affine_inverse(m):
+    """Inverse of affine (..., 4, 4) ``m``: ``[A⁻¹, −A⁻¹ t; 0, 1]``.
+
+    A last row other than (0, 0, 0, 1) (a projection) or a singular linear part raises
+    InputError; use ``np.linalg.inv`` for general 4×4 matrices.
+    """
+    m = _affine(m, "m", result_dtype(m))
+    inv_a = np.swapaxes(_inverse_transpose(m[..., :3, :3], "m"), -1, -2)
+    t = m[..., :3, 3]
+    out = np.zeros(m.shape, m.dtype)
+    out[..., :3, :3] = inv_a
+    out[..., :3, 3] = -(inv_a @ t[..., None])[..., 0]
+    out[..., 3, 3] = 1
+    return out
+
+
+def normal_matrix(m):
+    """(..., 3, 3) inverse transpose of the linear part of ``m`` (3×3 or 4×4), §4.1.7.
+
+    Normals transform by it so they stay perpendicular to surfaces under non-uniform scale and
+    shear; renormalize after. A singular linear part raises InputError.
+    """
+    m = _matrices(m, "m", result_dtype(m), ((3, 3), (4, 4)))
+    return _inverse_transpose(m[..., :3, :3], "m")
+
+
+def _apply(m, x, name, translate):
+    x_in = np.asarray(x)
+    wide = result_dtype(m, x_in)
+    m = _matrices(m, "m", wide, ((3, 4), (4, 4)) if translate else ((3, 3), (3, 4), (4, 4)))
+    x = as_float_array(x_in, name, 3, wide, "3-vectors")
+    if m.ndim == 2:
+        # One matrix for many points: a single BLAS product.
+        out = x @ m[:3, :3].T
+        if translate:
+            out += m[:3, 3]
+    else:
+        x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+        rows = [m[..., i, 0] * x0 + m[..., i, 1] * x1 + m[..., i, 2] * x2 for i in range(3)]
+        if translate:
+            rows = [row + m[..., i, 3] for i, row in enumerate(rows)]
+        out = np.stack(rows, axis=-1)
+    return out.astype(result_dtype(x_in), copy=False)
+
+
+def transform_points(m, p):
+    """``A p + t`` for points ``p`` (..., 3) and affine ``m`` (..., 4, 4) (or (..., 3, 4)).
+
+    Affine only: the last row is not read (projections need homogeneous clip coordinates,
+    which :mod:`animkit.math.projection` users compute with the full 4×4).
+    """
+    return _apply(m, p, "p", translate=True)
+
+
+def transform_vectors(m, v):
+    """``A v``: directions (..., 3) under the linear part of ``m`` (no translation).
+
+    Not for normals under non-rigid transforms: use :func:`normal_matrix` for those.
+    """
+    return _apply(m, v, "v", translate=False)
+
+
+def rotation_between(s, t):
+    """(..., 3, 3) rotation taking direction ``s`` onto direction ``t`` (eqs. 4.57–4.58).
+
+    ``R = e I + h v vᵀ + [v]×`` with ``v = s × t``, ``e = s·t``, ``h = 1/(1+e)``. ``1 + e`` is
+    taken as ``|ŝ + t̂|²/2`` and ``v`` as ``ŝ × (ŝ + t̂)``, which stay accurate next to 180°
+    where ``1 + s·t`` cancels (see :func:`animkit.math.quat.half_way`). Opposite directions
+    get the rotation by π about an axis ``u`` perpendicular to ``s``, ``R = 2 u uᵀ − I``;
+    equal ones the identity. Zero vectors raise InputError naming ``s`` or ``t``.
+    """
+    dtype = result_dtype(s, t)
+    s, t = unit_vectors(s, "s", dtype), unit_vectors(t, "t", dtype)
+    v, d2, opposite = half_way(s, t)
+    if np.any(opposite):
+        # Rotation by π about unit u: e = −1, h v vᵀ = 2 u uᵀ (v = u, h = 2) and no [v]× term.
+        u = np.broadcast_to(any_perpendicular(s), v.shape)
+        v = np.where(opposite[..., None], u, v)
+    e = np.where(opposite, -1, 0.5 * d2 - 1)
+    h = np.where(opposite, 2, 2 / np.where(opposite, 1, d2))
+    skew = (~opposite).astype(dtype)
+    vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
+    r = np.empty(v.shape[:-1] + (3, 3), dtype)
+    r[..., 0, 0] = e + h * vx * vx
+    r[..., 0, 1] = h * vx * vy - skew * vz
+    r[..., 0, 2] = h * vx * vz + skew * vy
+    r[..., 1, 0] = h * vx * vy + skew * vz
+    r[..., 1, 1] = e + h * vy * vy
+    r[..., 1, 2] = h * vy * vz - skew * vx
+    r[..., 2, 0] = h * vx * vz - skew * vy
+    r[..., 2, 1] = h * vy * vz + skew * vx
+    r[..., 2, 2] = e + h * vz * vz
+    return r
