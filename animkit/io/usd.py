@@ -1,0 +1,676 @@
+"""USD in and out: UsdSkel rigs and point caches → a ``Scene``; baked point caches → USD.
+
+The only module of animkit that imports ``pxr``. Every USD convention is converted here and
+nowhere else:
+
+- USD matrices are row-vector (``p' = p · M``): transposed to animkit's column vectors.
+- Quaternions: USD writes ``(w, x, y, z)`` in text, but ``GfQuat``'s memory layout is imaginary
+  first, so a ``VtQuatfArray`` buffer already reads as animkit's ``(x, y, z, w)``; this is checked
+  once at import time (``_QUAT_BUFFER_IS_XYZW``) rather than assumed.
+- Time codes → seconds with the stage's ``timeCodesPerSecond``. ``bake(times=...)`` takes time
+  codes (what a USD user types); everything it hands to the library is in seconds.
+- ``upAxis = "Z"`` stages are rotated to y up (−90° about x) on import; ``metersPerUnit`` is
+  carried in ``Scene.meters_per_unit``, never applied.
+- UsdSkel: skinning happens in skeleton space: ``geomBindTransform`` first, then the skinning
+  transforms ``skelSpace_i · bind_i⁻¹``; world = skinned · skelLocalToWorld. A mesh's own
+  ``skel:joints`` orders its joint indices; an animation's ``joints`` order is matched by name.
+  LBS weights are used as authored (not renormalized).
+
+What is kept of a mesh: points (and time samples of them: point caches), polygons fan-
+triangulated with a triangle → polygon map, normals (``primvars:normals`` over ``normals``;
+vertex/varying → one per point, faceVarying → one per face corner, uniform/constant expanded to
+corners/points), UVs from ``primvars:st`` (same rules), influences, geomBindTransform, blend
+shapes with in-betweens and the skinning method (``primvars:skel:skinningMethod``, inherited).
+Only ``Mesh`` prims are read (UsdSkel also deforms curves and rigid gprims; animkit has no use
+for them). A mesh outside every SkelRoot is not skinned, as in UsdSkel.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+
+from animkit.anim.blendshapes import BlendShape, Inbetween
+from animkit.anim.clip import Clip
+from animkit.anim.influences import Influences
+from animkit.anim.skeleton import Skeleton
+from animkit.atomic import atomic_path
+from animkit.errors import FormatError, InputError
+from animkit.scene import CORNER, VERTEX, Mesh, Rig, Scene, Skin, TransformTrack, evaluate
+
+_QUAT_BUFFER_IS_XYZW = bool(np.asarray(Vt.QuatfArray([Gf.Quatf(1.0, 0.0, 0.0, 0.0)]))[0, 3] == 1.0)
+
+#: z-up → y-up: (x, y, z) → (x, z, −y), a −90° rotation about x (column vectors).
+Z_UP_TO_Y_UP = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])
+
+_METHODS = {"classicLinear": "lbs", "dualQuaternion": "dqs"}
+
+#: Unanimated data is read here: the default value if authored, else the first time sample.
+_FIRST = Usd.TimeCode.EarliestTime()
+
+
+# ---------------------------------------------------------------------------------------------
+# Opening
+
+
+def _open(path):
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"path: USD file {str(path)!r} does not exist")
+    if path.is_dir():
+        raise InputError(f"path: {str(path)!r} is a folder, expected a .usd/.usda/.usdc/.usdz file")
+    try:
+        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
+    except Tf.ErrorException as exc:
+        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unreadable"
+        raise FormatError(f"{path}: not a readable USD stage ({first.strip()})") from None
+    if stage is None:
+        raise FormatError(f"{path}: not a readable USD stage")
+    return stage
+
+
+# ---------------------------------------------------------------------------------------------
+# Small readers
+
+
+def _prim_name(prim):
+    return f"<{prim.GetPath()}>"
+
+
+def _array(value, dtype, width=None):
+    """A Vt array (or None) → NumPy via its buffer, no per-element Python work."""
+    if value is None:
+        return None
+    a = np.asarray(value)
+    if width is not None:
+        a = a.reshape(-1, width)
+    return a.astype(dtype, copy=False)
+
+
+def _quats(value):
+    q = np.asarray(value, dtype=np.float64).reshape(-1, 4)
+    return q if _QUAT_BUFFER_IS_XYZW else q[:, [1, 2, 3, 0]]
+
+
+def _column_matrices(value):
+    """Row-vector Vt matrices → column-vector ``(N, 4, 4)`` float64."""
+    return np.asarray(value, dtype=np.float64).reshape(-1, 4, 4).transpose(0, 2, 1)
+
+
+def _inherited_attr(prim, name):
+    """The nearest authored attribute ``name`` on ``prim`` or an ancestor (UsdSkel binding
+    properties inherit down namespace), or None."""
+    p = prim
+    while p and not p.IsPseudoRoot():
+        attr = p.GetAttribute(name)
+        if attr and attr.HasAuthoredValue():
+            return attr
+        p = p.GetParent()
+    return None
+
+
+def _inherited_rel(prim, name):
+    p = prim
+    while p and not p.IsPseudoRoot():
+        rel = p.GetRelationship(name)
+        if rel and rel.HasAuthoredTargets():
+            return p, rel
+        p = p.GetParent()
+    return None, None
+
+
+def _single_target(owner, rel, name, schema, kind):
+    targets = rel.GetForwardedTargets()
+    if len(targets) != 1:
+        raise FormatError(f"{_prim_name(owner)}: {name} has {len(targets)} targets, expected one {kind}")
+    target = owner.GetStage().GetPrimAtPath(targets[0])
+    if not target or not target.IsA(schema):
+        what = target.GetTypeName() or "untyped" if target else "nothing"
+        raise FormatError(
+            f"{_prim_name(owner)}: {name} targets <{targets[0]}>, which is {what}, expected a {kind}"
+        )
+    return target
+
+
+def _times_of(attrs):
+    """Sorted union of the attributes' time samples (time codes)."""
+    times = set()
+    for a in attrs:
+        if a is not None and a.HasAuthoredValue():
+            times.update(a.GetTimeSamples())
+    return sorted(times)
+
+
+def _world_track(prim, tcps, up):
+    """``prim``'s local-to-world transform keyed at every time sample of its and its ancestors'
+    transform ops (constant when none is animated)."""
+    times = set()
+    p = prim
+    while p and not p.IsPseudoRoot():
+        if p.IsA(UsdGeom.Xformable):
+            times.update(UsdGeom.Xformable(p).GetTimeSamples())
+        p = p.GetParent()
+    xf = UsdGeom.Xformable(prim)
+    codes = sorted(times) or [Usd.TimeCode.Default()]
+    mats = np.stack([np.asarray(xf.ComputeLocalToWorldTransform(t), dtype=np.float64).T for t in codes])
+    seconds = np.array([0.0]) if not times else np.array(codes) / tcps
+    return TransformTrack(seconds, up @ mats)
+
+
+# ---------------------------------------------------------------------------------------------
+# Skeletons and animations
+
+
+def _read_skeleton(skel_prim):
+    skel = UsdSkel.Skeleton(skel_prim)
+    name = _prim_name(skel_prim)
+    joints = list(skel.GetJointsAttr().Get(_FIRST) or [])
+    if not joints:
+        # Valid: a skeleton that only carries blend-shape animation.
+        empty = np.zeros((0, 4, 4))
+        return Skeleton((), np.zeros(0, np.int64), empty, empty)
+    topology = UsdSkel.Topology(Vt.TokenArray(joints))
+    ok, reason = topology.Validate()
+    if not ok:
+        raise FormatError(f"skeleton {name}: 'joints' is not a valid hierarchy ({reason})")
+    parents = np.asarray(topology.GetParentIndices(), dtype=np.int64)
+    bind_value = skel.GetBindTransformsAttr().Get(_FIRST)
+    if bind_value is None or len(bind_value) != len(joints):
+        got = 0 if bind_value is None else len(bind_value)
+        raise FormatError(f"skeleton {name}: 'bindTransforms' has {got} matrices, expected {len(joints)} (one per joint)")
+    bind = _column_matrices(bind_value)
+    rest_value = skel.GetRestTransformsAttr().Get(_FIRST)
+    if rest_value is None or len(rest_value) == 0:
+        # No rest pose authored: the bind pose expressed parent-relative stands in for it.
+        parent_bind = np.where(parents[:, None, None] >= 0, bind[np.maximum(parents, 0)], np.eye(4))
+        rest = np.linalg.solve(parent_bind, bind)
+    elif len(rest_value) != len(joints):
+        raise FormatError(f"skeleton {name}: 'restTransforms' has {len(rest_value)} matrices, expected {len(joints)}")
+    else:
+        rest = _column_matrices(rest_value)
+    return Skeleton(joints, parents, bind, rest)
+
+
+def _read_clip(anim_prim, skeleton, tcps):
+    anim = UsdSkel.Animation(anim_prim)
+    name = _prim_name(anim_prim)
+    joints = list(anim.GetJointsAttr().Get(_FIRST) or [])
+    shapes = list(anim.GetBlendShapesAttr().Get(_FIRST) or [])
+    attrs = {"translations": anim.GetTranslationsAttr(), "rotations": anim.GetRotationsAttr(),
+             "scales": anim.GetScalesAttr(), "blendShapeWeights": anim.GetBlendShapeWeightsAttr()}
+    needed = (["translations", "rotations"] if joints else []) + (["blendShapeWeights"] if shapes else [])
+    for field in needed:
+        if not attrs[field].HasValue():
+            raise FormatError(f"animation {name}: '{field}' has no samples (neither a default value nor time samples)")
+    if not needed:
+        return None  # an animation that drives nothing: the rest pose
+    used = [a for f, a in attrs.items() if f in needed or (f == "scales" and joints)]
+    codes = _times_of(used)
+    samples = codes or [Usd.TimeCode.Default()]
+    known = set(skeleton.names)
+    keep = np.array([j in known for j in joints], dtype=bool)  # joints the skeleton lacks are ignored, as UsdSkel does
+    count = len(joints)
+
+    def read(field, width, convert):
+        attr = attrs[field]
+        if not attr.HasValue():
+            return None
+        out = []
+        expected = count if field != "blendShapeWeights" else len(shapes)
+        for t in samples:  # one pxr call per key and attribute (no bulk time-sample API)
+            value = attr.Get(t)
+            a = convert(value) if value is not None else np.zeros((0, width))
+            if a.shape[0] != expected:
+                at = "default" if not codes else f"time {t}"
+                raise FormatError(
+                    f"animation {name}: '{field}' at {at} has {a.shape[0]} values, expected {expected}"
+                    f" (one per {'joint' if field != 'blendShapeWeights' else 'blend shape'})"
+                )
+            out.append(a)
+        return np.stack(out)
+
+    if joints:
+        translations = read("translations", 3, lambda v: _array(v, np.float64, 3))[:, keep]
+        rotations = read("rotations", 4, _quats)[:, keep]
+        scales = read("scales", 3, lambda v: _array(v, np.float64, 3))
+        scales = None if scales is None else scales[:, keep]
+    else:
+        translations = rotations = np.zeros((len(samples), 0, 3))
+        rotations = np.zeros((len(samples), 0, 4))
+        scales = None
+    weights = read("blendShapeWeights", 1, lambda v: _array(v, np.float64)) if shapes else None
+    seconds = np.array(codes, dtype=np.float64) / tcps if codes else np.zeros(1)
+    try:
+        return Clip(seconds, tuple(j for j, k in zip(joints, keep) if k), translations, rotations, scales,
+                    tuple(shapes), weights)
+    except InputError as exc:
+        raise FormatError(f"animation {name}: {exc}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Meshes
+
+
+def triangulate(counts, indices):
+    """Fan-triangulate polygons: ``counts (P,)`` corners per face, ``indices (C,)`` their points.
+
+    Returns ``faces (T, 3)`` int32 point indices, ``triangle_face (T,)`` int32 and ``corners
+    (T, 3)`` int32 face-corner indices; face k of n corners gives triangles (c0, c_i, c_{i+1}),
+    i = 1..n−2. Faces of fewer than 3 corners give none. Vectorized over all faces.
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    indices = np.asarray(indices, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]) if counts.size else np.zeros(0, np.int64)
+    per_face = np.maximum(counts - 2, 0)
+    triangle_face = np.repeat(np.arange(counts.size), per_face)
+    # i-th triangle of its face: position minus the face's first triangle.
+    first = np.concatenate([[0], np.cumsum(per_face)[:-1]]) if counts.size else np.zeros(0, np.int64)
+    i = np.arange(triangle_face.size) - first[triangle_face]
+    base = starts[triangle_face]
+    corners = np.stack([base, base + i + 1, base + i + 2], axis=1)
+    return (indices[corners].astype(np.int32), triangle_face.astype(np.int32), corners.astype(np.int32))
+
+
+def _interpolated(prim, label, values, interpolation, points, counts, corner_points, width):
+    """Per-point (VERTEX) or per-corner (CORNER) values of a primvar of any interpolation."""
+    faces_n, corners_n = counts.shape[0], corner_points.shape[0]
+    values = np.asarray(values, dtype=np.float32).reshape(-1, width)
+    if interpolation in ("vertex", "varying"):
+        if values.shape[0] != points:
+            raise FormatError(f"mesh {_prim_name(prim)}: '{label}' has {values.shape[0]} {interpolation} values, expected {points}")
+        return values, VERTEX
+    if interpolation == "faceVarying":
+        if values.shape[0] != corners_n:
+            raise FormatError(f"mesh {_prim_name(prim)}: '{label}' has {values.shape[0]} faceVarying values, expected {corners_n}")
+        return values, CORNER
+    if interpolation == "uniform":
+        if values.shape[0] != faces_n:
+            raise FormatError(f"mesh {_prim_name(prim)}: '{label}' has {values.shape[0]} uniform values, expected {faces_n}")
+        return np.repeat(values, counts, axis=0), CORNER
+    if values.shape[0] < 1:
+        raise FormatError(f"mesh {_prim_name(prim)}: constant '{label}' has no value")
+    return np.broadcast_to(values[:1], (points, width)).copy(), VERTEX
+
+
+def _primvar_values(prim, names, attr_fallback=None):
+    """(values Vt, interpolation, attribute) of the first authored primvar in ``names``
+    (indexed primvars flattened), else of ``attr_fallback`` (an attribute and its
+    interpolation), else None."""
+    api = UsdGeom.PrimvarsAPI(prim)
+    for n in names:
+        pv = api.GetPrimvar(n)
+        if pv and pv.HasAuthoredValue():
+            return pv, pv.GetInterpolation()
+    if attr_fallback is not None and attr_fallback[0].HasAuthoredValue():
+        return attr_fallback
+    return None, None
+
+
+def _read_mesh(prim, tcps, up, rig_of):
+    mesh = UsdGeom.Mesh(prim)
+    name = _prim_name(prim)
+    counts = _array(mesh.GetFaceVertexCountsAttr().Get(_FIRST), np.int64)
+    corner_points = _array(mesh.GetFaceVertexIndicesAttr().Get(_FIRST), np.int64)
+    if counts is None or corner_points is None:
+        raise FormatError(f"mesh {name}: faceVertexCounts/faceVertexIndices are not authored")
+    if counts.size and counts.min() < 0:
+        raise FormatError(f"mesh {name}: 'faceVertexCounts' has a negative count")
+    if counts.sum() != corner_points.size:
+        raise FormatError(
+            f"mesh {name}: 'faceVertexCounts' sums to {int(counts.sum())} but 'faceVertexIndices' has {corner_points.size}"
+        )
+    points_attr = mesh.GetPointsAttr()
+    codes = list(points_attr.GetTimeSamples())
+    point_samples = point_times = normal_samples = None
+    if len(codes) > 1:
+        frames = [_array(points_attr.Get(t), np.float32, 3) for t in codes]  # one pxr read per sample
+        sizes = {f.shape[0] for f in frames}
+        if len(sizes) != 1:
+            raise FormatError(f"mesh {name}: 'points' changes its count over time ({sorted(sizes)}); animkit needs fixed connectivity")
+        point_samples = np.stack(frames)
+        point_times = np.asarray(codes, dtype=np.float64) / tcps
+        points = point_samples[0]
+    else:
+        value = points_attr.Get(_FIRST)
+        if value is None:
+            raise FormatError(f"mesh {name}: 'points' is not authored")
+        points = _array(value, np.float32, 3)
+    count = points.shape[0]
+    if corner_points.size and (corner_points.min() < 0 or corner_points.max() >= count):
+        bad = int(np.flatnonzero((corner_points < 0) | (corner_points >= count))[0])
+        raise FormatError(f"mesh {name}: 'faceVertexIndices' entry {bad} is {int(corner_points[bad])}, expected [0, {count})")
+    faces, triangle_face, corners = triangulate(counts, corner_points)
+    if mesh.GetOrientationAttr().Get(_FIRST) == UsdGeom.Tokens.leftHanded:
+        faces, corners = faces[:, [0, 2, 1]], corners[:, [0, 2, 1]]  # keep counter-clockwise fronts
+
+    normals = normals_interp = None
+    source, interp = _primvar_values(prim, ["normals"], (mesh.GetNormalsAttr(), mesh.GetNormalsInterpolation()))
+    if source is not None:
+        flat = source.ComputeFlattened(_FIRST) if isinstance(source, UsdGeom.Primvar) else source.Get(_FIRST)
+        if flat is not None and len(flat):
+            normals, normals_interp = _interpolated(prim, "normals", flat, interp, count, counts, corner_points, 3)
+            attr = source.GetAttr() if isinstance(source, UsdGeom.Primvar) else source
+            if point_samples is not None and attr.GetNumTimeSamples() > 1:
+                normal_samples = np.stack([
+                    _interpolated(prim, "normals", (source.ComputeFlattened(t) if isinstance(source, UsdGeom.Primvar) else source.Get(t)),
+                                  interp, count, counts, corner_points, 3)[0]
+                    for t in codes
+                ])
+    uvs = uvs_interp = None
+    pv, interp = _primvar_values(prim, ["st", "st0", "UVMap"])
+    if pv is not None:
+        flat = pv.ComputeFlattened(_FIRST)
+        if flat is not None and len(flat):
+            uvs, uvs_interp = _interpolated(prim, "primvars:st", flat, interp, count, counts, corner_points, 2)
+
+    rig, skin = rig_of(prim, count)
+    blend_shapes = _read_blend_shapes(prim, count) if rig is not None else ()
+    return Mesh(
+        path=str(prim.GetPath()), points=points, faces=faces, triangle_face=triangle_face, corners=corners,
+        corner_points=corner_points.astype(np.int32), local_to_world=_world_track(prim, tcps, up),
+        normals=normals, normals_interpolation=normals_interp or VERTEX, uvs=uvs,
+        uvs_interpolation=uvs_interp or VERTEX, point_times=point_times, point_samples=point_samples,
+        normal_samples=normal_samples, rig=rig, skin=skin, blend_shapes=blend_shapes,
+    )
+
+
+def _read_blend_shapes(prim, count):
+    binding = UsdSkel.BindingAPI(prim)
+    names_attr = binding.GetBlendShapesAttr()
+    if not names_attr.HasAuthoredValue():
+        return ()
+    names = list(names_attr.Get(_FIRST) or [])
+    targets = binding.GetBlendShapeTargetsRel().GetForwardedTargets()
+    if len(targets) != len(names):
+        raise FormatError(
+            f"mesh {_prim_name(prim)}: 'skel:blendShapes' names {len(names)} shapes but 'skel:blendShapeTargets' has {len(targets)} targets"
+        )
+    stage = prim.GetStage()
+    shapes = []
+    for channel, target in zip(names, targets):
+        shape_prim = stage.GetPrimAtPath(target)
+        if not shape_prim or not shape_prim.IsA(UsdSkel.BlendShape):
+            raise FormatError(f"mesh {_prim_name(prim)}: 'skel:blendShapeTargets' names <{target}>, which is not a BlendShape")
+        shape = UsdSkel.BlendShape(shape_prim)
+        indices = _array(shape.GetPointIndicesAttr().Get(_FIRST), np.int64)
+        offsets = _array(shape.GetOffsetsAttr().Get(_FIRST), np.float32, 3)
+        normal_offsets = _array(shape.GetNormalOffsetsAttr().Get(_FIRST), np.float32, 3)
+        size = indices.size if indices is not None else count
+        if indices is not None and indices.size and (indices.min() < 0 or indices.max() >= count):
+            bad = int(np.flatnonzero((indices < 0) | (indices >= count))[0])
+            raise FormatError(f"blend shape {_prim_name(shape_prim)}: 'pointIndices' entry {bad} is {int(indices[bad])}, the mesh has {count} points")
+        # A shape may carry only normal offsets (or only offsets): the other is zero.
+        offsets = np.zeros((size, 3), np.float32) if offsets is None or offsets.size == 0 else offsets
+        between = []
+        for ib in shape.GetInbetweens():
+            ib_off = _array(ib.GetOffsets(), np.float32, 3)
+            ib_nrm = _array(ib.GetNormalOffsets(), np.float32, 3)
+            between.append(Inbetween(float(ib.GetWeight()), np.zeros((size, 3), np.float32) if ib_off is None else ib_off,
+                                     ib_nrm if ib_nrm is not None and ib_nrm.size else None))
+        try:
+            shapes.append(BlendShape(channel, offsets, indices, normal_offsets if normal_offsets is not None and normal_offsets.size else None,
+                                     tuple(between)))
+        except InputError as exc:
+            raise FormatError(f"blend shape {_prim_name(shape_prim)}: {exc}") from None
+    return tuple(shapes)
+
+
+# ---------------------------------------------------------------------------------------------
+# Skin bindings
+
+
+class _Rigs:
+    """Skeleton instances (skeleton + animation) met so far, read once each."""
+
+    def __init__(self, tcps, up):
+        self.tcps, self.up = tcps, up
+        self.index = {}
+        self.rigs = []
+
+    def get(self, skel_prim, anim_prim):
+        key = (skel_prim.GetPath(), anim_prim.GetPath() if anim_prim else None)
+        if key not in self.index:
+            skeleton = _read_skeleton(skel_prim)
+            clip = _read_clip(anim_prim, skeleton, self.tcps) if anim_prim else None
+            self.index[key] = len(self.rigs)
+            self.rigs.append(Rig(str(skel_prim.GetPath()), skeleton, clip, _world_track(skel_prim, self.tcps, self.up)))
+        return self.index[key]
+
+    def binding(self, prim, count):
+        """(rig index or None, Skin or None) of a mesh."""
+        name = _prim_name(prim)
+        indices_attr = _inherited_attr(prim, "primvars:skel:jointIndices")
+        weights_attr = _inherited_attr(prim, "primvars:skel:jointWeights")
+        has_shapes = prim.GetAttribute("skel:blendShapes").HasAuthoredValue()
+        if not (indices_attr or weights_attr or has_shapes) or not _in_skel_root(prim):
+            return None, None
+        owner, rel = _inherited_rel(prim, "skel:skeleton")
+        if rel is None:
+            field = "primvars:skel:jointIndices" if indices_attr or weights_attr else "skel:blendShapes"
+            raise FormatError(f"mesh {name}: has '{field}' but no 'skel:skeleton' binding on it or an ancestor")
+        skel_prim = _single_target(owner, rel, "skel:skeleton", UsdSkel.Skeleton, "Skeleton")
+        # The animation source binds on the skeleton or (older assets) an ancestor of it.
+        anim_owner, anim_rel = _inherited_rel(skel_prim, "skel:animationSource")
+        anim_prim = None
+        if anim_rel is not None:
+            anim_prim = _single_target(anim_owner, anim_rel, "skel:animationSource", UsdSkel.Animation, "SkelAnimation")
+        rig = self.get(skel_prim, anim_prim)
+        if not (indices_attr or weights_attr):
+            return rig, None
+        skeleton = self.rigs[rig].skeleton
+        return rig, _read_skin(prim, count, indices_attr, weights_attr, skeleton)
+
+
+def _in_skel_root(prim):
+    p = prim.GetParent()
+    while p and not p.IsPseudoRoot():
+        if p.IsA(UsdSkel.Root):
+            return True
+        p = p.GetParent()
+    return prim.IsA(UsdSkel.Root)
+
+
+def _read_skin(prim, count, indices_attr, weights_attr, skeleton):
+    name = _prim_name(prim)
+    for field, attr in (("primvars:skel:jointIndices", indices_attr), ("primvars:skel:jointWeights", weights_attr)):
+        if attr is None:
+            raise FormatError(f"mesh {name}: '{field}' is missing (both jointIndices and jointWeights are needed)")
+    idx_pv, w_pv = UsdGeom.Primvar(indices_attr), UsdGeom.Primvar(weights_attr)
+    k = idx_pv.GetElementSize()
+    if w_pv.GetElementSize() != k:
+        raise FormatError(f"mesh {name}: elementSize of jointIndices ({k}) and jointWeights ({w_pv.GetElementSize()}) differ")
+    idx = _array(idx_pv.ComputeFlattened(_FIRST), np.int64)
+    w = _array(w_pv.ComputeFlattened(_FIRST), np.float32)
+    if idx is None or w is None:
+        raise FormatError(f"mesh {name}: jointIndices/jointWeights have no value")
+    for field, a in (("primvars:skel:jointIndices", idx), ("primvars:skel:jointWeights", w)):
+        if a.size % k:
+            raise FormatError(f"mesh {name}: '{field}' has {a.size} values, not a multiple of its elementSize {k}")
+    if idx.size != w.size:
+        raise FormatError(f"mesh {name}: jointIndices has {idx.size} values but jointWeights has {w.size}")
+    interp = idx_pv.GetInterpolation()
+    if interp == UsdGeom.Tokens.constant:
+        if idx.size != k:
+            raise FormatError(f"mesh {name}: constant jointIndices has {idx.size} values, expected elementSize {k}")
+        # Every point shares the one set of influences (a rigid binding).
+        idx = np.broadcast_to(idx, (count, k))
+        w = np.broadcast_to(w, (count, k))
+    elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+        if idx.size != count * k:
+            raise FormatError(f"mesh {name}: jointIndices has {idx.size} values, expected {count} points × elementSize {k}")
+        idx, w = idx.reshape(count, k), w.reshape(count, k)
+    else:
+        raise FormatError(f"mesh {name}: jointIndices interpolation {interp!r}, expected 'vertex' or 'constant'")
+
+    joints_attr = _inherited_attr(prim, "skel:joints")
+    if joints_attr is not None:
+        own = list(joints_attr.Get(_FIRST) or [])
+        missing = [j for j in own if j not in skeleton.names]
+        if missing:
+            raise FormatError(f"mesh {name}: 'skel:joints' names {missing[0]!r}, which is not a joint of the bound skeleton")
+        mapping = np.array([skeleton.index(j) for j in own], dtype=np.int64)
+        field = "primvars:skel:jointIndices (indexing skel:joints)"
+    else:
+        mapping = skeleton.input_to_sorted
+        field = "primvars:skel:jointIndices"
+    bad = (idx < 0) | (idx >= mapping.shape[0])
+    if bad.any():
+        v = int(np.argwhere(bad)[0, 0])
+        raise FormatError(f"mesh {name}: '{field}' of point {v} is {idx[v].tolist()}, expected joint indices in [0, {mapping.shape[0]})")
+    bad_w = ~np.isfinite(w)
+    if bad_w.any():
+        v = int(np.argwhere(bad_w)[0, 0])
+        raise FormatError(f"mesh {name}: 'primvars:skel:jointWeights' of point {v} is not finite")
+    geom_attr = _inherited_attr(prim, "primvars:skel:geomBindTransform")
+    geom = np.eye(4) if geom_attr is None else np.asarray(geom_attr.Get(_FIRST), dtype=np.float64).T
+    method_attr = _inherited_attr(prim, "primvars:skel:skinningMethod")
+    method_token = "classicLinear" if method_attr is None else str(method_attr.Get(_FIRST))
+    if method_token not in _METHODS:
+        raise FormatError(f"mesh {name}: 'primvars:skel:skinningMethod' is {method_token!r}, expected classicLinear or dualQuaternion")
+    return Skin(Influences(mapping[idx], w), geom, _METHODS[method_token])
+
+
+# ---------------------------------------------------------------------------------------------
+# Public API
+
+
+def load(path) -> Scene:
+    """Read a USD stage (.usd/.usda/.usdc/.usdz) into a ``Scene`` of plain animkit objects.
+
+    Every ``Mesh`` prim becomes a ``Mesh``; those under a SkelRoot bound to a Skeleton get a
+    ``Skin`` (and their rig in ``Scene.rigs``) and/or blend shapes. Bad bindings raise
+    ``FormatError`` naming the prim and the field; a missing file ``InputError``.
+    """
+    stage = _open(path)
+    tcps = float(stage.GetTimeCodesPerSecond()) or 24.0
+    up = Z_UP_TO_Y_UP if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else np.eye(4)
+    rigs = _Rigs(tcps, up)
+    meshes = []
+    for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()):
+        if prim.IsA(UsdGeom.Mesh):
+            meshes.append(_read_mesh(prim, tcps, up, rigs.binding))
+    start = end = None
+    if stage.HasAuthoredTimeCodeRange():
+        start, end = stage.GetStartTimeCode() / tcps, stage.GetEndTimeCode() / tcps
+    return Scene(
+        meshes=tuple(meshes), rigs=tuple(rigs.rigs), start_time=start, end_time=end,
+        frames_per_second=tcps, meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
+        source_up_axis=str(UsdGeom.GetStageUpAxis(stage)), path=str(path),
+    )
+
+
+def time_codes(scene: Scene) -> np.ndarray:
+    """Every integer time code of the scene's range (float64); without an authored range, of the
+    span of its animation and point-cache samples; else the single code 0."""
+    fps = scene.frames_per_second
+    if scene.start_time is not None:
+        return np.arange(round(scene.start_time * fps), round(scene.end_time * fps) + 1, dtype=np.float64)
+    keys = [r.clip.times for r in scene.rigs if r.clip is not None]
+    keys += [m.point_times for m in scene.meshes if m.point_times is not None]
+    if not keys:
+        return np.zeros(1)
+    allk = np.concatenate(keys) * fps
+    return np.arange(np.floor(allk.min()), np.ceil(allk.max()) + 1, dtype=np.float64)
+
+
+def bake(path, times=None, method=None, *, progress=None) -> dict:
+    """World-space points of every mesh: prim path → ``(F, V, 3)`` float32.
+
+    ``times``: USD time codes (default: every time code of the stage's range). ``method``: None
+    for each mesh's own skinning method, or "lbs", "dqs", "cor". Evaluated by animkit (blend
+    shapes, then skinning, then the skeleton's world transform), not by UsdSkel.
+    ``progress`` is called with 1 per mesh baked.
+    """
+    scene = load(path)
+    codes = time_codes(scene) if times is None else np.atleast_1d(np.asarray(times, dtype=np.float64))
+    seconds = codes / scene.frames_per_second
+    return {m.path: evaluate(scene, m, seconds, method=method, progress=progress) for m in scene.meshes}
+
+
+def _prim_path(name):
+    """A mesh name → a valid absolute prim path (prim paths kept; other names sanitized under /Root)."""
+    if isinstance(name, str) and name.startswith("/") and Sdf.Path.IsValidPathString(name):
+        return Sdf.Path(name)
+    ident = Tf.MakeValidIdentifier(str(name)) or "mesh"
+    return Sdf.Path("/Root").AppendChild(ident)
+
+
+def write_point_cache(path, meshes, times, *, faces, normals=None, frames_per_second=24.0,
+                      meters_per_unit=None, progress=None):
+    """Write meshes with time-sampled points (and normals) as a USD stage usdview opens.
+
+    ``meshes``: name → ``(F, V, 3)`` positions (world space, y up). A name that is a prim path
+    (``"/Root/Mesh"``, as ``bake`` returns) is kept; any other name becomes ``/Root/<name>``.
+    ``times``: ``(F,)`` **seconds** of the frames (animkit's convention); they are written at USD
+    time codes ``times · frames_per_second``. ``faces``: one ``(T, 3)`` array shared by every mesh,
+    or name → ``(T, 3)``. ``normals``: optional name → ``(F, V, 3)`` (vertex interpolation).
+    The format follows the extension (.usda text, .usdc/.usd crate); the file appears complete
+    or not at all. ``progress`` is called with 1 per frame written.
+    """
+    path = Path(path)
+    if path.suffix.lower() not in (".usda", ".usdc", ".usd"):
+        raise InputError(f"path: {str(path)!r}: expected a .usda, .usdc or .usd file name")
+    t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    if t.ndim != 1 or not np.isfinite(t).all():
+        raise InputError(f"times: expected finite seconds of shape (F,), got shape {t.shape}")
+    codes = t * float(frames_per_second)
+    if t.size > 1 and not (np.diff(codes) > 0).all():
+        raise InputError("times: expected strictly increasing times (one USD time sample per frame)")
+    items = []
+    for name, positions in dict(meshes).items():
+        p = np.asarray(positions, dtype=np.float32)
+        if p.ndim != 3 or p.shape[2] != 3 or p.shape[0] != t.size:
+            raise InputError(f"meshes[{name!r}]: expected ({t.size}, V, 3) positions (one frame per time), got {p.shape}")
+        f = np.asarray(faces[name] if isinstance(faces, dict) else faces)
+        if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu":
+            raise InputError(f"faces[{name!r}]: expected integer (T, 3) triangles, got {f.dtype} {f.shape}")
+        if f.size and (f.min() < 0 or f.max() >= p.shape[1]):
+            raise InputError(f"faces[{name!r}]: indices must lie in [0, {p.shape[1]})")
+        n = None if normals is None or normals.get(name) is None else np.asarray(normals[name], dtype=np.float32)
+        if n is not None and n.shape != p.shape:
+            raise InputError(f"normals[{name!r}]: expected the positions' shape {p.shape}, got {n.shape}")
+        if not np.isfinite(p).all():
+            raise InputError(f"meshes[{name!r}]: positions are not all finite")
+        items.append((_prim_path(name), p, f.astype(np.int32), n))
+    with atomic_path(path) as tmp:
+        layer = Sdf.Layer.CreateNew(str(tmp))
+        if layer is None:
+            raise InputError(f"path: cannot create a USD layer at {str(path)!r}")
+        stage = Usd.Stage.Open(layer)
+        stage.SetTimeCodesPerSecond(float(frames_per_second))
+        stage.SetFramesPerSecond(float(frames_per_second))
+        stage.SetStartTimeCode(float(codes[0]))
+        stage.SetEndTimeCode(float(codes[-1]))
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        if meters_per_unit is not None:
+            UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
+        written = []
+        for prim_path, p, f, n in items:
+            for ancestor in reversed(list(prim_path.GetParentPath().GetPrefixes())):
+                if not stage.GetPrimAtPath(ancestor):
+                    UsdGeom.Xform.Define(stage, ancestor)
+            mesh = UsdGeom.Mesh.Define(stage, prim_path)
+            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(f.shape[0], 3, np.int32)))
+            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(f.reshape(-1)))
+            lo, hi = p.min(axis=1), p.max(axis=1)  # per-frame extents, all frames at once
+            written.append((mesh.CreatePointsAttr(), p, mesh.CreateExtentAttr(), np.stack([lo, hi], axis=1),
+                            None if n is None else mesh.CreateNormalsAttr(), n))
+            if n is not None:
+                mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        if items:
+            stage.SetDefaultPrim(stage.GetPrimAtPath(items[0][0].GetPrefixes()[0]))
+        with Sdf.ChangeBlock():
+            # USD has no bulk time-sample setter: one Set per frame and attribute.
+            for i, code in enumerate(codes):
+                for points_attr, p, extent_attr, ext, normals_attr, n in written:
+                    points_attr.Set(Vt.Vec3fArray.FromNumpy(p[i]), code)
+                    extent_attr.Set(Vt.Vec3fArray.FromNumpy(ext[i]), code)
+                    if normals_attr is not None:
+                        normals_attr.Set(Vt.Vec3fArray.FromNumpy(n[i]), code)
+                if progress is not None:
+                    progress(1)
+        layer.Save()
+    return path

@@ -1,0 +1,406 @@
+"""What a scene holds, and which work evaluating it needs.
+
+A ``Scene`` is what an importer (``animkit.io.usd.load``) hands to the rest of animkit: plain,
+frozen dataclasses of NumPy arrays in animkit's conventions (column vectors, (x, y, z, w)
+quaternions, y up, seconds). Nothing here knows about USD.
+
+- ``Mesh``: triangulated connectivity, rest points, normals/UVs, optional time-sampled points (a
+  point cache), its world transform over time, and optionally a ``Skin`` and blend shapes.
+- ``Rig``: one skeleton instance: a ``Skeleton``, its ``Clip`` (or None for the rest pose) and
+  the skeleton's world transform over time.
+- ``TransformTrack``: a transform sampled at key times (held at the ends).
+
+``evaluate(scene, mesh, times)`` turns one mesh into world-space points ``(F, V, 3)`` float32 —
+blend shapes first, then skinning (LBS, DQS or CoR), then the rig's world transform — doing only
+the work the mesh needs (no skinning for a mesh without a skin, no blend shapes when every weight
+is 0, only the joints some vertex is bound to).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from animkit.errors import InputError
+
+#: Skinning methods ``evaluate`` accepts; None means the asset's own.
+METHODS = ("lbs", "dqs", "cor")
+
+#: Interpolations of per-mesh data kept by importers: one value per point, or one per face corner
+#: (in face-vertex order; ``Mesh.corners`` says which corners make each triangle).
+VERTEX, CORNER = "vertex", "faceVarying"
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TransformTrack:
+    """A transform over time: ``times (K,)`` seconds (strictly increasing, K ≥ 1) and
+    ``matrices (K, 4, 4)`` float64 column-vector affine transforms.
+
+    Between keys the matrices are interpolated entry by entry (exact at the keys; importers key
+    every authored sample, so a bake at the authored time codes is exact). Held at the ends.
+    """
+
+    times: np.ndarray
+    matrices: np.ndarray
+
+    def __post_init__(self):
+        times = np.atleast_1d(np.asarray(self.times, dtype=np.float64))
+        m = np.asarray(self.matrices, dtype=np.float64).reshape(-1, 4, 4)
+        if times.ndim != 1 or m.shape[0] != times.shape[0] or times.shape[0] < 1:
+            raise InputError(f"matrices: expected ({times.shape[0]}, 4, 4) (one per key time), got {m.shape}")
+        if times.shape[0] > 1 and not (np.diff(times) > 0).all():
+            raise InputError("times: expected strictly increasing key times")
+        times.flags.writeable = False
+        m.flags.writeable = False
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "matrices", m)
+
+    @classmethod
+    def constant(cls, matrix=None):
+        return cls(np.zeros(1), np.eye(4) if matrix is None else matrix)
+
+    @property
+    def is_constant(self) -> bool:
+        return self.times.shape[0] == 1
+
+    def at(self, times) -> np.ndarray:
+        """Matrices ``(F, 4, 4)`` at ``times (F,)`` seconds."""
+        t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        if self.is_constant:
+            return np.broadcast_to(self.matrices[0], (t.shape[0], 4, 4))
+        i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, self.times.shape[0] - 2)
+        s = np.clip((t - self.times[i]) / (self.times[i + 1] - self.times[i]), 0.0, 1.0)[:, None, None]
+        return self.matrices[i] + s * (self.matrices[i + 1] - self.matrices[i])
+
+    def then(self, matrix) -> "TransformTrack":
+        """``matrix @ self`` at every key (e.g. the z-up → y-up conversion)."""
+        return TransformTrack(self.times, np.asarray(matrix, dtype=np.float64) @ self.matrices)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Rig:
+    """A skeleton instance: ``skeleton`` (animkit.anim.skeleton.Skeleton), ``clip``
+    (animkit.anim.clip.Clip, or None: the rest pose), ``local_to_world`` (TransformTrack: skeleton
+    space → world) and ``path`` (the source's name for it)."""
+
+    path: str
+    skeleton: object
+    clip: object | None
+    local_to_world: TransformTrack
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Skin:
+    """How a mesh is bound to a rig.
+
+    Fields:
+      influences     animkit.anim.influences.Influences, one row per point, indices in the
+                     rig's Skeleton's *stored* order
+      geom_bind      (4, 4) float64: mesh space → skeleton space at bind time, applied first
+      method         "lbs" or "dqs": the asset's own skinning method
+    """
+
+    influences: object
+    geom_bind: np.ndarray
+    method: str = "lbs"
+
+    def used_joints(self) -> np.ndarray:
+        """Indices of the skeleton joints some point is bound to with a non-zero weight (the
+        only ones whose transforms skinning needs)."""
+        infl = self.influences
+        return np.unique(infl.indices[infl.weights != 0])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Mesh:
+    """One polygon mesh, triangulated.
+
+    Fields:
+      path            name (USD prim path)
+      points          (V, 3) float32 rest points in the mesh's own space
+      faces           (T, 3) int32 triangles, counter-clockwise seen from the front
+      triangle_face   (T,) int32 source polygon of each triangle
+      corners         (T, 3) int32 face-corner (face-vertex) index of each triangle corner, to
+                      look up CORNER-interpolated data
+      corner_points   (C,) int32 point of each face corner (USD faceVertexIndices)
+      normals         (V, 3) or (C, 3) float32 unit normals, or None; ``normals_interpolation``
+                      VERTEX or CORNER
+      uvs             (V, 2) or (C, 2) float32, or None; ``uvs_interpolation``
+      point_times     (K,) seconds of time-sampled points (a point cache), or None
+      point_samples   (K, V, 3) float32, or None
+      normal_samples  (K, V|C, 3) float32 time-sampled normals, or None
+      local_to_world  TransformTrack: mesh space → world (unused by skinned points, which live in
+                      the skeleton's space)
+      rig             index into ``Scene.rigs`` of the rig bound to the mesh (its clip drives the
+                      blend shapes; with a ``skin`` its skeleton deforms the points), or None
+      skin            Skin or None
+      blend_shapes    tuple of animkit.anim.blendshapes.BlendShape (their ``name`` is the channel
+                      the rig's clip drives)
+    """
+
+    path: str
+    points: np.ndarray
+    faces: np.ndarray
+    triangle_face: np.ndarray
+    corners: np.ndarray
+    corner_points: np.ndarray
+    local_to_world: TransformTrack
+    normals: np.ndarray | None = None
+    normals_interpolation: str = VERTEX
+    uvs: np.ndarray | None = None
+    uvs_interpolation: str = VERTEX
+    point_times: np.ndarray | None = None
+    point_samples: np.ndarray | None = None
+    normal_samples: np.ndarray | None = None
+    rig: int | None = None
+    skin: Skin | None = None
+    blend_shapes: tuple = ()
+
+    @property
+    def vertex_count(self) -> int:
+        return self.points.shape[0]
+
+    @property
+    def is_point_cache(self) -> bool:
+        return self.point_samples is not None
+
+    @property
+    def is_skinned(self) -> bool:
+        return self.skin is not None
+
+    @property
+    def is_deformed(self) -> bool:
+        """Whether the points change over time by themselves (not counting the transform)."""
+        return self.is_point_cache or self.is_skinned or bool(self.blend_shapes)
+
+    def vertex_normals_or_none(self):
+        """Rest normals with one per point (CORNER normals cannot be, so None)."""
+        return self.normals if self.normals_interpolation == VERTEX else None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scene:
+    """Everything an importer read.
+
+    Fields:
+      meshes               tuple of Mesh
+      rigs                 tuple of Rig (``Mesh.rig`` indexes it)
+      start_time, end_time seconds of the source's frame range (None when it has none)
+      frames_per_second    the source's time codes per second (USD ``timeCodesPerSecond``)
+      meters_per_unit      carried along, never applied (see data_formats/README.md)
+      source_up_axis       "Y" or "Z": what the source used; the scene is always y up
+      path                 where it came from
+    """
+
+    meshes: tuple
+    rigs: tuple = ()
+    start_time: float | None = None
+    end_time: float | None = None
+    frames_per_second: float = 24.0
+    meters_per_unit: float = 0.01
+    source_up_axis: str = "Y"
+    path: str = ""
+
+    def mesh(self, path) -> Mesh:
+        for m in self.meshes:
+            if m.path == path:
+                return m
+        names = ", ".join(m.path for m in self.meshes) or "none"
+        raise InputError(f"mesh: {path!r} is not a mesh of {self.path or 'the scene'} (meshes: {names})")
+
+    def frame_times(self) -> np.ndarray:
+        """Seconds of every frame of the source's range (one frame at its start if it has none)."""
+        if self.start_time is None:
+            return np.zeros(1)
+        fps = self.frames_per_second
+        first = round(self.start_time * fps)
+        last = round(self.end_time * fps)
+        return np.arange(first, max(first, last) + 1, dtype=np.float64) / fps
+
+    def blend_shape_weights(self, mesh: Mesh, times) -> np.ndarray:
+        """``(F, S)`` weights of the mesh's blend shapes at ``times``: the rig clip's channels of
+        the same names, 0 for a shape no channel drives."""
+        t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        weights = np.zeros((t.shape[0], len(mesh.blend_shapes)))
+        clip = self.rigs[mesh.rig].clip if mesh.rig is not None else None
+        if clip is None or not clip.blend_shape_names or not mesh.blend_shapes:
+            return weights
+        channel = {n: i for i, n in enumerate(clip.blend_shape_names)}
+        driven = [(s, channel[b.name]) for s, b in enumerate(mesh.blend_shapes) if b.name in channel]
+        if driven:
+            sampled = _channel_weights(clip, t)
+            for s, c in driven:
+                weights[:, s] = sampled[:, c]
+        return weights
+
+
+def _channel_weights(clip, t):
+    """Blend-shape channel weights of ``clip`` at ``t`` (linear, held at the ends)."""
+    keys = clip.times
+    if keys.shape[0] == 1:
+        return np.broadcast_to(clip.blend_shape_weights[0], (t.shape[0], clip.blend_shape_weights.shape[1]))
+    i = np.clip(np.searchsorted(keys, t, side="right") - 1, 0, keys.shape[0] - 2)
+    s = np.clip((t - keys[i]) / (keys[i + 1] - keys[i]), 0.0, 1.0)[:, None]
+    w = clip.blend_shape_weights
+    return w[i] + s * (w[i + 1] - w[i])
+
+
+def _interpolate_samples(times, samples, t):
+    """Linear interpolation of ``samples (K, N, 3)`` keyed at ``times (K,)`` at ``t (F,)``."""
+    if times.shape[0] == 1:
+        return np.broadcast_to(samples[0], (t.shape[0],) + samples.shape[1:])
+    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.shape[0] - 2)
+    s = np.clip((t - times[i]) / (times[i + 1] - times[i]), 0.0, 1.0)[:, None, None].astype(samples.dtype)
+    exact = s[:, 0, 0] == 0
+    out = samples[i] + s * (samples[i + 1] - samples[i])
+    out[exact] = samples[i[exact]]  # bit-exact at the keys
+    return out
+
+
+def _check_method(method):
+    if method is not None and method not in METHODS:
+        raise InputError(f"method: expected one of {', '.join(METHODS)} or None (the asset's own), got {method!r}")
+
+
+def evaluate(scene: Scene, mesh: Mesh, times, *, method=None, normals=False, progress=None):
+    """World-space points ``(F, V, 3)`` float32 of ``mesh`` at ``times`` (seconds).
+
+    Order of work (UsdSkel's): blend shapes on the rest (or time-sampled) points, then skinning
+    in skeleton space (geom-bind transform applied first), then the rig's skeleton-to-world
+    transform; an unskinned mesh is placed by its own ``local_to_world``. ``method`` None uses the
+    asset's own skinning method, else "lbs", "dqs" or "cor" (centers of rotation are computed once
+    per rig and cached by animkit.anim.cor).
+
+    With ``normals=True`` returns ``(points, normals)``; normals are ``(F, V, 3)`` or, for CORNER
+    normals, ``(F, C, 3)`` float32 (None when the mesh has none). ``progress`` is called with 1
+    when the mesh is done.
+    """
+    _check_method(method)
+    t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    if t.ndim != 1 or not np.isfinite(t).all():
+        raise InputError(f"times: expected finite seconds of shape (F,), got shape {t.shape}")
+    frames = t.shape[0]
+    want_normals = normals and (mesh.normals is not None or mesh.normal_samples is not None)
+
+    if mesh.point_samples is not None:
+        base = _interpolate_samples(mesh.point_times, mesh.point_samples, t)
+        base_n = None
+        if want_normals:
+            base_n = (_interpolate_samples(mesh.point_times, mesh.normal_samples, t)
+                      if mesh.normal_samples is not None else np.broadcast_to(mesh.normals, (frames,) + mesh.normals.shape))
+    else:
+        base = np.broadcast_to(mesh.points, (frames,) + mesh.points.shape)
+        base_n = np.broadcast_to(mesh.normals, (frames,) + mesh.normals.shape) if want_normals else None
+
+    pts, nrm = _apply_blend_shapes(scene, mesh, t, base, base_n)
+
+    if mesh.skin is None:
+        world = mesh.local_to_world.at(t)
+        out = _transform(world, pts)
+        out_n = None if nrm is None else _transform_normals(world, nrm)
+    else:
+        out, out_n = _skin(scene, mesh, t, pts, nrm, method)
+    if progress is not None:
+        progress(1)
+    out = np.ascontiguousarray(out, dtype=np.float32)
+    if not normals:
+        return out
+    return out, (None if out_n is None else np.ascontiguousarray(out_n, dtype=np.float32))
+
+
+def _apply_blend_shapes(scene, mesh, t, base, base_n):
+    if not mesh.blend_shapes:
+        return base, base_n
+    weights = scene.blend_shape_weights(mesh, t)
+    if not weights.any():
+        return base, base_n  # every shape at weight 0: nothing to do
+    from animkit.anim.blendshapes import apply_blend_shapes
+
+    vertex_n = base_n is not None and mesh.normals_interpolation == VERTEX
+    if mesh.point_samples is None:
+        # One rest shape for every frame: morph it once for all frames.
+        if vertex_n:
+            return apply_blend_shapes(mesh.points, mesh.blend_shapes, weights, normals=mesh.normals)
+        return apply_blend_shapes(mesh.points, mesh.blend_shapes, weights), base_n
+    # Time-sampled points: the shapes' displacement, added to each frame's points.
+    delta = apply_blend_shapes(np.zeros_like(mesh.points), mesh.blend_shapes, weights)
+    return base + delta, base_n
+
+
+def _transform(m, p):
+    """Points ``(F, N, 3)`` by matrices ``(F, 4, 4)`` (column vectors), float64 math."""
+    m = np.asarray(m)
+    return np.einsum("fij,fnj->fni", m[:, :3, :3], p, optimize=True) + m[:, None, :3, 3]
+
+
+def _transform_normals(m, n):
+    inv_t = np.linalg.inv(np.asarray(m)[:, :3, :3]).transpose(0, 2, 1)
+    out = np.einsum("fij,fnj->fni", inv_t, n, optimize=True)
+    length = np.linalg.norm(out, axis=-1, keepdims=True)
+    return out / np.where(length > 0, length, 1)
+
+
+def _skin_fn(method, skinning):
+    """One calling convention for the three methods (CoR also takes the centers)."""
+    if method == "cor":
+        return lambda p, i, w, xf, *, centers, **kw: skinning.cor(p, i, w, xf, centers, **kw)
+    fn = skinning.lbs if method == "lbs" else skinning.dqs
+    return lambda p, i, w, xf, *, centers, **kw: fn(p, i, w, xf, **kw)
+
+
+def _skin(scene, mesh, t, pts, nrm, method):
+    from animkit.anim import skinning
+
+    skin = mesh.skin
+    rig = scene.rigs[mesh.rig]
+    method = method or skin.method
+    used = skin.used_joints()
+    infl = skin.influences
+    if rig.clip is None:
+        local = np.broadcast_to(rig.skeleton.rest_transforms, (1,) + rig.skeleton.rest_transforms.shape)
+        xf = rig.skeleton.skinning_transforms(rig.skeleton.world_transforms(local, joints=used), joints=used)
+        xf = np.broadcast_to(xf, (t.shape[0],) + xf.shape[1:])
+    else:
+        xf = rig.skeleton.evaluate(rig.clip, t, joints=used)
+    # Joints no vertex uses are NaN by design; any finite matrix keeps them inert (weight 0).
+    xf = np.where(np.isnan(xf), np.eye(4), xf)
+    geom = skin.geom_bind
+    # Geom-bind first: mesh space → skeleton space at bind time.
+    bound = np.einsum("ij,fnj->fni", geom[:3, :3], pts, optimize=True) + geom[:3, 3]
+    bound = bound.astype(np.float32)
+    idx, w = infl.indices, infl.weights
+    corner_n = nrm is not None and mesh.normals_interpolation == CORNER
+    vertex_n = nrm is not None and not corner_n
+    bound_n = None
+    if nrm is not None:
+        g_inv_t = np.linalg.inv(geom[:3, :3]).T
+        bound_n = np.einsum("ij,fnj->fni", g_inv_t, nrm, optimize=True).astype(np.float32)
+    static = pts.strides[0] == 0  # one rest shape broadcast over frames: skin it once per frame set
+    points_in = bound[0] if static else bound
+    kwargs = {}
+    if vertex_n:
+        kwargs["normals"] = bound_n[0] if (static and nrm.strides[0] == 0) else bound_n
+    skinned_n = None
+    centers = None
+    if method == "cor":
+        from animkit.anim.cor import centers_of_rotation
+
+        centers = centers_of_rotation(bound[0], mesh.faces, idx, w)
+    result = _skin_fn(method, skinning)(points_in, idx, w, xf, centers=centers, **kwargs)
+    if vertex_n:
+        skinned, skinned_n = result
+    else:
+        skinned = result
+    if corner_n:
+        # Face-varying normals follow the influences of the point each corner belongs to (as
+        # UsdSkel skins them): skin the corners as points of their own.
+        cp = mesh.corner_points
+        corner_pts = bound[0][cp] if static else bound[:, cp]
+        corner_in = bound_n[0] if nrm.strides[0] == 0 else bound_n
+        _, skinned_n = _skin_fn(method, skinning)(
+            corner_pts, idx[cp], w[cp], xf, normals=corner_in, centers=None if centers is None else centers[cp])
+    skel_to_world = rig.local_to_world.at(t)
+    out = _transform(skel_to_world, skinned)
+    out_n = None if skinned_n is None else _transform_normals(skel_to_world, skinned_n)
+    return out, out_n
