@@ -66,15 +66,18 @@ def _vec3(v, name, dtype):
     return as_float_array(v, name, 3, dtype, "3-vectors")
 
 
-def _dot4(a, b):
+def dot4(a, b):
+    """Dot product over the last axis of 4-vectors, written out (faster than einsum for 4)."""
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2] + a[..., 3] * b[..., 3]
 
 
-def _dot3(a, b):
+def dot3(a, b):
+    """Dot product over the last axis of 3-vectors."""
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
 
 
-def _cross(a, b):
+def cross(a, b):
+    """Cross product over the last axis of 3-vectors (no np.cross overhead)."""
     ax, ay, az = a[..., 0], a[..., 1], a[..., 2]
     bx, by, bz = b[..., 0], b[..., 1], b[..., 2]
     return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
@@ -90,7 +93,7 @@ def _norm_checked(a, name, what, dot):
 def unit_vectors(v, name, dtype=None):
     """``v`` (..., 3) scaled to unit length; a zero vector raises InputError naming ``name``."""
     v = _vec3(v, name, result_dtype(v) if dtype is None else dtype)
-    return v / _norm_checked(v, name, "vector has no direction", _dot3)[..., None]
+    return v / _norm_checked(v, name, "vector has no direction", dot3)[..., None]
 
 
 def any_perpendicular(s):
@@ -105,7 +108,7 @@ def any_perpendicular(s):
     p = np.stack(
         [np.where(use_z, -sy, zero), np.where(use_z, sx, -sz), np.where(use_z, zero, sy)], axis=-1
     )
-    return p / np.sqrt(_dot3(p, p))[..., None]
+    return p / np.sqrt(dot3(p, p))[..., None]
 
 
 def half_way(s, t):
@@ -121,10 +124,10 @@ def half_way(s, t):
     perpendicular to ``s`` is then exact to that many ulps of angle, and the caller uses one.
     """
     d = s + t
-    d2 = _dot3(d, d)
+    d2 = dot3(d, d)
     eps = np.finfo(d.dtype).eps
     opposite = d2 <= (8 * eps) ** 2
-    return _cross(s, d), d2, opposite
+    return cross(s, d), d2, opposite
 
 
 # ---------------------------------------------------------------------------------------------
@@ -157,7 +160,7 @@ def conjugate(q):
 def inverse(q):
     """``q* / n(q)²`` (eq. 4.32); a zero quaternion raises InputError."""
     q = _quat(q, "q", result_dtype(q))
-    n2 = _dot4(q, q)
+    n2 = dot4(q, q)
     raise_where(n2 == 0, "q", "zero quaternion has no inverse")
     out = q / -n2[..., None]
     out[..., 3] = -out[..., 3]
@@ -166,7 +169,7 @@ def inverse(q):
 
 def _unit_quat(q, name, dtype):
     q = _quat(q, name, dtype)
-    return q / _norm_checked(q, name, "quaternion cannot be normalized", _dot4)[..., None]
+    return q / _norm_checked(q, name, "quaternion cannot be normalized", dot4)[..., None]
 
 
 def normalize(q):
@@ -193,7 +196,7 @@ def to_axis_angle(q):
     ``acos(q_w)``, which loses half the digits near 0.
     """
     q = _quat(q, "q", result_dtype(q))
-    nv = np.sqrt(_dot3(q, q))
+    nv = np.sqrt(dot3(q, q))
     raise_where((nv == 0) & (q[..., 3] == 0), "q", "zero quaternion is not a rotation")
     angle = 2 * np.arctan2(nv, np.abs(q[..., 3]))
     sign = np.where(q[..., 3] < 0, -1, 1).astype(q.dtype)
@@ -206,7 +209,7 @@ def to_axis_angle(q):
 def exp(q):
     """Quaternion exponential ``e^{q_w} (sin|q_v| q_v/|q_v|, cos|q_v|)`` (eq. 4.35)."""
     q = _quat(q, "q", result_dtype(q))
-    theta = np.sqrt(_dot3(q, q))
+    theta = np.sqrt(dot3(q, q))
     # sin(θ)/θ is accurate for every θ > 0 (no cancellation); only θ = 0 needs its limit 1.
     sinc = np.sin(theta) / np.where(theta > 0, theta, 1)
     sinc = np.where(theta > 0, sinc, 1)
@@ -224,7 +227,7 @@ def log(q):
     unique axis; +x is used. A zero quaternion raises InputError.
     """
     q = _quat(q, "q", result_dtype(q))
-    nv = np.sqrt(_dot3(q, q))
+    nv = np.sqrt(dot3(q, q))
     w = q[..., 3]
     n2 = nv * nv + w * w
     raise_where(n2 == 0, "q", "zero quaternion has no logarithm")
@@ -258,11 +261,11 @@ def rotate(q, v):
     wide = result_dtype(q_in, v_in)
     q = _quat(q_in, "q", wide)
     v = _vec3(v_in, "v", wide)
-    n2 = _dot4(q, q)
+    n2 = dot4(q, q)
     raise_where(n2 == 0, "q", "zero quaternion is not a rotation")
     qv = q[..., :3]
-    c1 = _cross(qv, v)
-    c2 = _cross(qv, c1)
+    c1 = cross(qv, v)
+    c2 = cross(qv, c1)
     out = v + (2 / n2)[..., None] * (q[..., 3:] * c1 + c2)
     return out.astype(result_dtype(v_in), copy=False)
 
@@ -332,7 +335,7 @@ def from_matrix(m):
     out[..., 1] = np.where(big_x, xy, np.where(big_y, one - m00 + m11 - m22, np.where(big_z, yz, wy)))
     out[..., 2] = np.where(big_x, xz, np.where(big_y, yz, np.where(big_z, one - m00 - m11 + m22, wz)))
     out[..., 3] = np.where(big_x, wx, np.where(big_y, wy, np.where(big_z, wz, one + trace)))
-    out /= np.sqrt(_dot4(out, out))[..., None]
+    out /= np.sqrt(dot4(out, out))[..., None]
     return out
 
 
@@ -349,15 +352,15 @@ def _slerp_unit(q, r, t, *, shortest):
     """
     if shortest:
         # Shortest path: take r's antipode when it lies in the other hemisphere.
-        r = np.where((_dot4(q, r) < 0)[..., None], -r, r)
+        r = np.where((dot4(q, r) < 0)[..., None], -r, r)
     dm, dp = q - r, q + r
-    phi = 2 * np.arctan2(np.sqrt(_dot4(dm, dm)), np.sqrt(_dot4(dp, dp)))
+    phi = 2 * np.arctan2(np.sqrt(dot4(dm, dm)), np.sqrt(dot4(dp, dp)))
     small = phi < np.sqrt(np.finfo(q.dtype).eps)
     sin_phi = np.sin(np.where(small, 1, phi))
     a = np.where(small, 1 - t, np.sin((1 - t) * phi) / sin_phi)
     b = np.where(small, t, np.sin(t * phi) / sin_phi)
     out = a[..., None] * q + b[..., None] * r
-    out /= np.sqrt(_dot4(out, out))[..., None]
+    out /= np.sqrt(dot4(out, out))[..., None]
     return out
 
 
@@ -377,7 +380,7 @@ def slerp(q, r, t):
 
 def _align(q, ref):
     """``q`` or ``−q``, whichever is in the same hemisphere as ``ref``."""
-    return np.where((_dot4(q, ref) < 0)[..., None], -q, q)
+    return np.where((dot4(q, ref) < 0)[..., None], -q, q)
 
 
 def squad_tangent(q_prev, q, q_next):
@@ -406,7 +409,7 @@ def squad(q_i, q_next, a_i, a_next, t):
     dtype = result_dtype(q_i, q_next, a_i, a_next)
     q_i, a_i = _unit_quat(q_i, "q_i", dtype), _unit_quat(a_i, "a_i", dtype)
     q_next, a_next = _unit_quat(q_next, "q_next", dtype), _unit_quat(a_next, "a_next", dtype)
-    flip = (_dot4(q_i, q_next) < 0)[..., None]
+    flip = (dot4(q_i, q_next) < 0)[..., None]
     q_next, a_next = np.where(flip, -q_next, q_next), np.where(flip, -a_next, a_next)
     t = as_float_array(t, "t", None, dtype, "interpolation parameters")
     outer = _slerp_unit(q_i, q_next, t, shortest=False)
@@ -437,5 +440,5 @@ def rotation_between(s, t):
         perp = np.broadcast_to(any_perpendicular(s), out[..., :3].shape)
         out[..., :3] = np.where(opposite[..., None], perp, out[..., :3])
         out[..., 3] = np.where(opposite, 0, out[..., 3])
-    out /= np.sqrt(_dot4(out, out))[..., None]
+    out /= np.sqrt(dot4(out, out))[..., None]
     return out
