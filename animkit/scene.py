@@ -349,6 +349,53 @@ def _skin_fn(method, skinning):
     return lambda p, i, w, xf, *, centers, **kw: fn(p, i, w, xf, **kw)
 
 
+def _static(a):
+    """The one frame of an array broadcast over frames (stride 0), else None."""
+    return a[0] if a is not None and a.ndim == 3 and a.strides[0] == 0 else None
+
+
+def _take(a, rows):
+    """``a[:, rows]`` that stays a broadcast view when ``a`` is one."""
+    one = _static(a)
+    if one is None:
+        return a[:, rows]
+    return np.broadcast_to(one[rows], (a.shape[0], len(rows)) + one.shape[1:])
+
+
+def _skin_frames(fn, pts, nrm, idx, w, xf, centers):
+    """Skin points ``(F, N, 3)`` (and normals) with ``xf (F, J, 4, 4)``: one call for all frames
+    when the points are the same every frame (the common case: no blend shapes, no point
+    samples); else one call per frame, as the skinning functions take one point set."""
+    p0, n0 = _static(pts), _static(nrm)
+    if p0 is not None and (nrm is None or n0 is not None):
+        kw = {} if nrm is None else {"normals": n0}
+        result = fn(p0, idx, w, xf, centers=centers, **kw)
+        return result if nrm is not None else (result, None)
+    out_p = np.empty(pts.shape, np.float32)
+    out_n = None if nrm is None else np.empty(nrm.shape, np.float32)
+    for f in range(pts.shape[0]):  # per-frame point sets: the skinning API skins one at a time
+        kw = {} if nrm is None else {"normals": nrm[f]}
+        result = fn(pts[f], idx, w, xf[f], centers=centers, **kw)
+        if nrm is None:
+            out_p[f] = result
+        else:
+            out_p[f], out_n[f] = result
+    return out_p, out_n
+
+
+def _to_bind_space(matrix, a, *, normals=False):
+    """Points (or normals: inverse transpose, §4.1.7) ``(F, N, 3)`` by one 4×4, keeping a
+    frame-broadcast input broadcast (the work is done once)."""
+    one = _static(a)
+    src = a if one is None else one
+    m = np.linalg.inv(matrix[:3, :3]).T if normals else matrix[:3, :3]
+    out = src @ m.T.astype(np.float64)
+    if not normals:
+        out = out + matrix[:3, 3]
+    out = out.astype(np.float32)
+    return out if one is None else np.broadcast_to(out, a.shape)
+
+
 def _skin(scene, mesh, t, pts, nrm, method):
     from animkit.anim import skinning
 
@@ -356,50 +403,34 @@ def _skin(scene, mesh, t, pts, nrm, method):
     rig = scene.rigs[mesh.rig]
     method = method or skin.method
     used = skin.used_joints()
-    infl = skin.influences
+    skeleton = rig.skeleton
     if rig.clip is None:
-        local = np.broadcast_to(rig.skeleton.rest_transforms, (1,) + rig.skeleton.rest_transforms.shape)
-        xf = rig.skeleton.skinning_transforms(rig.skeleton.world_transforms(local, joints=used), joints=used)
+        local = skeleton.rest_transforms[None]
+        xf = skeleton.skinning_transforms(skeleton.world_transforms(local, joints=used), joints=used)
         xf = np.broadcast_to(xf, (t.shape[0],) + xf.shape[1:])
     else:
-        xf = rig.skeleton.evaluate(rig.clip, t, joints=used)
+        xf = skeleton.evaluate(rig.clip, t, joints=used)
     # Joints no vertex uses are NaN by design; any finite matrix keeps them inert (weight 0).
     xf = np.where(np.isnan(xf), np.eye(4), xf)
-    geom = skin.geom_bind
-    # Geom-bind first: mesh space → skeleton space at bind time.
-    bound = np.einsum("ij,fnj->fni", geom[:3, :3], pts, optimize=True) + geom[:3, 3]
-    bound = bound.astype(np.float32)
-    idx, w = infl.indices, infl.weights
-    corner_n = nrm is not None and mesh.normals_interpolation == CORNER
-    vertex_n = nrm is not None and not corner_n
-    bound_n = None
-    if nrm is not None:
-        g_inv_t = np.linalg.inv(geom[:3, :3]).T
-        bound_n = np.einsum("ij,fnj->fni", g_inv_t, nrm, optimize=True).astype(np.float32)
-    static = pts.strides[0] == 0  # one rest shape broadcast over frames: skin it once per frame set
-    points_in = bound[0] if static else bound
-    kwargs = {}
-    if vertex_n:
-        kwargs["normals"] = bound_n[0] if (static and nrm.strides[0] == 0) else bound_n
-    skinned_n = None
+    # geomBindTransform first: mesh space → skeleton space at bind time.
+    bound = _to_bind_space(skin.geom_bind, pts)
+    bound_n = None if nrm is None else _to_bind_space(skin.geom_bind, nrm, normals=True)
+    idx, w = skin.influences.indices, skin.influences.weights
     centers = None
     if method == "cor":
         from animkit.anim.cor import centers_of_rotation
 
-        centers = centers_of_rotation(bound[0], mesh.faces, idx, w)
-    result = _skin_fn(method, skinning)(points_in, idx, w, xf, centers=centers, **kwargs)
-    if vertex_n:
-        skinned, skinned_n = result
-    else:
-        skinned = result
+        rest = _static(bound) if _static(bound) is not None else bound[0]
+        centers = centers_of_rotation(rest, mesh.faces, idx, w)
+    fn = _skin_fn(method, skinning)
+    corner_n = nrm is not None and mesh.normals_interpolation == CORNER
+    skinned, skinned_n = _skin_frames(fn, bound, None if corner_n else bound_n, idx, w, xf, centers)
     if corner_n:
         # Face-varying normals follow the influences of the point each corner belongs to (as
         # UsdSkel skins them): skin the corners as points of their own.
         cp = mesh.corner_points
-        corner_pts = bound[0][cp] if static else bound[:, cp]
-        corner_in = bound_n[0] if nrm.strides[0] == 0 else bound_n
-        _, skinned_n = _skin_fn(method, skinning)(
-            corner_pts, idx[cp], w[cp], xf, normals=corner_in, centers=None if centers is None else centers[cp])
+        _, skinned_n = _skin_frames(fn, _take(bound, cp), bound_n, idx[cp], w[cp], xf,
+                                    None if centers is None else centers[cp])
     skel_to_world = rig.local_to_world.at(t)
     out = _transform(skel_to_world, skinned)
     out_n = None if skinned_n is None else _transform_normals(skel_to_world, skinned_n)
