@@ -45,7 +45,9 @@ class BlendShape:
 
     Fields:
       name            channel name (matched to a Clip's ``blend_shape_names``)
-      offsets         (N, 3) float32 point offsets D (N = V when dense)
+      offsets         (N, 3) float32 point offsets D (N = V when dense); None (a shape that
+                      only moves normals, as USD allows) means zeros of the length of
+                      ``point_indices`` or ``normal_offsets``
       point_indices   (N,) int32 points the offsets apply to, or None for dense offsets
       normal_offsets  (N, 3) float32 or None
       inbetweens      tuple of Inbetween (sorted by weight on construction); they share
@@ -59,7 +61,13 @@ class BlendShape:
     inbetweens: tuple = ()
 
     def __post_init__(self):
-        offsets = _offsets(f"{self.name}.offsets", self.offsets)
+        offsets = self.offsets
+        if offsets is None:
+            like = self.point_indices if self.point_indices is not None else self.normal_offsets
+            if like is None:
+                raise InputError(f"{self.name}.offsets: missing, and no point_indices or normal_offsets give the count")
+            offsets = np.zeros((len(like), 3), np.float32)
+        offsets = _offsets(f"{self.name}.offsets", offsets)
         n = offsets.shape[0]
         idx = self.point_indices
         if idx is not None:

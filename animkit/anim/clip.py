@@ -121,12 +121,12 @@ class Clip:
 
         s3 = s[:, None, None]
         if rotation == "slerp":
-            r = quat.slerp(rot[i], rot[i + 1], s3)
+            r = quat.slerp(rot[i], rot[i + 1], s[:, None])
         else:
             prev = np.concatenate([rot[:1], rot[:-1]])
             nxt = np.concatenate([rot[1:], rot[-1:]])
             tangents = quat.squad_tangent(prev, rot, nxt)
-            r = quat.squad(rot[i], rot[i + 1], tangents[i], tangents[i + 1], s3)
+            r = quat.squad(rot[i], rot[i + 1], tangents[i], tangents[i + 1], s[:, None])
         return self._with(t, lerp(self.translations, s3), r, lerp(self.scales, s3),
                           lerp(self.blend_shape_weights, s[:, None]))
 
