@@ -412,6 +412,14 @@ def _skin(scene, mesh, t, pts, nrm, method):
         xf = skeleton.evaluate(rig.clip, t, joints=used)
     # Joints no vertex uses are NaN by design; any finite matrix keeps them inert (weight 0).
     xf = np.where(np.isnan(xf), np.eye(4), xf)
+    skel_to_world = rig.local_to_world.at(t)
+    # world = skelLocalToWorld · skinned. Folded into the joints' transforms (J matrices instead
+    # of V points per frame) where that is exact: always for LBS (linear in the transforms); for
+    # DQS/CoR when the skeleton's world transform is rigid (a rotation maps the blended unit
+    # dual quaternion of the joints onto that of the rotated joints).
+    fold = method == "lbs" or _is_rigid(skel_to_world)
+    if fold:
+        xf = skel_to_world[:, None] @ xf
     # geomBindTransform first: mesh space → skeleton space at bind time.
     bound = _to_bind_space(skin.geom_bind, pts)
     bound_n = None if nrm is None else _to_bind_space(skin.geom_bind, nrm, normals=True)
@@ -431,7 +439,15 @@ def _skin(scene, mesh, t, pts, nrm, method):
         cp = mesh.corner_points
         _, skinned_n = _skin_frames(fn, _take(bound, cp), bound_n, idx[cp], w[cp], xf,
                                     None if centers is None else centers[cp])
-    skel_to_world = rig.local_to_world.at(t)
+    if fold:
+        return skinned, skinned_n
     out = _transform(skel_to_world, skinned)
     out_n = None if skinned_n is None else _transform_normals(skel_to_world, skinned_n)
     return out, out_n
+
+
+def _is_rigid(m, tol=1e-9):
+    """Whether every ``(F, 4, 4)`` is a rotation plus translation (to ``tol``)."""
+    a = np.asarray(m)[:, :3, :3]
+    gram = np.einsum("fki,fkj->fij", a, a)
+    return bool(np.abs(gram - np.eye(3)).max() <= tol and (np.linalg.det(a) > 0).all())
