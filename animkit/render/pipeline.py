@@ -1,0 +1,197 @@
+"""``render``: vertices and a camera in, a linear float image out — deferred, like a GPU would.
+
+The order of work is what keeps it fast and what makes it match OpenGL: transform and clip,
+rasterize and resolve visibility first (:mod:`animkit.render.raster`), then shade each visible
+pixel exactly once (:mod:`animkit.render.shading`) with only the lights that can reach the
+mesh. Matrices follow ``data_formats/README.md``: column vectors, float64; the clip-space
+product is formed as float32(P @ V @ M) in float64, as the reference images were made.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from animkit.errors import InputError
+from animkit.math import mesh, xform
+
+from . import raster
+from .lights import check_lights
+from .shading import Material, shade
+
+SHADING_MODES = ("pixel", "vertex", "flat")
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderResult:
+    """``color`` (H, W, 3) float32 linear RGB, not clamped; ``depth`` (H, W) float32 window
+    depth (the clear value where nothing was drawn); ``mask`` (H, W) bool coverage;
+    ``triangle`` (H, W) int32 index of the visible triangle, −1 for background."""
+
+    color: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray
+    triangle: np.ndarray
+
+
+def _matrix(name, m):
+    a = np.asarray(m, dtype=np.float64)
+    if a.shape != (4, 4) or not np.isfinite(a).all():
+        raise InputError(f"{name}: expected a finite 4x4 matrix, got shape {a.shape}")
+    return a
+
+
+def _projection_kind(p, depth, zero_to_one):
+    """(zero_to_one, far distance) of a projection matrix, checked against the depth mode.
+
+    Perspective rows are z_ndc = A + B / w with A = P22 / P32, B = P23. Reversed z has B > 0.
+    The depth range is ambiguous from the matrix alone for the standard mapping (a [−1, 1]
+    matrix is also a valid [0, 1] one with another near plane), so unless ``zero_to_one`` is
+    given it follows the handedness (right: OpenGL [−1, 1]; left: DirectX [0, 1]); reversed
+    matrices tell it exactly (A → 0 for [0, 1], A < −1 for [−1, 1]). Orthographic: [−1, 1]
+    unless told.
+    """
+    perspective = p[3, 3] == 0 and p[3, 2] != 0 and p[3, 0] == 0 and p[3, 1] == 0
+    if not perspective:
+        if depth == "log":
+            raise InputError("depth: 'log' (eq. 4.79) needs a perspective projection; this one is orthographic")
+        return bool(zero_to_one), None
+    a, b = p[2, 2] / p[3, 2], p[2, 3]
+    reversed_z = b > 0
+    if depth == "reversed" and not reversed_z:
+        raise InputError("depth: 'reversed' needs a reversed-z projection (perspective(..., reversed_z=True))")
+    if depth != "reversed" and reversed_z:
+        raise InputError(f"depth: {depth!r} with a reversed-z projection would keep the farthest "
+                         "surface; pass depth='reversed'")
+    if zero_to_one is None:
+        zero_to_one = a > -1 if reversed_z else p[3, 2] > 0
+    z_far = (0.0 if zero_to_one else -1.0) if reversed_z else 1.0
+    far = b / (z_far - a) if z_far != a else np.inf
+    if depth == "log" and not np.isfinite(far):
+        raise InputError("depth: 'log' (eq. 4.79) needs a finite far plane")
+    return bool(zero_to_one), far
+
+
+def _mesh_inputs(vertices, faces, normals):
+    v = np.asarray(vertices)
+    if v.ndim != 2 or v.shape[1] != 3 or v.dtype.kind not in "fiu":
+        raise InputError(f"vertices: expected a (V, 3) float array, got {v.dtype} {v.shape}")
+    f = np.asarray(faces)
+    if f.size == 0:
+        f = f.reshape(0, 3).astype(np.int64)
+    if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu":
+        raise InputError(f"faces: expected an integer (T, 3) array, got {f.dtype} {f.shape}")
+    if f.size and (f.min() < 0 or f.max() >= v.shape[0]):
+        bad = int(np.flatnonzero((f < 0).any(1) | (f >= v.shape[0]).any(1))[0])
+        raise InputError(f"faces: triangle {bad} = {f[bad].tolist()} indexes outside the {v.shape[0]} vertices")
+    if normals is not None:
+        normals = np.asarray(normals)
+        if normals.shape != v.shape:
+            raise InputError(f"normals: expected shape {v.shape} like vertices, got {normals.shape}")
+    return v, f, normals
+
+
+def _gather(values, corners, weights):
+    """Σ_k weights[:, k] · values[corners[:, k]] as (C, n) rows, values given as (C, V)."""
+    out = values[:, corners[:, 0]] * weights[:, 0]
+    out += values[:, corners[:, 1]] * weights[:, 1]
+    out += values[:, corners[:, 2]] * weights[:, 2]
+    return out
+
+
+def _normalize_rows(n):
+    length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+    return n / np.where(length > 0, length, 1)
+
+
+def render(vertices, faces, *, view, projection, lights, material, width, height, shading="pixel",
+           model=None, normals=None, background=(0, 0, 0), cull_backfaces=False, depth="standard",
+           zero_to_one=None):
+    """Render a triangle mesh; see the module docs and issue 6 for the conventions.
+
+    ``vertices`` (V, 3) and ``normals`` (V, 3) are object space; ``model`` (4×4, default
+    identity) takes them to world space (normals by its inverse transpose); ``view`` and
+    ``projection`` are 4×4 column-vector matrices (:mod:`animkit.math.projection`); the lights
+    (:mod:`animkit.render.lights`) are world space, and the eye is the inverse view's
+    translation. ``shading``: "pixel" (normals interpolated, renormalized per pixel), "vertex"
+    (Gouraud) or "flat" (the triangle's normal, lit at each pixel's position). ``depth``:
+    "standard", "reversed" or "log". ``zero_to_one`` overrides the projection's depth range
+    when it cannot be told from the matrix (see :func:`_projection_kind`).
+    """
+    if shading not in SHADING_MODES:
+        raise InputError(f"shading: expected one of {SHADING_MODES}, got {shading!r}")
+    raster.check_depth_mode(depth)
+    if not isinstance(material, Material):
+        raise InputError(f"material: expected animkit.render.Material, got {type(material).__name__}")
+    lights = check_lights(lights)
+    try:
+        width, height = int(width), int(height)
+    except (TypeError, ValueError):
+        raise InputError(f"width, height: expected positive integers, got {width!r} x {height!r}") from None
+    if width <= 0 or height <= 0:
+        raise InputError(f"width, height: expected positive integers, got {width} x {height}")
+    bg = np.asarray(background, dtype=np.float32)
+    if bg.shape != (3,):
+        raise InputError(f"background: expected (r, g, b), got {background!r}")
+    view = _matrix("view", view)
+    projection = _matrix("projection", projection)
+    model = np.eye(4) if model is None else _matrix("model", model)
+    v, f, normals = _mesh_inputs(vertices, faces, normals)
+    zero_to_one, far = _projection_kind(projection, depth, zero_to_one)
+
+    v64 = v.astype(np.float64)
+    mvp = (projection @ view @ model).astype(np.float32).astype(np.float64)
+    clip = v64 @ mvp[:, :3].T + mvp[:, 3]
+    cov = raster.rasterize(clip, f, width, height, zero_to_one=zero_to_one, depth=depth, far=far,
+                           cull_backfaces=cull_backfaces)
+
+    color = np.empty((height * width, 3), dtype=np.float32)
+    color[:] = bg
+    tri_img = np.full(height * width, -1, dtype=np.int32)
+    tri_img[cov.pixels] = cov.triangle
+    if cov.pixels.size:
+        color[cov.pixels] = _shade_visible(v64, f, normals, model, view, lights, material, shading, cov).T
+    return RenderResult(color.reshape(height, width, 3), cov.depth, cov.mask, tri_img.reshape(height, width))
+
+
+def _shade_visible(v64, f, normals, model, view, lights, material, shading, cov):
+    """Colours (3, n) of the visible pixels: each pixel shaded once (deferred)."""
+    world = xform.transform_points(model, v64).astype(np.float32)  # (V, 3)
+    nmat = xform.normal_matrix(model)
+    eye = np.linalg.inv(view)[:3, 3]
+    # Light culling against the mesh's world bounding sphere: lights that cannot reach it cost
+    # nothing more than this test.
+    lo, hi = world.min(0).astype(np.float64), world.max(0).astype(np.float64)
+    center, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2
+    lights = [light for light in lights if light.reaches(center, radius)]
+
+    corners = f[cov.triangle]  # (n, 3)
+    w = cov.weights.astype(np.float32)
+    if shading == "vertex":
+        # Gouraud: shade only the vertices of visible triangles, interpolate the colours.
+        used = np.unique(corners)
+        n_used = _vertex_normals(v64, f, normals, used)
+        n_world = _normalize_rows((n_used @ nmat.T).T.astype(np.float32))
+        per_vertex = np.zeros((3, v64.shape[0]), dtype=np.float32)
+        per_vertex[:, used] = shade(world[used].T, n_world, eye, lights, material)
+        return _gather(per_vertex, corners, w)
+    p = _gather(world.T, corners, w)
+    if shading == "flat":
+        # The triangle's geometric normal (object space, float64 as the reference), lit at
+        # every pixel's own position.
+        tri_pos = v64[corners]  # (n, 3, 3)
+        fn = np.cross(tri_pos[:, 1] - tri_pos[:, 0], tri_pos[:, 2] - tri_pos[:, 0])
+        n_pix = (fn @ nmat.T).T.astype(np.float32)
+    else:
+        used = np.unique(corners)
+        n_obj = np.zeros((v64.shape[0], 3), dtype=np.float64)
+        n_obj[used] = _vertex_normals(v64, f, normals, used)
+        # As the vertex shader: N · n per vertex, interpolated, normalized per pixel.
+        n_pix = _gather((n_obj @ nmat.T).T.astype(np.float32), corners, w)
+    return shade(p, _normalize_rows(n_pix), eye, lights, material)
+
+
+def _vertex_normals(v64, f, normals, used):
+    """Object-space normals of the ``used`` vertices: given, or area-weighted (float64)."""
+    if normals is not None:
+        return np.asarray(normals, dtype=np.float64)[used]
+    return mesh.vertex_normals(v64, f)[used]
