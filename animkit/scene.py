@@ -69,9 +69,7 @@ class TransformTrack:
         t = np.atleast_1d(np.asarray(times, dtype=np.float64))
         if self.is_constant:
             return np.broadcast_to(self.matrices[0], (t.shape[0], 4, 4))
-        i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, self.times.shape[0] - 2)
-        s = np.clip((t - self.times[i]) / (self.times[i + 1] - self.times[i]), 0.0, 1.0)[:, None, None]
-        return self.matrices[i] + s * (self.matrices[i + 1] - self.matrices[i])
+        return _interpolate(self.times, self.matrices, t)
 
     def then(self, matrix) -> "TransformTrack":
         """``matrix @ self`` at every key (e.g. the z-up → y-up conversion)."""
@@ -235,27 +233,26 @@ class Scene:
         return weights
 
 
+def _interpolate(keys, values, t):
+    """Linear interpolation of ``values (K, ...)`` keyed at ``keys (K,)`` at ``t (F,)``, held at
+    the ends, and bit-exact at the keys themselves (a bake at the authored times reproduces
+    the authored values)."""
+    count = keys.shape[0]
+    if count == 1:
+        return np.broadcast_to(values[0], (t.shape[0],) + values.shape[1:])
+    i = np.clip(np.searchsorted(keys, t, side="right") - 1, 0, count - 2)
+    s = np.clip((t - keys[i]) / (keys[i + 1] - keys[i]), 0.0, 1.0)
+    s = s.reshape(s.shape + (1,) * (values.ndim - 1)).astype(values.dtype)
+    out = values[i] + s * (values[i + 1] - values[i])
+    hit = np.searchsorted(keys, t).clip(0, count - 1)
+    exact = keys[hit] == t
+    out[exact] = values[hit[exact]]
+    return out
+
+
 def _channel_weights(clip, t):
     """Blend-shape channel weights of ``clip`` at ``t`` (linear, held at the ends)."""
-    keys = clip.times
-    if keys.shape[0] == 1:
-        return np.broadcast_to(clip.blend_shape_weights[0], (t.shape[0], clip.blend_shape_weights.shape[1]))
-    i = np.clip(np.searchsorted(keys, t, side="right") - 1, 0, keys.shape[0] - 2)
-    s = np.clip((t - keys[i]) / (keys[i + 1] - keys[i]), 0.0, 1.0)[:, None]
-    w = clip.blend_shape_weights
-    return w[i] + s * (w[i + 1] - w[i])
-
-
-def _interpolate_samples(times, samples, t):
-    """Linear interpolation of ``samples (K, N, 3)`` keyed at ``times (K,)`` at ``t (F,)``."""
-    if times.shape[0] == 1:
-        return np.broadcast_to(samples[0], (t.shape[0],) + samples.shape[1:])
-    i = np.clip(np.searchsorted(times, t, side="right") - 1, 0, times.shape[0] - 2)
-    s = np.clip((t - times[i]) / (times[i + 1] - times[i]), 0.0, 1.0)[:, None, None].astype(samples.dtype)
-    exact = s[:, 0, 0] == 0
-    out = samples[i] + s * (samples[i + 1] - samples[i])
-    out[exact] = samples[i[exact]]  # bit-exact at the keys
-    return out
+    return _interpolate(clip.times, np.asarray(clip.blend_shape_weights), t)
 
 
 def _check_method(method):
@@ -284,10 +281,10 @@ def evaluate(scene: Scene, mesh: Mesh, times, *, method=None, normals=False, pro
     want_normals = normals and (mesh.normals is not None or mesh.normal_samples is not None)
 
     if mesh.point_samples is not None:
-        base = _interpolate_samples(mesh.point_times, mesh.point_samples, t)
+        base = _interpolate(mesh.point_times, mesh.point_samples, t)
         base_n = None
         if want_normals:
-            base_n = (_interpolate_samples(mesh.point_times, mesh.normal_samples, t)
+            base_n = (_interpolate(mesh.point_times, mesh.normal_samples, t)
                       if mesh.normal_samples is not None else np.broadcast_to(mesh.normals, (frames,) + mesh.normals.shape))
     else:
         base = np.broadcast_to(mesh.points, (frames,) + mesh.points.shape)

@@ -1,0 +1,158 @@
+"""Test helper: USD's own evaluation of an asset (``UsdSkel.BakeSkinning``) as the reference, and
+small UsdSkel assets authored in code.
+
+The reference bakes on an anonymous layer that sublayers the asset, so the file is never
+touched; the baked points (gprim space) are taken to world space with the gprim's
+local-to-world, and to y up when the asset is z up (animkit's import convention).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+from animkit.io.usd import Z_UP_TO_Y_UP
+
+
+def usd_bake(path, codes, *, skinning_method=None):
+    """prim path → (world points (F, V, 3) float64, world normals (F, N, 3) or None, mask (F,)
+    of the frames BakeSkinning wrote a sample for). ``skinning_method`` ("classicLinear" or
+    "dualQuaternion") overrides the asset's on every skinned prim, in the anonymous layer."""
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    layer.subLayerPaths.append(str(path))
+    stage = Usd.Stage.Open(layer)
+    if skinning_method is not None:
+        for prim in stage.Traverse():
+            if prim.HasAttribute("primvars:skel:jointIndices") or prim.IsA(UsdSkel.Root):
+                attr = prim.CreateAttribute("primvars:skel:skinningMethod", Sdf.ValueTypeNames.Token,
+                                            variability=Sdf.VariabilityUniform)
+                attr.Set(skinning_method)
+    if not UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(float(codes[0]), float(codes[-1]))):
+        raise AssertionError(f"UsdSkel.BakeSkinning failed on {path}")
+    # The anonymous root layer has no upAxis of its own: read the asset's.
+    z_up = UsdGeom.GetStageUpAxis(Usd.Stage.Open(str(path))) == UsdGeom.Tokens.z
+    up = Z_UP_TO_Y_UP[:3, :3] if z_up else np.eye(3)
+    out = {}
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        mesh, xf = UsdGeom.Mesh(prim), UsdGeom.Xformable(prim)
+        points, normals = [], []
+        for c in (float(c) for c in codes):
+            m = np.asarray(xf.ComputeLocalToWorldTransform(c))  # row vectors: p · M
+            points.append(np.asarray(mesh.GetPointsAttr().Get(c), np.float64) @ m[:3, :3] + m[3, :3])
+            n = mesh.GetNormalsAttr().Get(c)
+            if n is not None and len(n):
+                normals.append(np.asarray(n, np.float64) @ np.linalg.inv(m[:3, :3]).T)
+        samples = set(mesh.GetPointsAttr().GetTimeSamples())
+        mask = np.array([c in samples for c in codes]) if samples else np.ones(len(codes), bool)
+        out[str(prim.GetPath())] = (
+            np.stack(points) @ up.T,
+            np.stack(normals) @ up.T if normals else None,
+            mask,
+        )
+    return out
+
+
+def angle(a, b):
+    """Angles (radians) between vectors, accurate near 0 (atan2 of |a×b| and a·b, float64)."""
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    return np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), (a * b).sum(-1))
+
+
+def diagonal(points):
+    flat = np.asarray(points).reshape(-1, 3)
+    return float(np.linalg.norm(flat.max(0) - flat.min(0)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Small assets authored in code
+
+
+def author_arm(path, *, mesh_joints=None, anim_joints=None, constant=False, indexed=False,
+               element_size=2, up_axis="Y", animate=True, skeleton_rel=True, root_offset=None,
+               anim_rotations=True):
+    """A 3-joint arm (a strip of 4 quads along +x) with a bend at the elbow over 5 frames.
+
+    Options vary one convention at a time: ``mesh_joints`` (the mesh's own skel:joints order),
+    ``anim_joints`` (the animation's joint order), ``constant`` influences, ``indexed``
+    jointIndices/jointWeights primvars, ``up_axis``, ``animate`` (no animation source when
+    False), ``skeleton_rel`` (no skel:skeleton when False), ``root_offset`` (an xformOp on the
+    SkelRoot), ``anim_rotations`` (author the rotations or not).
+    """
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, up_axis)
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(5)
+    stage.SetTimeCodesPerSecond(24)
+    root = UsdSkel.Root.Define(stage, "/Arm")
+    if root_offset is not None:
+        UsdGeom.Xformable(root.GetPrim()).AddTranslateOp().Set(Gf.Vec3d(*root_offset))
+    names = ["shoulder", "shoulder/elbow", "shoulder/elbow/hand"]
+    skel = UsdSkel.Skeleton.Define(stage, "/Arm/Skel")
+    skel.CreateJointsAttr(names)
+    world = [Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(x, 0, 0)) for x in (0.0, 2.0, 4.0)]
+    skel.CreateBindTransformsAttr(Vt.Matrix4dArray(world))
+    local = [world[0], Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(2, 0, 0)), Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(2, 0, 0))]
+    skel.CreateRestTransformsAttr(Vt.Matrix4dArray(local))
+    if animate:
+        anim = UsdSkel.Animation.Define(stage, "/Arm/Skel/Anim")
+        order = anim_joints or names
+        anim.CreateJointsAttr(order)
+        trans = {n: Gf.Vec3f(0, 0, 0) if n == "shoulder" else Gf.Vec3f(2, 0, 0) for n in names}
+        anim.CreateTranslationsAttr(Vt.Vec3fArray([trans[n] for n in order]))
+        anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1, 1, 1)] * 3))
+        if anim_rotations:
+            rot = anim.CreateRotationsAttr()
+            for frame in range(1, 6):
+                bend = Gf.Rotation(Gf.Vec3d(0, 0, 1), 20.0 * (frame - 1)).GetQuat()
+                twist = Gf.Rotation(Gf.Vec3d(1, 0, 0), 30.0 * (frame - 1)).GetQuat()
+                q = {"shoulder": Gf.Quatf(1), "shoulder/elbow": Gf.Quatf(bend), "shoulder/elbow/hand": Gf.Quatf(twist)}
+                rot.Set(Vt.QuatfArray([q[n] for n in order]), frame)
+        UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+    mesh = UsdGeom.Mesh.Define(stage, "/Arm/Mesh")
+    xs = np.arange(5, dtype=np.float32) * 1.5
+    pts = np.concatenate([np.stack([xs, np.full(5, -0.5), np.zeros(5)], 1),
+                          np.stack([xs, np.full(5, 0.5), np.zeros(5)], 1)]).astype(np.float32)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts))
+    mesh.CreateFaceVertexCountsAttr([4] * 4)
+    mesh.CreateFaceVertexIndicesAttr(sum(([i, i + 1, i + 6, i + 5] for i in range(4)), []))
+    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    if skeleton_rel:
+        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    # Two influences per point blending shoulder→elbow→hand along x (in skeleton joint order).
+    x = np.concatenate([xs, xs])
+    j0 = np.clip((x // 2).astype(np.int32), 0, 1)
+    t = np.clip((x - 2 * j0) / 2, 0, 1).astype(np.float32)
+    idx = np.stack([j0, j0 + 1], 1)
+    w = np.stack([1 - t, t], 1).astype(np.float32)
+    if element_size == 1:
+        idx, w = idx[:, :1], np.ones((idx.shape[0], 1), np.float32)
+    if mesh_joints is not None:
+        # The mesh lists joints in its own order: express the indices in it.
+        to_mesh = np.array([mesh_joints.index(n) for n in names], np.int32)
+        idx = to_mesh[idx]
+        binding.CreateJointsAttr(mesh_joints)
+    k = idx.shape[1]
+    if constant:
+        ji = binding.CreateJointIndicesPrimvar(constant=True, elementSize=k)
+        jw = binding.CreateJointWeightsPrimvar(constant=True, elementSize=k)
+        ji.Set(Vt.IntArray([int(v) for v in idx[-1]]))
+        jw.Set(Vt.FloatArray([float(v) for v in w[-1]]))
+    else:
+        ji = binding.CreateJointIndicesPrimvar(constant=False, elementSize=k)
+        jw = binding.CreateJointWeightsPrimvar(constant=False, elementSize=k)
+        if indexed:
+            rows, inverse = np.unique(np.concatenate([idx, w], 1), axis=0, return_inverse=True)
+            ji.Set(Vt.IntArray([int(v) for v in rows[:, :k].reshape(-1)]))
+            jw.Set(Vt.FloatArray([float(v) for v in rows[:, k:].reshape(-1)]))
+            # Indexed primvars index elements (k values each), one index per point.
+            ji.SetIndices(Vt.IntArray([int(v) for v in inverse.reshape(-1)]))
+            jw.SetIndices(Vt.IntArray([int(v) for v in inverse.reshape(-1)]))
+        else:
+            ji.Set(Vt.IntArray([int(v) for v in idx.reshape(-1)]))
+            jw.Set(Vt.FloatArray([float(v) for v in w.reshape(-1)]))
+    binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
+    stage.GetRootLayer().Save()
+    return path
