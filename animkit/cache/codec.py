@@ -1,0 +1,422 @@
+"""Encoding and decoding of .akc files: groups of frames, whole files, and a streaming encoder.
+
+A group is encoded by the pure function ``encode_group`` (quantized frames in → GRUP payload
+bytes out), so groups can be encoded in any order, in threads or on other machines, and the file
+assembled by ``ContainerWriter`` is byte-identical however it was produced. ``Encoder`` streams:
+it takes frames in chunks of any size and never holds more than one group, but it needs the
+bounding box up front (the grid must be fixed before the first group is written); ``encode``
+computes the box from the whole array it is given.
+"""
+
+import dataclasses
+import struct
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from animkit.atomic import atomic_write
+from animkit.errors import FormatError, InputError
+from animkit.math.mesh import bounding_box
+
+from . import container, entropy, predict, quantize, traversal
+
+DEFAULT_LEVEL = 19
+DEFAULT_NORMAL_BITS = 12
+UV_BITS = 16
+#: The encoder scores predictors on at most this many motion frames of a group (evenly spaced).
+SCORE_FRAMES = 8
+
+GROUP_HEAD = struct.Struct("<II3B3BBB")  # first frame, frame count, key modes, motion modes, planes, normal planes
+STREAM_LEN = struct.Struct("<Q")
+UV_HEAD = struct.Struct("<B2d2ddB")      # uv bits, lo[2], hi[2], step, planes
+
+SPATIAL_BY_NAME = {name: mode for mode, name in predict.SPATIAL_NAMES.items()}
+TEMPORAL_BY_NAME = {name: k for k, name in predict.TEMPORAL_NAMES.items()}
+
+
+def motion_code(order, spatial):
+    return order * 16 + spatial
+
+
+def split_motion_code(code):
+    return code // 16, code % 16
+
+
+@dataclasses.dataclass(frozen=True)
+class GroupChoice:
+    """The predictors of one group, per axis: keyframe spatial modes, motion (order, spatial)."""
+
+    key: tuple
+    orders: tuple
+    spatial: tuple
+
+
+def _resolve(name, table, what):
+    if name == "auto":
+        return None
+    if name not in table:
+        raise InputError(f"{what}: expected 'auto' or one of {', '.join(table)}, got {name!r}")
+    return table[name]
+
+
+def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
+    """Pick, per axis, the predictors with the smallest estimated residual entropy.
+
+    ``x`` is a group's quantized frames (n, V, 3) in rank order. The choice depends only on the
+    group's own data, so groups stay independent and encoding stays deterministic.
+    """
+    force_s = _resolve(spatial, SPATIAL_BY_NAME, "spatial")
+    force_k = _resolve(temporal, TEMPORAL_BY_NAME, "temporal")
+    s_candidates = predict.SPATIAL_MODES if force_s is None else (force_s,)
+    k_candidates = predict.TEMPORAL_ORDERS if force_k is None else (force_k,)
+
+    def best(z, candidates):
+        costs = {}
+        for mode in candidates:
+            costs[mode] = entropy.estimated_bits(tables.residuals(z, (mode,) * 3))
+        return costs
+
+    key_costs = best(x[:1], s_candidates)
+    key = tuple(int(min(key_costs, key=lambda m: (key_costs[m][a], m))) for a in range(3))
+    if x.shape[0] == 1:
+        return GroupChoice(key, (0, 0, 0), (0, 0, 0))
+    # Score on a few evenly spaced motion frames (each with the frames it depends on).
+    n = x.shape[0] - 1
+    picks = np.unique(np.linspace(1, n, min(n, SCORE_FRAMES)).round().astype(int))
+    options = {}
+    for k in k_candidates:
+        y = predict.temporal_forward(x, (k,) * 3)[picks - 1]
+        for mode, cost in best(y, s_candidates).items():
+            options[(k, mode)] = cost
+    chosen = [min(options, key=lambda km: (options[km][a], km)) for a in range(3)]
+    return GroupChoice(key, tuple(int(k) for k, _ in chosen), tuple(int(s) for _, s in chosen))
+
+
+def group_residuals(x, tables, choice):
+    """(n, V, 3) residuals of a group in rank order: keyframe first, then the motion frames."""
+    key = tables.residuals(x[:1], choice.key)
+    if x.shape[0] == 1:
+        return key
+    y = predict.temporal_forward(x, choice.orders)
+    return np.concatenate([key, tables.residuals(y, choice.spatial)])
+
+
+def residual_stream(residuals):
+    """(n, V, D) residuals → (n·V, D) in stream order: the keyframe's V values, then vertex-major
+    motion (all motion frames of vertex 0, then of vertex 1, ...): a vertex's residuals are alike
+    over time, and zstd's per-block statistics adapt better to them side by side."""
+    motion = residuals[1:].transpose(1, 0, 2).reshape(-1, residuals.shape[2])
+    return np.concatenate([residuals[0], motion])
+
+
+def stream_residuals(stream, n, v):
+    """Inverse of residual_stream."""
+    motion = stream[v:].reshape(v, n - 1, stream.shape[1]).transpose(1, 0, 2)
+    return np.concatenate([stream[None, :v], motion])
+
+
+def encode_group(x, first_frame, tables, *, level=DEFAULT_LEVEL, normals=None,
+                 spatial="auto", temporal="auto"):
+    """One GRUP payload from a group's quantized frames ``x`` (n, V, 3) int64 in rank order.
+
+    ``normals`` are the group's octahedral normals (n, V, 2) int64 in rank order, or None.
+    """
+    choice = choose_predictors(x, tables, spatial=spatial, temporal=temporal)
+    data, planes = entropy.to_planes(residual_stream(group_residuals(x, tables, choice)))
+    stream = entropy.compress(data, level)
+    normal_part, normal_planes = b"", 0
+    if normals is not None:
+        ndata, normal_planes = entropy.to_planes(residual_stream(_normal_residuals(normals)))
+        nstream = entropy.compress(ndata, level)
+        normal_part = STREAM_LEN.pack(len(nstream)) + nstream
+    motion = tuple(motion_code(k, s) for k, s in zip(choice.orders, choice.spatial))
+    head = GROUP_HEAD.pack(first_frame, x.shape[0], *choice.key, *motion, planes, normal_planes)
+    return head + STREAM_LEN.pack(len(stream)) + stream + normal_part
+
+
+def _normal_residuals(oct_q):
+    # Normals: frame 0 as is, later frames as differences to the previous frame.
+    return np.concatenate([oct_q[:1], np.diff(oct_q, axis=0)])
+
+
+def _read_stream(payload, at, what):
+    if at + STREAM_LEN.size > len(payload):
+        raise FormatError(f"{what}: stream length runs past the chunk")
+    (length,) = STREAM_LEN.unpack_from(payload, at)
+    at += STREAM_LEN.size
+    if at + length > len(payload):
+        raise FormatError(f"{what}: stream of {length} bytes runs past the chunk")
+    return payload[at:at + length], at + length
+
+
+@dataclasses.dataclass(frozen=True)
+class DecodedGroup:
+    first_frame: int
+    q: np.ndarray             # (n, V, 3) grid indices in vertex order
+    normals: np.ndarray | None  # (n, V, 2) octahedral indices in vertex order
+    choice: GroupChoice
+    stream_bytes: dict
+
+
+def decode_group(payload, header, tables, expected_first, expected_count):
+    """Inverse of encode_group, validating every field before it allocates."""
+    what = f"GRUP at frame {expected_first}"
+    if len(payload) < GROUP_HEAD.size:
+        raise FormatError(f"{what}: chunk too short")
+    first, n, *modes = GROUP_HEAD.unpack_from(payload)
+    key, motion, planes, normal_planes = tuple(modes[0:3]), tuple(modes[3:6]), modes[6], modes[7]
+    if first != expected_first or n != expected_count:
+        raise FormatError(f"{what}: header says frames {first}+{n}, the index says {expected_first}+{expected_count}")
+    if any(m not in predict.SPATIAL_MODES for m in key):
+        raise FormatError(f"{what}: unknown keyframe predictor {key}")
+    orders, spatial = zip(*(split_motion_code(c) for c in motion))
+    if any(k not in predict.TEMPORAL_ORDERS for k in orders) or any(s not in predict.SPATIAL_MODES for s in spatial):
+        raise FormatError(f"{what}: unknown motion predictor codes {motion}")
+    if n == 1 and any(motion):
+        raise FormatError(f"{what}: a one-frame group must have motion predictor codes 0")
+    if not 1 <= planes <= entropy.MAX_PLANES:
+        raise FormatError(f"{what}: byte plane count {planes} outside 1..{entropy.MAX_PLANES}")
+    has_normals = bool(header.flags & container.FLAG_NORMALS)
+    if has_normals != (normal_planes > 0) or normal_planes > entropy.MAX_PLANES:
+        raise FormatError(f"{what}: normal plane count {normal_planes} does not match the header flags")
+    v = header.vertex_count
+    stream, at = _read_stream(payload, GROUP_HEAD.size, what)
+    raw = entropy.decompress(stream, 3 * planes * n * v, f"{what} positions")
+    residuals = stream_residuals(entropy.from_planes(raw, planes, (n * v, 3)), n, v)
+    choice = GroupChoice(key, tuple(orders), tuple(spatial))
+    z0 = tables.reconstruct(residuals[:1], choice.key)
+    if n > 1:
+        y = tables.reconstruct(residuals[1:], choice.spatial)
+        x = np.concatenate([z0, predict.temporal_inverse(z0[0], y, choice.orders)])
+    else:
+        x = z0
+    if x.min() < 0 or x.max() > (1 << header.bits) - 1:
+        raise FormatError(f"{what}: decoded grid indices leave 0..{(1 << header.bits) - 1} (corrupt residuals)")
+    sizes = {"positions": len(stream) + STREAM_LEN.size}
+    order = tables.t.order
+    q = np.empty_like(x)
+    q[:, order] = x
+    normals = None
+    if has_normals:
+        nstream, at = _read_stream(payload, at, what)
+        nraw = entropy.decompress(nstream, 2 * normal_planes * n * v, f"{what} normals")
+        oct_q = np.cumsum(stream_residuals(entropy.from_planes(nraw, normal_planes, (n * v, 2)), n, v), axis=0)
+        if oct_q.min() < 0 or oct_q.max() > (1 << header.normal_bits) - 1:
+            raise FormatError(f"{what}: decoded normals leave their {header.normal_bits}-bit grid")
+        normals = np.empty_like(oct_q)
+        normals[:, order] = oct_q
+        sizes["normals"] = len(nstream) + STREAM_LEN.size
+    if at != len(payload):
+        raise FormatError(f"{what}: {len(payload) - at} unexpected bytes after the streams")
+    sizes["group header"] = GROUP_HEAD.size
+    return DecodedGroup(first, q, normals, choice, sizes)
+
+
+def faces_payload(faces, level):
+    """FACE payload: the flattened indices as zigzagged differences, byte planes, zstd."""
+    flat = faces.reshape(1, -1, 1).astype(np.int64)
+    data, planes = entropy.to_planes(np.diff(flat, axis=1, prepend=0)[0])
+    return bytes([planes]) + entropy.compress(data, level)
+
+
+def read_faces(payload, header):
+    t, v = header.triangle_count, header.vertex_count
+    if len(payload) < 1 or not 1 <= payload[0] <= entropy.MAX_PLANES:
+        raise FormatError("FACE: missing or invalid byte plane count")
+    planes = payload[0]
+    raw = entropy.decompress(payload[1:], planes * 3 * t, "FACE")
+    faces = np.cumsum(entropy.from_planes(raw, planes, (3 * t, 1)).reshape(-1))
+    if faces.size and (faces.min() < 0 or faces.max() >= v):
+        raise FormatError(f"FACE: vertex index outside 0..{v - 1}")
+    return faces.reshape(t, 3).astype(np.int32)
+
+
+def uvs_payload(uvs, tables, level):
+    """UVS_ payload: UVs on their own 16-bit grid, parallelogram-predicted along the traversal."""
+    grid = quantize.grid_for(uvs.min(0), uvs.max(0), UV_BITS)
+    q = quantize.quantize(uvs[None], grid, what="uvs")[:, tables.t.order]
+    data, planes = entropy.to_planes(tables.residuals(q, (predict.SPATIAL_PARALLELOGRAM,) * 2)[0])
+    head = UV_HEAD.pack(UV_BITS, *grid.lo, *grid.hi, grid.step, planes)
+    return head + entropy.compress(data, level)
+
+
+def read_uvs(payload, tables):
+    if len(payload) < UV_HEAD.size:
+        raise FormatError("UVS_: chunk too short")
+    bits, l0, l1, h0, h1, step, planes = UV_HEAD.unpack_from(payload)
+    if not 1 <= bits <= 16 or not 1 <= planes <= entropy.MAX_PLANES or not np.isfinite([l0, l1, h0, h1, step]).all():
+        raise FormatError("UVS_: invalid grid or plane count")
+    v = tables.t.vertex_count
+    raw = entropy.decompress(payload[UV_HEAD.size:], 2 * planes * v, "UVS_")
+    q = tables.reconstruct(entropy.from_planes(raw, planes, (v, 2))[None], (predict.SPATIAL_PARALLELOGRAM,) * 2)
+    if q.min() < 0 or q.max() > (1 << bits) - 1:
+        raise FormatError("UVS_: decoded UVs leave their grid")
+    grid = quantize.Grid(np.array([l0, l1]), np.array([h0, h1]), step, bits)
+    out = np.empty((v, 2), dtype=np.float32)
+    out[tables.t.order] = quantize.dequantize(q[0], grid)
+    return out
+
+
+def _check_positions(positions, what="positions"):
+    positions = np.asarray(positions)
+    if positions.ndim != 3 or positions.shape[2] != 3 or positions.shape[0] < 1 or positions.shape[1] < 1:
+        raise InputError(f"{what}: expected an array of shape (F, V, 3) with F, V >= 1, got {positions.shape}")
+    if positions.dtype.kind not in "fiu":
+        raise InputError(f"{what}: expected real numbers, got dtype {positions.dtype}")
+    return positions
+
+
+class Encoder:
+    """Streaming encoder: ``write_frames`` any number of times, then ``finish``.
+
+    The bounding box ``bounds=(lo, hi)`` must be known before the first frame (compute it in a
+    first pass over the data, e.g. with animkit.math.mesh.bounding_box per chunk); frames outside
+    it raise InputError. Memory stays at one group (``keyframe_interval`` frames); with
+    ``keyframe_interval=0`` the single group is all frames, buffered until ``finish``.
+    """
+
+    def __init__(self, handle, faces, vertex_count, bounds, *, bits=16, keyframe_interval=32,
+                 level=DEFAULT_LEVEL, normals=False, normal_bits=DEFAULT_NORMAL_BITS, uvs=None,
+                 spatial="auto", temporal="auto", threads=1):
+        if not isinstance(keyframe_interval, (int, np.integer)) or keyframe_interval < 0 or keyframe_interval > 2**31:
+            raise InputError(f"keyframe_interval: expected an integer >= 0, got {keyframe_interval!r}")
+        if not isinstance(level, (int, np.integer)) or not 1 <= level <= 22:
+            raise InputError(f"level: expected a zstd level 1..22, got {level!r}")
+        if normals and not 2 <= normal_bits <= 16:
+            raise InputError(f"normal_bits: expected 2..16, got {normal_bits!r}")
+        _resolve(spatial, SPATIAL_BY_NAME, "spatial")
+        _resolve(temporal, TEMPORAL_BY_NAME, "temporal")
+        self.vertex_count = int(vertex_count)
+        self.faces = traversal.check_faces(faces, self.vertex_count)
+        self.grid = quantize.grid_for(bounds[0], bounds[1], bits)
+        if self.grid.lo.shape != (3,):
+            raise InputError(f"bounds: expected two (3,) corners, got {self.grid.lo.shape}")
+        self.tables = predict.SpatialTables(traversal.build(self.faces, self.vertex_count))
+        self.interval = int(keyframe_interval)
+        self.level, self.normals, self.normal_bits = int(level), bool(normals), int(normal_bits)
+        self.spatial, self.temporal, self.threads = spatial, temporal, max(1, int(threads))
+        flags = (container.FLAG_NORMALS if normals else 0) | (container.FLAG_UVS if uvs is not None else 0)
+        header = container.Header(
+            self.vertex_count, int(self.faces.shape[0]), self.interval, self.grid.bits, flags,
+            self.normal_bits if normals else 0, tuple(self.grid.lo), tuple(self.grid.hi),
+            self.grid.step, self.grid.error_bound())
+        uv_bytes = None
+        if uvs is not None:
+            uvs = np.asarray(uvs, dtype=np.float64)
+            if uvs.shape != (self.vertex_count, 2):
+                raise InputError(f"uvs: expected shape ({self.vertex_count}, 2) (one UV per vertex), got {uvs.shape}")
+            quantize.first_non_finite(uvs[None], "uvs")
+            uv_bytes = uvs_payload(uvs, self.tables, self.level)
+        self.writer = container.ContainerWriter(handle, header, faces_payload(self.faces, self.level), uv_bytes)
+        self._pending = []    # buffered (positions, normals) chunks of the group being filled
+        self._pending_frames = 0
+        self.frames_written = 0
+
+    def write_frames(self, positions, normals=None, *, progress=None):
+        """Add frames (F, V, 3) (and their unit normals when the encoder stores normals)."""
+        positions = _check_positions(positions)
+        if positions.shape[1] != self.vertex_count:
+            raise InputError(f"positions: expected {self.vertex_count} vertices per frame, got {positions.shape[1]}")
+        if self.normals:
+            if normals is None or np.shape(normals) != positions.shape:
+                raise InputError(f"normals: expected shape {positions.shape}, got "
+                                 f"{None if normals is None else np.shape(normals)}")
+        first = self.frames_written + self._pending_frames
+        q = quantize.quantize(positions, self.grid, first_frame=first)
+        oct_q = None
+        if self.normals:
+            quantize.first_non_finite(np.asarray(normals), "normals", first)
+            oct_q = quantize.octahedral_encode(normals, self.normal_bits)
+        self._pending.append((q, oct_q))
+        self._pending_frames += positions.shape[0]
+        if self.interval:
+            self._flush(complete_only=True, progress=progress)
+
+    def _flush(self, *, complete_only, progress=None):
+        if not self._pending_frames:
+            return
+        q = np.concatenate([p[0] for p in self._pending])
+        oct_q = np.concatenate([p[1] for p in self._pending]) if self.normals else None
+        size = self.interval or q.shape[0]
+        full = q.shape[0] // size * size
+        cut = full if complete_only else q.shape[0]
+        starts = list(range(0, cut, size))
+        order = self.tables.t.order
+        base = self.frames_written
+
+        def one(start):
+            part = q[start:start + size][:, order]
+            nrm = oct_q[start:start + size][:, order] if oct_q is not None else None
+            return encode_group(part, base + start, self.tables, level=self.level,
+                                normals=nrm, spatial=self.spatial, temporal=self.temporal), part.shape[0]
+
+        if self.threads > 1 and len(starts) > 1:
+            with ThreadPoolExecutor(self.threads) as pool:
+                results = list(pool.map(one, starts))
+        else:
+            results = [one(start) for start in starts]
+        for payload, count in results:
+            self.writer.add_group(payload, self.frames_written, count)
+            self.frames_written += count
+            if progress is not None:
+                progress(count)
+        rest_q, rest_n = q[cut:], (oct_q[cut:] if oct_q is not None else None)
+        self._pending = [(rest_q, rest_n)] if rest_q.shape[0] else []
+        self._pending_frames = rest_q.shape[0]
+
+    def finish(self, *, progress=None):
+        """Encode what is buffered, write the index and trailer; returns the file size."""
+        self._flush(complete_only=False, progress=progress)
+        if self.frames_written == 0:
+            raise InputError("positions: no frames were written")
+        return self.writer.finish()
+
+
+@dataclasses.dataclass(frozen=True)
+class EncodeStats:
+    path: str
+    file_bytes: int
+    raw_bytes: int
+    bits: int
+    error_bound: float
+    seconds: float
+
+    @property
+    def ratio(self):
+        return self.raw_bytes / self.file_bytes
+
+
+def encode(path, positions, faces, *, bits=16, keyframe_interval=32, max_error=None,
+           level=DEFAULT_LEVEL, normals=None, normal_bits=DEFAULT_NORMAL_BITS, uvs=None,
+           spatial="auto", temporal="auto", threads=1, progress=None):
+    """Encode positions (F, V, 3) with fixed connectivity ``faces`` (T, 3) to the .akc ``path``.
+
+    ``bits`` (1..16) sets the grid; ``max_error`` instead picks the fewest bits whose bound meets
+    it. ``normals`` (F, V, 3) are stored octahedral with ``normal_bits`` per component; without
+    them a reader recomputes normals from the positions. ``uvs`` (V, 2) are stored once.
+    ``spatial``/``temporal`` force one predictor ("auto" lets the encoder choose per group and
+    axis); ``threads`` encodes groups concurrently (the bytes do not depend on it). ``progress``
+    is called with the number of frames just encoded. Returns EncodeStats.
+    """
+    start = time.perf_counter()
+    positions = _check_positions(positions)
+    lo, hi = bounding_box_named(positions)
+    if max_error is not None:
+        bits = quantize.bits_for_error(lo, hi, max_error)
+    quantize.check_bits(bits)
+    with atomic_write(path) as handle:
+        encoder = Encoder(handle, faces, positions.shape[1], (lo, hi), bits=bits,
+                          keyframe_interval=keyframe_interval, level=level,
+                          normals=normals is not None, normal_bits=normal_bits, uvs=uvs,
+                          spatial=spatial, temporal=temporal, threads=threads)
+        encoder.write_frames(positions, normals, progress=progress)
+        size = encoder.finish(progress=progress)
+    return EncodeStats(str(path), size, positions.shape[0] * positions.shape[1] * 12, encoder.grid.bits,
+                       encoder.grid.error_bound(), time.perf_counter() - start)
+
+
+def bounding_box_named(positions):
+    """bounding_box, with non-finite input reported as (frame, vertex)."""
+    quantize.first_non_finite(positions, "positions")
+    return bounding_box(positions)

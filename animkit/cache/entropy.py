@@ -1,0 +1,95 @@
+"""Residuals → bytes: zigzag, byte planes, zstandard; and the cost model the encoder chooses by.
+
+Zigzag maps small signed residuals to small unsigned ones (0, -1, 1, -2 → 0, 1, 2, 3). Splitting
+each 32-bit value into byte planes (low byte of every value, then the next byte, ...) puts the
+nearly-constant high bytes together, where zstd codes them in almost nothing, and leaves the low
+plane to zstd's Huffman literals. Only as many planes as the largest value needs are stored.
+"""
+
+import numpy as np
+import zstandard
+
+from animkit.errors import FormatError
+
+MAX_PLANES = 4
+
+#: zstd's largest possible expansion (an RLE block: 4 bytes → 128 KiB) with room to spare; a
+#: stream claiming to decompress to more than this is rejected before any allocation.
+MAX_EXPANSION = 1 << 15
+
+
+def zigzag(r):
+    r = np.asarray(r, dtype=np.int64)
+    return np.where(r >= 0, 2 * r, -2 * r - 1)
+
+
+def unzigzag(z):
+    z = np.asarray(z, dtype=np.int64)
+    return np.where(z & 1, -(z >> 1) - 1, z >> 1)
+
+
+def planes_needed(z):
+    top = int(z.max()) if z.size else 0
+    return max(1, (top.bit_length() + 7) // 8)
+
+
+def to_planes(residuals):
+    """(N, D) signed residuals in stream order → (bytes, planes): per axis, per plane (low first)."""
+    z = zigzag(residuals)
+    count = planes_needed(z)
+    if count > MAX_PLANES:
+        raise ValueError("residual does not fit 32 bits")  # cannot happen for grids of <= 16 bits
+    shifts = (8 * np.arange(count, dtype=np.int64))[None, :, None]
+    out = ((z.T[:, None, :] >> shifts) & 0xFF).astype(np.uint8)  # (D, planes, N)
+    return out.tobytes(), count
+
+
+def from_planes(data, count, shape):
+    """Inverse of to_planes for residuals of ``shape`` (N, D)."""
+    n, axes = shape
+    planes = np.frombuffer(data, dtype=np.uint8).reshape(axes, count, n)
+    z = planes[:, 0].astype(np.int64)
+    for plane in range(1, count):
+        z |= planes[:, plane].astype(np.int64) << (8 * plane)
+    return unzigzag(z).T
+
+
+def compress(data, level):
+    params = zstandard.ZstdCompressionParameters.from_level(
+        level, source_size=len(data), write_content_size=True, write_checksum=False
+    )
+    return zstandard.ZstdCompressor(compression_params=params).compress(data)
+
+
+def decompress(data, expected_size, what):
+    """Decompress one zstd frame that must hold exactly ``expected_size`` bytes."""
+    if expected_size > MAX_EXPANSION * len(data) + 1024:
+        raise FormatError(f"{what}: claims {expected_size} bytes from {len(data)} compressed bytes")
+    try:
+        params = zstandard.get_frame_parameters(data)
+        if params.content_size not in (expected_size, zstandard.CONTENTSIZE_UNKNOWN):
+            raise FormatError(f"{what}: zstd frame holds {params.content_size} bytes, expected {expected_size}")
+        out = zstandard.ZstdDecompressor().decompress(data, max_output_size=expected_size)
+    except zstandard.ZstdError as exc:
+        raise FormatError(f"{what}: corrupt zstd stream ({exc})") from None
+    if len(out) != expected_size:
+        raise FormatError(f"{what}: decompressed to {len(out)} bytes, expected {expected_size}")
+    return out
+
+
+def estimated_bits(residuals):
+    """Order-0 entropy (bits) of each axis's zigzagged residuals: the encoder's cost model.
+
+    Values above 2**12 share one bucket, charged their own bit length on top, so the estimate
+    needs no large histogram yet still ranks wild predictors last.
+    """
+    z = zigzag(residuals).reshape(-1, residuals.shape[-1])
+    cap = 1 << 12
+    out = np.empty(z.shape[1])
+    for axis in range(z.shape[1]):
+        za = z[:, axis]
+        counts = np.bincount(np.minimum(za, cap), minlength=cap + 1)
+        p = counts[counts > 0] / za.size
+        big = za[za >= cap]
+        out[axis] = -(p * np.log2(p)).sum() * za.size + (np.log2(big + 1.0).sum() if big.size else 0.0)
+    return out

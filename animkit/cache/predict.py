@@ -1,0 +1,166 @@
+"""Integer predictors: spatial (over the traversal) and temporal (over the frames of a group).
+
+Each predictor is an encoder/decoder pair sharing one prediction function, as Draco does: the
+encoder subtracts the prediction from values it knows, the decoder adds it back level by level,
+so both compute exactly the same integers. Formulas are normative (data_formats/akc.md
+§Prediction). Arrays are ``(n, V, 3)`` int64 in *rank* order (the traversal's decoding order);
+the mode arrays give one predictor per axis.
+"""
+
+import numpy as np
+
+# Spatial modes.
+SPATIAL_NONE = 0           # prediction 0
+SPATIAL_AVERAGE = 1        # rounded mean of the neighbours of earlier levels
+SPATIAL_PARALLELOGRAM = 2  # rounded mean of a + b - c over complete parallelograms, else AVERAGE
+SPATIAL_MODES = (SPATIAL_NONE, SPATIAL_AVERAGE, SPATIAL_PARALLELOGRAM)
+SPATIAL_NAMES = {SPATIAL_NONE: "none", SPATIAL_AVERAGE: "average", SPATIAL_PARALLELOGRAM: "parallelogram"}
+
+# Temporal orders: 0 = each frame on its own, 1 = previous frame, 2 = linear extrapolation of the
+# last motion. Combined with a spatial mode on the result: (1, PARALLELOGRAM) is the
+# parallelogram of the motion.
+TEMPORAL_ORDERS = (0, 1, 2)
+TEMPORAL_NAMES = {0: "intra", 1: "previous", 2: "extrapolate"}
+
+
+def rounded_mean(total, count):
+    """floor((2·total + count) / (2·count)): the mean rounded half up, exact on integers."""
+    return (2 * total + count) // (2 * count)
+
+
+def _segment_sums(values, keys, size, offset=0):
+    """Sum ``values[:, e]`` into row ``keys[e] - offset`` (keys sorted); (n, size, 3) int64."""
+    out = np.zeros((values.shape[0], size, values.shape[2]), dtype=np.int64)
+    if keys.size:
+        starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+        out[:, keys[starts] - offset] = np.add.reduceat(values, starts, axis=1)
+    return out
+
+
+class _Means:
+    """rounded_mean(total, count) row by row, with the common counts 1 and 2 done without division."""
+
+    def __init__(self, count):
+        self.two = np.flatnonzero(count == 2)
+        self.many = np.flatnonzero(count > 2)
+        self.many_count = count[self.many][None, :, None]
+
+    def __call__(self, total):
+        # Rows with count 0 have total 0 and stay 0; count 1 is the total itself.
+        total[:, self.two] = (total[:, self.two] + 1) >> 1
+        total[:, self.many] = rounded_mean(total[:, self.many], self.many_count)
+        return total
+
+
+class _Entries:
+    """One list of predictor entries (sorted by rank), sliced by level."""
+
+    def __init__(self, rank, columns, traversal):
+        self.rank = rank
+        self.columns = columns
+        self.count = np.bincount(rank, minlength=traversal.vertex_count)
+        self.level = np.searchsorted(rank, traversal.level_starts)
+        self.means = _Means(self.count)
+        starts = traversal.level_starts
+        self.level_means = [_Means(self.count[starts[i]:starts[i + 1]]) for i in range(starts.size - 1)]
+
+    def values(self, z, a=None, b=None):
+        cols = [c[a:b] for c in self.columns]
+        out = z[:, cols[0]]
+        if len(cols) == 3:  # parallelogram a + b - c
+            out = out + z[:, cols[1]] - z[:, cols[2]]
+        return out
+
+    def all(self, z):
+        return self.means(_segment_sums(self.values(z), self.rank, z.shape[1]))
+
+    def at_level(self, z, level, s, e):
+        a, b = self.level[level], self.level[level + 1]
+        return self.level_means[level](_segment_sums(self.values(z, a, b), self.rank[a:b], e - s, s))
+
+
+class SpatialTables:
+    """Predictor lists of a Traversal, grouped for fast evaluation; computed once per file.
+
+    ``average`` holds every (vertex, earlier neighbour) pair; ``parallelogram`` every complete
+    parallelogram; ``fallback`` the neighbour pairs of vertices that have no parallelogram, which
+    is all the PARALLELOGRAM mode needs of the average.
+    """
+
+    def __init__(self, traversal):
+        t = traversal
+        self.t = t
+        self.average = _Entries(t.nbr_rank, (t.nbr_other,), t)
+        self.parallelogram = _Entries(t.par_rank, (t.par_a, t.par_b, t.par_c), t)
+        self.has_parallelogram = self.parallelogram.count > 0
+        lonely = ~self.has_parallelogram[t.nbr_rank]
+        self.fallback = _Entries(t.nbr_rank[lonely], (t.nbr_other[lonely],), t)
+
+    def predict(self, z, modes):
+        """Prediction of every vertex from ``z`` itself (the encoder knows all of it)."""
+        return self._predict(z, tuple(int(m) for m in modes), self.average.all, self.parallelogram.all,
+                             self.fallback.all)
+
+    @staticmethod
+    def _predict(z, modes, average, parallelogram, fallback):
+        pred = np.zeros(z.shape, dtype=np.int64)
+        if SPATIAL_AVERAGE in modes:
+            avg = average(z)
+            for axis, mode in enumerate(modes):
+                if mode == SPATIAL_AVERAGE:
+                    pred[..., axis] = avg[..., axis]
+        if SPATIAL_PARALLELOGRAM in modes:
+            # Vertices without a parallelogram have a zero parallelogram mean and vice versa.
+            par = parallelogram(z) + fallback(z)
+            for axis, mode in enumerate(modes):
+                if mode == SPATIAL_PARALLELOGRAM:
+                    pred[..., axis] = par[..., axis]
+        return pred
+
+    def residuals(self, z, modes):
+        return z - self.predict(z, modes)
+
+    def reconstruct(self, residuals, modes):
+        """Decoder: rebuild ``z`` level by level; each level reads only earlier levels."""
+        modes = tuple(int(m) for m in modes)
+        t = self.t
+        z = np.array(residuals, dtype=np.int64, copy=True)
+        if all(m == SPATIAL_NONE for m in modes):
+            return z
+        for level in range(1, t.level_count):
+            s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
+            z[:, s:e] += self._predict(
+                z[:, s:e], modes,
+                lambda _: self.average.at_level(z, level, s, e),
+                lambda _: self.parallelogram.at_level(z, level, s, e),
+                lambda _: self.fallback.at_level(z, level, s, e))
+        return z
+
+
+def temporal_forward(x, orders):
+    """Frames 1..n-1 of ``x`` (n, V, 3) as temporal residual sources, per axis order."""
+    out = np.empty((x.shape[0] - 1,) + x.shape[1:], dtype=np.int64)
+    for axis, k in enumerate(orders):
+        xa = x[..., axis]
+        if k == 0:
+            out[..., axis] = xa[1:]
+        elif k == 1:
+            out[..., axis] = np.diff(xa, axis=0)
+        else:
+            motion = np.diff(xa, axis=0)
+            out[..., axis] = np.concatenate([motion[:1], np.diff(motion, axis=0)])
+    return out
+
+
+def temporal_inverse(first, y, orders):
+    """Decoder: frames 1..n-1 from frame 0 ``first`` (V, 3) and ``y`` (n-1, V, 3): cumulative sums."""
+    out = np.empty(y.shape, dtype=np.int64)
+    for axis, k in enumerate(orders):
+        ya = y[..., axis]
+        if k == 0:
+            out[..., axis] = ya
+        elif k == 1:
+            out[..., axis] = first[None, :, axis] + np.cumsum(ya, axis=0)
+        else:
+            out[..., axis] = first[None, :, axis] + np.cumsum(np.cumsum(ya, axis=0), axis=0)
+    return out

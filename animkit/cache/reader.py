@@ -1,0 +1,180 @@
+"""Random access and streaming over an .akc file: CacheReader and decode.
+
+Opening a file reads only its fixed parts (header, faces, index) and validates them against the
+file size; frames are decoded group by group on demand, and only the most recent group is kept,
+so memory stays at one group however the file is read.
+"""
+
+import os
+
+import numpy as np
+
+from animkit.errors import FormatError, InputError
+from animkit.math.mesh import vertex_normals
+
+from . import codec, container, predict, quantize, traversal
+
+
+class CacheReader:
+    """``len(r)`` frames; ``r[i]`` → (V, 3), ``r[a:b]`` / ``r[[i, j]]`` → (k, V, 3) float32.
+
+    Iterating yields frames one by one, decoding one group at a time. Use as a context manager
+    (or call ``close``) to release the file.
+    """
+
+    def __init__(self, path):
+        self.path = os.fspath(path)
+        self._handle = open(self.path, "rb")
+        try:
+            size = os.fstat(self._handle.fileno()).st_size
+            self._layout = container.read_layout(self._handle, size)
+            self._file_size = size
+            h = self._layout.header
+            self.header = h
+            self.faces = codec.read_faces(self._layout.faces_payload, h)
+            self._tables = predict.SpatialTables(traversal.build(self.faces, h.vertex_count))
+            self.grid = quantize.Grid(np.array(h.lo), np.array(h.hi), h.step, h.bits)
+            self.uvs = codec.read_uvs(self._layout.uvs_payload, self._tables) if self._layout.uvs_payload else None
+        except BaseException:
+            self._handle.close()
+            raise
+        self._starts = np.array([g[1] for g in self._layout.groups], dtype=np.int64)
+        self._cached = None
+
+    # -- metadata -------------------------------------------------------------------------
+    @property
+    def error_bound(self):
+        """Largest |decoded - input| of any coordinate, in the input's units (from the header)."""
+        return self.header.error_bound
+
+    @property
+    def vertex_count(self):
+        return self.header.vertex_count
+
+    @property
+    def has_normals(self):
+        return bool(self.header.flags & container.FLAG_NORMALS)
+
+    def __len__(self):
+        return self._layout.frame_count
+
+    def info(self, *, groups=True):
+        """Header, sizes per part, groups and their predictors, error bound and ratio (no decoding)."""
+        h, lay = self.header, self._layout
+        diagonal = float(np.linalg.norm(np.subtract(h.hi, h.lo)))
+        raw = len(self) * h.vertex_count * 12
+        out = {
+            "path": self.path, "version": f"{h.version[0]}.{h.version[1]}", "frames": len(self),
+            "vertices": h.vertex_count, "triangles": h.triangle_count,
+            "keyframe_interval": h.keyframe_interval, "bits": h.bits, "grid_step": h.step,
+            "bbox_lo": list(h.lo), "bbox_hi": list(h.hi), "error_bound": h.error_bound,
+            "error_bound_relative": h.error_bound / diagonal if diagonal > 0 else 0.0,
+            "normals": self.has_normals, "normal_bits": h.normal_bits if self.has_normals else None,
+            "uvs": self.uvs is not None, "file_bytes": self._file_size, "raw_float32_bytes": raw,
+            "ratio": raw / self._file_size, "sizes": dict(lay.sizes), "group_count": len(lay.groups),
+        }
+        if groups:
+            out["groups"] = [self._group_summary(i) for i in range(len(lay.groups))]
+        return out
+
+    def _group_summary(self, i):
+        offset, first, count = self._layout.groups[i]
+        self._handle.seek(offset + 4)
+        length = int.from_bytes(self._handle.read(8), "little")
+        head = self._handle.read(codec.GROUP_HEAD.size)
+        summary = {"first_frame": first, "frames": count, "bytes": length + 16}
+        if len(head) == codec.GROUP_HEAD.size:
+            fields = codec.GROUP_HEAD.unpack(head)
+            summary["keyframe"] = [predict.SPATIAL_NAMES.get(m, "?") for m in fields[2:5]]
+            summary["motion"] = [
+                f"{predict.TEMPORAL_NAMES.get(k, '?')}+{predict.SPATIAL_NAMES.get(s, '?')}"
+                for k, s in map(codec.split_motion_code, fields[5:8])] if count > 1 else []
+        return summary
+
+    # -- decoding -------------------------------------------------------------------------
+    def _group(self, i):
+        if self._cached is not None and self._cached[0] == i:
+            return self._cached[1]
+        offset, first, count = self._layout.groups[i]
+        payload, _ = container.read_chunk(self._handle, offset, self._file_size, b"GRUP")
+        group = codec.decode_group(payload, self.header, self._tables, first, count)
+        self._cached = (i, group)
+        return group
+
+    def group_ranges(self):
+        """(first_frame, frame_count) of every group, in order."""
+        return [(g[1], g[2]) for g in self._layout.groups]
+
+    def _frames_index(self, frames):
+        n = len(self)
+        if frames is None:
+            return np.arange(n)
+        if isinstance(frames, slice):
+            return np.arange(n)[frames]
+        if isinstance(frames, (int, np.integer)) and not isinstance(frames, bool):
+            idx = np.array([frames])
+        else:
+            idx = np.asarray(frames)
+            if idx.ndim != 1 or (idx.size and idx.dtype.kind not in "iu"):
+                raise InputError(f"frames: expected a slice, an integer or a 1-D array of integers, got {frames!r}")
+        idx = idx.astype(np.int64)
+        if idx.size and (idx.min() < -n or idx.max() >= n):
+            raise InputError(f"frames: index out of range for a cache of {n} frames")
+        return np.where(idx < 0, idx + n, idx)
+
+    def _decode(self, idx, field):
+        v = self.vertex_count
+        out = np.empty((idx.size, v, 3), dtype=np.float32)
+        groups = np.searchsorted(self._starts, idx, side="right") - 1
+        for g in np.unique(groups):  # one decode per group touched
+            where = np.flatnonzero(groups == g)
+            group = self._group(int(g))
+            local = idx[where] - group.first_frame
+            if field == "positions":
+                out[where] = quantize.dequantize(group.q[local], self.grid)
+            else:
+                out[where] = quantize.octahedral_decode(group.normals[local], self.header.normal_bits)
+        return out
+
+    def read(self, frames=None):
+        """Positions of the frames asked for (slice, integer or indices) → (k, V, 3) float32."""
+        return self._decode(self._frames_index(frames), "positions")
+
+    def normals(self, frames=None):
+        """Stored normals of those frames, or normals recomputed from the decoded positions."""
+        idx = self._frames_index(frames)
+        if self.has_normals:
+            return self._decode(idx, "normals")
+        return vertex_normals(self._decode(idx, "positions"), self.faces)
+
+    def __getitem__(self, key):
+        if isinstance(key, (int, np.integer)) and not isinstance(key, bool):
+            return self.read(key)[0]
+        return self.read(key)
+
+    def __iter__(self):
+        for i, (first, count) in enumerate(self.group_ranges()):
+            block = quantize.dequantize(self._group(i).q, self.grid)
+            yield from block
+
+    def iter_groups(self):
+        """Yield (first_frame, positions (n, V, 3)) one group at a time."""
+        for i, (first, count) in enumerate(self.group_ranges()):
+            yield first, quantize.dequantize(self._group(i).q, self.grid)
+
+    def close(self):
+        self._handle.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def decode(path, frames=None):
+    """Decoded positions (F, V, 3) float32 of an .akc file; ``frames`` a slice or indices."""
+    with CacheReader(path) as reader:
+        return reader.read(frames)
+
