@@ -1,0 +1,185 @@
+"""A slow reference decoder of .akc version 1, written from data_formats/akc.md alone.
+
+Plain Python integers and loops over vertices and frames, no NumPy in the decoding logic and no
+code shared with the fast decoder (codec.py, predict.py, traversal.py), so that a test comparing
+the two checks the fast decoder against the spec rather than against itself. Use it on small
+files only (it is thousands of times slower).
+"""
+
+import struct
+import zlib
+
+import numpy as np
+import zstandard
+
+from animkit.errors import FormatError
+
+
+def _chunk(data, at, tag):
+    if at + 16 > len(data):
+        raise FormatError(f"reference: {tag} chunk truncated")
+    found, length = struct.unpack_from("<4sQ", data, at)
+    if found != tag:
+        raise FormatError(f"reference: expected {tag}, found {found}")
+    end = at + 12 + length
+    if end + 4 > len(data):
+        raise FormatError(f"reference: {tag} chunk truncated")
+    (crc,) = struct.unpack_from("<I", data, end)
+    if crc != zlib.crc32(data[at:end]):
+        raise FormatError(f"reference: {tag} CRC mismatch")
+    return data[at + 12:end], end + 4
+
+
+def _unzstd(blob, size):
+    out = zstandard.ZstdDecompressor().decompress(blob, max_output_size=size)
+    if len(out) != size:
+        raise FormatError("reference: stream size mismatch")
+    return out
+
+
+def _values(raw, count, planes, axes):
+    """Byte planes → per-axis lists of signed integers (axis-major, low plane first)."""
+    out = []
+    for axis in range(axes):
+        column = []
+        for i in range(count):
+            z = 0
+            for p in range(planes):
+                z |= raw[(axis * planes + p) * count + i] << (8 * p)
+            column.append(-(z >> 1) - 1 if z & 1 else z >> 1)
+        out.append(column)
+    return out
+
+
+def traversal(faces, vertex_count):
+    """(order, level, neighbour lists, parallelogram lists) by §Traversal, one vertex at a time."""
+    neighbours = [set() for _ in range(vertex_count)]
+    for tri in faces:
+        for k in range(3):
+            a, b = tri[k], tri[(k + 1) % 3]
+            if a != b:
+                neighbours[a].add(b)
+                neighbours[b].add(a)
+    # Components: seed = smallest index; found by flood fill from each unlabelled vertex in order.
+    seeds, seen = [], [False] * vertex_count
+    for v in range(vertex_count):
+        if not seen[v]:
+            seeds.append(v)
+            seen[v] = True
+            stack = [v]
+            while stack:
+                u = stack.pop()
+                for w in neighbours[u]:
+                    if not seen[w]:
+                        seen[w] = True
+                        stack.append(w)
+    by_edge = {}
+    good = [t for t in faces if t[0] != t[1] and t[1] != t[2] and t[2] != t[0]]
+    for tri in good:
+        for k in range(3):
+            v, a, b = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
+            by_edge.setdefault((min(a, b), max(a, b)), []).append((v, a, b))
+    quads = []
+    for corners in by_edge.values():
+        for i, (v, a, b) in enumerate(corners):
+            for j, (c, _, _) in enumerate(corners):
+                if i != j and c != v:
+                    quads.append((v, a, b, c))
+    level = [-1] * vertex_count
+    for s in seeds:
+        level[s] = 0
+    current = 0
+    while min(level) < 0:
+        current += 1
+        new = {v for v, a, b, c in quads
+               if level[v] < 0 and 0 <= level[a] < current and 0 <= level[b] < current and 0 <= level[c] < current}
+        if not new:
+            new = {w for u in range(vertex_count) if 0 <= level[u] < current for w in neighbours[u] if level[w] < 0}
+        for v in new:
+            level[v] = current
+    order = sorted(range(vertex_count), key=lambda v: (level[v], v))
+    lower = [[u for u in neighbours[v] if level[u] < level[v]] for v in range(vertex_count)]
+    pars = [[] for _ in range(vertex_count)]
+    for v, a, b, c in quads:
+        if level[a] < level[v] and level[b] < level[v] and level[c] < level[v]:
+            pars[v].append((a, b, c))
+    return order, lower, pars
+
+
+def _mean(total, count):
+    return (2 * total + count) // (2 * count)
+
+
+def _predict(values, v, mode, lower, pars):
+    """Spatial prediction of vertex v from already decoded ``values`` (a dict vertex → int)."""
+    if mode == 0:
+        return 0
+    if mode == 2 and pars[v]:
+        return _mean(sum(values[a] + values[b] - values[c] for a, b, c in pars[v]), len(pars[v]))
+    if lower[v]:
+        return _mean(sum(values[u] for u in lower[v]), len(lower[v]))
+    return 0
+
+
+def _spatial(residuals, mode, order, lower, pars):
+    values = {}
+    for v in order:
+        values[v] = residuals[v] + _predict(values, v, mode, lower, pars)
+    return values
+
+
+def decode(path):
+    """Every frame of an .akc file as float32 (F, V, 3), the slow way."""
+    data = open(path, "rb").read()
+    if data[:8] != b"\x89AKC\r\n\x1a\n":
+        raise FormatError("reference: bad signature")
+    head, at = _chunk(data, 8, b"HEAD")
+    major, _, v, t, _, bits, flags, _, _ = struct.unpack_from("<HHIIIBBBB", head)
+    lo = struct.unpack_from("<3d", head, 20)
+    (step,) = struct.unpack_from("<d", head, 68)
+    face_payload, at = _chunk(data, at, b"FACE")
+    planes = face_payload[0]
+    deltas = _values(_unzstd(face_payload[1:], planes * 3 * t), 3 * t, planes, 1)[0]
+    flat, running = [], 0
+    for d in deltas:
+        running += d
+        flat.append(running)
+    faces = [tuple(flat[3 * i:3 * i + 3]) for i in range(t)]
+    order, lower, pars = traversal(faces, v)
+    index_at = struct.unpack_from("<Q", data, len(data) - 16)[0]
+    index, _ = _chunk(data, index_at, b"INDX")
+    frame_count, group_count = struct.unpack_from("<II", index)
+    frames = []
+    for g in range(group_count):
+        offset, first, n = struct.unpack_from("<QII", index, 8 + 16 * g)
+        payload, _ = _chunk(data, offset, b"GRUP")
+        fields = struct.unpack_from("<II3B3BBB", payload)
+        key, motion, planes = fields[2:5], fields[5:8], fields[8]
+        (length,) = struct.unpack_from("<Q", payload, 16)
+        stream = _values(_unzstd(payload[24:24 + length], 3 * planes * n * v), n * v, planes, 3)
+        group = [[[0] * 3 for _ in range(v)] for _ in range(n)]
+        for axis in range(3):
+            column = stream[axis]
+            # Stream order: keyframe residuals by rank, then motion residuals vertex-major by rank.
+            key_res = {order[r]: column[r] for r in range(v)}
+            x0 = _spatial(key_res, key[axis], order, lower, pars)
+            for vert in range(v):
+                group[0][vert][axis] = x0[vert]
+            k, mode = motion[axis] // 16, motion[axis] % 16
+            previous, velocity = dict(x0), {u: 0 for u in range(v)}
+            for f in range(1, n):
+                res = {order[r]: column[v + r * (n - 1) + (f - 1)] for r in range(v)}
+                y = _spatial(res, mode, order, lower, pars)
+                for vert in range(v):
+                    if k == 0:
+                        value = y[vert]
+                    elif k == 1:
+                        value = previous[vert] + y[vert]
+                    else:
+                        velocity[vert] += y[vert]
+                        value = previous[vert] + velocity[vert]
+                    group[f][vert][axis] = value
+                    previous[vert] = value
+        frames.extend(group)
+    q = np.array(frames, dtype=np.float64).reshape(frame_count, v, 3)
+    return (np.array(lo) + q * step).astype(np.float32)
