@@ -50,12 +50,51 @@ def as_float_array(x, name, last, dtype, what):
     return a.astype(dtype, copy=False)
 
 
-def raise_where(bad, name, message):
-    """Raise InputError naming ``name`` and the first batch index where ``bad`` holds."""
+def raise_where(bad, name, message, at=None):
+    """Raise InputError naming ``name`` and the first batch index where ``bad`` holds.
+
+    ``at = (start, batch)`` says that ``bad`` is the block of the flattened batch ``batch``
+    starting at ``start`` (see :func:`_blocked`), so the index reported is the caller's.
+    """
     if np.any(bad):
-        index = tuple(int(i) for i in np.argwhere(bad)[0]) if np.ndim(bad) else ()
-        at = f" at index {index}" if index else ""
-        raise InputError(f"{name}: {message}{at}")
+        first = np.argwhere(bad)[0] if np.ndim(bad) else ()
+        if at is not None and np.ndim(bad):
+            start, batch = at
+            first = np.unravel_index(start + int(first[0]), batch) if batch else ()
+        index = tuple(int(i) for i in first)
+        where = f" at index {index}" if index else ""
+        raise InputError(f"{name}: {message}{where}")
+
+
+#: Rows per block of the blocked kernels. A kernel makes some 20-40 passes over its inputs;
+#: blocks of this many rows keep every temporary in a core's L2 cache instead of streaming
+#: each pass through main memory, about 2-3x faster at 1e6 rows (animkit bench math).
+BLOCK = 8192
+
+
+def _blocked(kernel, batch, tail, dtype, *operands):
+    """``kernel(out, *blocks, at=(start, batch))`` over the flattened ``batch``, BLOCK rows at a time.
+
+    ``operands`` are ``(array, core_ndim)`` pairs: arrays whose batch shape is ``batch`` are
+    flattened, batch-less ones (a scalar ``t``) are passed whole and broadcast in the kernel,
+    others are broadcast to ``batch`` first. The kernel writes its ``(rows, *tail)`` result
+    into ``out`` (a view of the final array, so no block is allocated or copied twice).
+    """
+    n = int(np.prod(batch, dtype=np.int64))
+    flat = []
+    for a, core in operands:
+        own = a.shape[: a.ndim - core]
+        if own == () and batch != ():
+            flat.append((a, False))
+            continue
+        if own != batch:
+            a = np.broadcast_to(a, batch + a.shape[a.ndim - core:])
+        flat.append((a.reshape((n,) + a.shape[a.ndim - core:]), True))
+    out = np.empty((n,) + tail, dtype)
+    for start in range(0, max(n, 1), BLOCK):
+        rows = slice(start, start + BLOCK)
+        kernel(out[rows], *[a[rows] if split else a for a, split in flat], at=(start, batch))
+    return out.reshape(batch + tail)
 
 
 def _quat(q, name, dtype):
@@ -83,10 +122,10 @@ def cross(a, b):
     return np.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
 
 
-def _norm_checked(a, name, what, dot):
+def _norm_checked(a, name, what, dot, at=None):
     """Euclidean norm over the last axis; a zero norm raises naming ``name``."""
     n = np.sqrt(dot(a, a))
-    raise_where(n == 0, name, f"zero {what}")
+    raise_where(n == 0, name, f"zero {what}", at)
     return n
 
 
@@ -134,19 +173,22 @@ def half_way(s, t):
 # algebra
 
 
-def multiply(p, q):
-    """Hamilton product ``p q`` (apply ``q`` first, then ``p``), eq. 4.31 of RTR4."""
-    dtype = result_dtype(p, q)
-    p, q = _quat(p, "p", dtype), _quat(q, "q", dtype)
+def _multiply_kernel(out, p, q, at):
     px, py, pz, pw = p[..., 0], p[..., 1], p[..., 2], p[..., 3]
     qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out = np.empty(np.broadcast_shapes(p.shape, q.shape), dtype)
     # q_v' = p_w q_v + q_w p_v + p_v × q_v ;  w' = p_w q_w − p_v · q_v
     out[..., 0] = pw * qx + px * qw + py * qz - pz * qy
     out[..., 1] = pw * qy + py * qw + pz * qx - px * qz
     out[..., 2] = pw * qz + pz * qw + px * qy - py * qx
     out[..., 3] = pw * qw - px * qx - py * qy - pz * qz
-    return out
+
+
+def multiply(p, q):
+    """Hamilton product ``p q`` (apply ``q`` first, then ``p``), eq. 4.31 of RTR4."""
+    dtype = result_dtype(p, q)
+    p, q = _quat(p, "p", dtype), _quat(q, "q", dtype)
+    batch = np.broadcast_shapes(p.shape[:-1], q.shape[:-1])
+    return _blocked(_multiply_kernel, batch, (4,), dtype, (p, 1), (q, 1))
 
 
 def conjugate(q):
@@ -274,28 +316,56 @@ def rotate(q, v):
 # matrices
 
 
+def _to_matrix_kernel(m, q, at):
+    # Written with out= into the result: every product is one pass over the block, no copies.
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    n2 = x * x
+    n2 += y * y
+    n2 += z * z
+    n2 += w * w
+    raise_where(n2 == 0, "q", "zero quaternion is not a rotation", at)
+    s = np.divide(2, n2, out=n2)
+    xs, ys, zs = x * s, y * s, z * s
+    o = m.reshape(m.shape[:-2] + (9,))
+    xx, yy, zz = x * xs, y * ys, z * zs
+    for k, (a, b) in ((0, (yy, zz)), (4, (xx, zz)), (8, (xx, yy))):  # 1 − s(a² + b²)
+        np.add(a, b, out=o[..., k])
+        np.subtract(1, o[..., k], out=o[..., k])
+    # Off-diagonal pairs s(q_i q_j ∓ q_w q_k): (entry of −, entry of +, q_i q_j s, q_w q_k s).
+    for minus, plus, ij, wk in ((1, 3, (x, ys), zs), (6, 2, (x, zs), ys), (5, 7, (y, zs), xs)):
+        a = np.multiply(*ij, out=xx)
+        b = np.multiply(w, wk, out=yy)
+        np.subtract(a, b, out=o[..., minus])
+        np.add(a, b, out=o[..., plus])
+
+
 def to_matrix(q):
     """3×3 rotation matrix of ``q`` (eq. 4.45 with ``s = 2/n(q)²``; eq. 4.46 when unit)."""
     q = _quat(q, "q", result_dtype(q))
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    n2 = x * x + y * y + z * z + w * w
-    raise_where(n2 == 0, "q", "zero quaternion is not a rotation")
-    s = 2 / n2
-    xs, ys, zs = x * s, y * s, z * s
-    wx, wy, wz = w * xs, w * ys, w * zs
-    xx, xy, xz = x * xs, x * ys, x * zs
-    yy, yz, zz = y * ys, y * zs, z * zs
-    m = np.empty(q.shape[:-1] + (3, 3), q.dtype)
-    m[..., 0, 0] = 1 - (yy + zz)
-    m[..., 0, 1] = xy - wz
-    m[..., 0, 2] = xz + wy
-    m[..., 1, 0] = xy + wz
-    m[..., 1, 1] = 1 - (xx + zz)
-    m[..., 1, 2] = yz - wx
-    m[..., 2, 0] = xz - wy
-    m[..., 2, 1] = yz + wx
-    m[..., 2, 2] = 1 - (xx + yy)
-    return m
+    return _blocked(_to_matrix_kernel, q.shape[:-1], (3, 3), q.dtype, (q, 1))
+
+
+def _from_matrix_kernel(out, m, at):
+    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
+    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
+    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
+    det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20)
+    raise_where(det <= 0, "m", "matrix with determinant <= 0 (a reflection or singular) is not a rotation", at)
+    one = np.cbrt(det)
+    trace = m00 + m11 + m22
+    # 4 q_i q_k for the off-diagonal pairs (eq. 4.47 and the symmetric sums).
+    wx, wy, wz = m21 - m12, m02 - m20, m10 - m01
+    xy, xz, yz = m01 + m10, m02 + m20, m12 + m21
+    # Which component is largest (eq. 4.50); ties and NaN fall through to the q_w case.
+    big_x = (m00 > m11) & (m00 > m22) & (m00 > trace)
+    big_y = ~big_x & (m11 > m22) & (m11 > trace)
+    big_z = ~big_x & ~big_y & (m22 > trace)
+    # Row k of the result is 4 q_k q (eq. 4.51 for the diagonal entry): pick the rows per element.
+    out[..., 0] = np.where(big_x, one + m00 - m11 - m22, np.where(big_y, xy, np.where(big_z, xz, wx)))
+    out[..., 1] = np.where(big_x, xy, np.where(big_y, one - m00 + m11 - m22, np.where(big_z, yz, wy)))
+    out[..., 2] = np.where(big_x, xz, np.where(big_y, yz, np.where(big_z, one - m00 - m11 + m22, wz)))
+    out[..., 3] = np.where(big_x, wx, np.where(big_y, wy, np.where(big_z, wz, one + trace)))
+    out /= np.sqrt(dot4(out, out))[..., None]
 
 
 def from_matrix(m):
@@ -315,35 +385,14 @@ def from_matrix(m):
     m = as_float_array(m, "m", None, result_dtype(m), "rotation matrices")
     if m.ndim < 2 or m.shape[-2:] not in ((3, 3), (4, 4)):
         raise InputError(f"m: expected shape (..., 3, 3) or (..., 4, 4) matrices, got {m.shape}")
-    m00, m01, m02 = m[..., 0, 0], m[..., 0, 1], m[..., 0, 2]
-    m10, m11, m12 = m[..., 1, 0], m[..., 1, 1], m[..., 1, 2]
-    m20, m21, m22 = m[..., 2, 0], m[..., 2, 1], m[..., 2, 2]
-    det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20)
-    raise_where(det <= 0, "m", "matrix with determinant <= 0 (a reflection or singular) is not a rotation")
-    one = np.cbrt(det)
-    trace = m00 + m11 + m22
-    # 4 q_i q_k for the off-diagonal pairs (eq. 4.47 and the symmetric sums).
-    wx, wy, wz = m21 - m12, m02 - m20, m10 - m01
-    xy, xz, yz = m01 + m10, m02 + m20, m12 + m21
-    # Which component is largest (eq. 4.50); ties and NaN fall through to the q_w case.
-    big_x = (m00 > m11) & (m00 > m22) & (m00 > trace)
-    big_y = ~big_x & (m11 > m22) & (m11 > trace)
-    big_z = ~big_x & ~big_y & (m22 > trace)
-    # Row k of the result is 4 q_k q (eq. 4.51 for the diagonal entry): pick the rows per element.
-    out = np.empty(m.shape[:-2] + (4,), m.dtype)
-    out[..., 0] = np.where(big_x, one + m00 - m11 - m22, np.where(big_y, xy, np.where(big_z, xz, wx)))
-    out[..., 1] = np.where(big_x, xy, np.where(big_y, one - m00 + m11 - m22, np.where(big_z, yz, wy)))
-    out[..., 2] = np.where(big_x, xz, np.where(big_y, yz, np.where(big_z, one - m00 - m11 + m22, wz)))
-    out[..., 3] = np.where(big_x, wx, np.where(big_y, wy, np.where(big_z, wz, one + trace)))
-    out /= np.sqrt(dot4(out, out))[..., None]
-    return out
+    return _blocked(_from_matrix_kernel, m.shape[:-2], (4,), m.dtype, (m, 2))
 
 
 # ---------------------------------------------------------------------------------------------
 # interpolation
 
 
-def _slerp_unit(q, r, t, *, shortest):
+def _slerp_unit(q, r, t, *, shortest, out=None):
     """Slerp (eq. 4.53) of unit quaternions with broadcast ``t`` (a float array of q's dtype).
 
     φ = 2 atan2(|q − r|, |q + r|) is accurate at every angle (``acos(q·r)`` is not near 0).
@@ -359,9 +408,14 @@ def _slerp_unit(q, r, t, *, shortest):
     sin_phi = np.sin(np.where(small, 1, phi))
     a = np.where(small, 1 - t, np.sin((1 - t) * phi) / sin_phi)
     b = np.where(small, t, np.sin(t * phi) / sin_phi)
-    out = a[..., None] * q + b[..., None] * r
-    out /= np.sqrt(dot4(out, out))[..., None]
-    return out
+    mixed = a[..., None] * q + b[..., None] * r
+    return np.divide(mixed, np.sqrt(dot4(mixed, mixed))[..., None], out=out)
+
+
+def _slerp_kernel(out, q, r, t, at):
+    q = q / _norm_checked(q, "q", "quaternion cannot be normalized", dot4, at)[..., None]
+    r = r / _norm_checked(r, "r", "quaternion cannot be normalized", dot4, at)[..., None]
+    _slerp_unit(q, r, t, shortest=True, out=out)
 
 
 def slerp(q, r, t):
@@ -373,9 +427,10 @@ def slerp(q, r, t):
     batch axes of ``q`` and ``r`` and takes their dtype.
     """
     dtype = result_dtype(q, r)
-    q, r = _unit_quat(q, "q", dtype), _unit_quat(r, "r", dtype)
+    q, r = _quat(q, "q", dtype), _quat(r, "r", dtype)
     t = as_float_array(t, "t", None, dtype, "interpolation parameters")
-    return _slerp_unit(q, r, t, shortest=True)
+    batch = np.broadcast_shapes(q.shape[:-1], r.shape[:-1], t.shape)
+    return _blocked(_slerp_kernel, batch, (4,), dtype, (q, 1), (r, 1), (t, 0))
 
 
 def _align(q, ref):
