@@ -89,11 +89,6 @@ def _array(value, dtype, width=None):
     return a.astype(dtype, copy=False)
 
 
-def _quats(value):
-    q = np.asarray(value, dtype=np.float64).reshape(-1, 4)
-    return q if _QUAT_BUFFER_IS_XYZW else q[:, [1, 2, 3, 0]]
-
-
 def _column_matrices(value):
     """Row-vector Vt matrices → column-vector ``(N, 4, 4)`` float64."""
     return np.asarray(value, dtype=np.float64).reshape(-1, 4, 4).transpose(0, 2, 1)
@@ -213,34 +208,36 @@ def _read_clip(anim_prim, skeleton, tcps):
     keep = np.array([j in known for j in joints], dtype=bool)  # joints the skeleton lacks are ignored, as UsdSkel does
     count = len(joints)
 
-    def read(field, width, convert):
+    def read(field, width):
+        """(K, N, width) float64 of ``field`` at every key: one pxr Get per key (USD has no bulk
+        time-sample read), one NumPy conversion for all of them."""
         attr = attrs[field]
         if not attr.HasValue():
             return None
-        out = []
+        values = [attr.Get(t) for t in samples]
         expected = count if field != "blendShapeWeights" else len(shapes)
-        for t in samples:  # one pxr call per key and attribute (no bulk time-sample API)
-            value = attr.Get(t)
-            a = convert(value) if value is not None else np.zeros((0, width))
-            if a.shape[0] != expected:
-                at = "default" if not codes else f"time {t}"
-                raise FormatError(
-                    f"animation {name}: '{field}' at {at} has {a.shape[0]} values, expected {expected}"
-                    f" (one per {'joint' if field != 'blendShapeWeights' else 'blend shape'})"
-                )
-            out.append(a)
-        return np.stack(out)
+        sizes = [0 if v is None else len(v) for v in values]
+        if any(n != expected for n in sizes):
+            k = next(i for i, n in enumerate(sizes) if n != expected)
+            at = "default" if not codes else f"time {samples[k]}"
+            raise FormatError(
+                f"animation {name}: '{field}' at {at} has {sizes[k]} values, expected {expected}"
+                f" (one per {'joint' if field != 'blendShapeWeights' else 'blend shape'})"
+            )
+        return np.array(values, dtype=np.float64).reshape(len(samples), expected, width)
 
     if joints:
-        translations = read("translations", 3, lambda v: _array(v, np.float64, 3))[:, keep]
-        rotations = read("rotations", 4, _quats)[:, keep]
-        scales = read("scales", 3, lambda v: _array(v, np.float64, 3))
+        translations = read("translations", 3)[:, keep]
+        rotations = read("rotations", 4)[:, keep]
+        if not _QUAT_BUFFER_IS_XYZW:
+            rotations = rotations[..., [1, 2, 3, 0]]
+        scales = read("scales", 3)
         scales = None if scales is None else scales[:, keep]
     else:
         translations = rotations = np.zeros((len(samples), 0, 3))
         rotations = np.zeros((len(samples), 0, 4))
         scales = None
-    weights = read("blendShapeWeights", 1, lambda v: _array(v, np.float64)) if shapes else None
+    weights = read("blendShapeWeights", 1)[..., 0] if shapes else None
     seconds = np.array(codes, dtype=np.float64) / tcps if codes else np.zeros(1)
     try:
         return Clip(seconds, tuple(j for j, k in zip(joints, keep) if k), translations, rotations, scales,
