@@ -586,6 +586,50 @@ def bake(path, times=None, method=None, *, progress=None) -> dict:
     return {m.path: evaluate(scene, m, seconds, method=method, progress=progress) for m in scene.meshes}
 
 
+def usdskel_bake(path, times=None, *, skinning_method=None):
+    """USD's own evaluation of an asset, the anchor of tests and ``animkit bench usd``:
+    ``UsdSkel.BakeSkinning`` on an anonymous layer that sublayers the asset (the file is never
+    touched), read back as animkit would return it.
+
+    Returns prim path → ``(points (F, V, 3) float64 world space y up, normals (F, N, 3) or None,
+    baked (F,) bool)``; ``baked`` marks the frames BakeSkinning wrote a sample at (it bakes only
+    the skeleton's own sample times and USD interpolates the points in between).
+    ``skinning_method`` ("classicLinear" / "dualQuaternion") overrides the asset's on every
+    skinned prim, in the anonymous layer. ``times``: USD time codes (default: every one of the
+    stage's range).
+    """
+    codes = time_codes(load(path)) if times is None else np.atleast_1d(np.asarray(times, dtype=np.float64))
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    layer.subLayerPaths.append(str(path))
+    stage = Usd.Stage.Open(layer)
+    if skinning_method is not None:
+        for prim in stage.Traverse():
+            if prim.HasAttribute("primvars:skel:jointIndices") or prim.IsA(UsdSkel.Root):
+                prim.CreateAttribute("primvars:skel:skinningMethod", Sdf.ValueTypeNames.Token,
+                                     variability=Sdf.VariabilityUniform).Set(skinning_method)
+    if not UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(float(codes.min()), float(codes.max()))):
+        raise FormatError(f"{path}: UsdSkel.BakeSkinning failed")
+    # The anonymous root layer has no upAxis of its own: the asset's decides.
+    z_up = UsdGeom.GetStageUpAxis(Usd.Stage.Open(str(path))) == UsdGeom.Tokens.z
+    up = Z_UP_TO_Y_UP[:3, :3] if z_up else np.eye(3)
+    out = {}
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Mesh):
+            continue
+        mesh, xf = UsdGeom.Mesh(prim), UsdGeom.Xformable(prim)
+        points, normals = [], []
+        for c in (float(c) for c in codes):
+            m = np.asarray(xf.ComputeLocalToWorldTransform(c))  # row vectors: p · M
+            points.append(np.asarray(mesh.GetPointsAttr().Get(c), np.float64) @ m[:3, :3] + m[3, :3])
+            n = mesh.GetNormalsAttr().Get(c)
+            if n is not None and len(n):
+                normals.append(np.asarray(n, np.float64) @ np.linalg.inv(m[:3, :3]).T)
+        samples = set(mesh.GetPointsAttr().GetTimeSamples())
+        baked = np.array([c in samples for c in codes]) if samples else np.ones(codes.size, bool)
+        out[str(prim.GetPath())] = (np.stack(points) @ up.T, np.stack(normals) @ up.T if normals else None, baked)
+    return out
+
+
 def _prim_path(name):
     """A mesh name → a valid absolute prim path (prim paths kept; other names sanitized under /Root)."""
     if isinstance(name, str) and name.startswith("/") and Sdf.Path.IsValidPathString(name):

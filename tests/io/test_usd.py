@@ -9,13 +9,13 @@ per operation, a few dozen operations deep; normals within 1e-4 rad for the same
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Usd, UsdGeom, Vt
 
 from animkit.errors import FormatError, InputError
 from animkit.io import usd
 from animkit.scene import CORNER, evaluate
 from tests.conftest import shared_file
-from tests.io.usd_reference import angle, author_arm, diagonal, usd_bake
+from tests.io.usd_reference import angle, author_arm, diagonal
 
 POINT_TOL = 1e-5   # of the bbox diagonal
 NORMAL_TOL = 1e-4  # radians
@@ -30,7 +30,7 @@ USD_METHOD = {"lbs": "classicLinear", "dqs": "dualQuaternion"}
 def _compare(path, method=None):
     scene = usd.load(path)
     codes = usd.time_codes(scene)
-    reference = usd_bake(path, codes, skinning_method=None if method is None else USD_METHOD[method])
+    reference = usd.usdskel_bake(path, codes, skinning_method=None if method is None else USD_METHOD[method])
     for mesh in scene.meshes:
         points, normals = evaluate(scene, mesh, codes / scene.frames_per_second, method=method, normals=True)
         ref_points, ref_normals, mask = reference[mesh.path]
@@ -197,7 +197,7 @@ def test_point_cache_round_trip_through_the_codec_stays_within_its_bound(tmp_pat
     np.testing.assert_array_equal(back, decoded)
     # The decoded positions are within the codec's stated bound of the bake (per coordinate).
     assert np.abs(back.astype(np.float64) - baked).max() <= float(np.max(reader.error_bound)) * (1 + 1e-6)
-    reference = usd_bake(path, usd.time_codes(scene))[mesh.path][0]
+    reference = usd.usdskel_bake(path, usd.time_codes(scene))[mesh.path][0]
     assert np.abs(back - reference).max() <= float(np.max(reader.error_bound)) + POINT_TOL * diagonal(reference)
 
 

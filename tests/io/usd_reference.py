@@ -1,57 +1,11 @@
-"""Test helper: USD's own evaluation of an asset (``UsdSkel.BakeSkinning``) as the reference, and
-small UsdSkel assets authored in code.
-
-The reference bakes on an anonymous layer that sublayers the asset, so the file is never
-touched; the baked points (gprim space) are taken to world space with the gprim's
-local-to-world, and to y up when the asset is z up (animkit's import convention).
-"""
+"""Test helpers: small UsdSkel assets authored in code (one convention varied at a time), and
+error measures. USD's own evaluation (the reference) is ``animkit.io.usd.usdskel_bake``."""
 
 from __future__ import annotations
 
 import numpy as np
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
 
-from animkit.io.usd import Z_UP_TO_Y_UP
-
-
-def usd_bake(path, codes, *, skinning_method=None):
-    """prim path → (world points (F, V, 3) float64, world normals (F, N, 3) or None, mask (F,)
-    of the frames BakeSkinning wrote a sample for). ``skinning_method`` ("classicLinear" or
-    "dualQuaternion") overrides the asset's on every skinned prim, in the anonymous layer."""
-    layer = Sdf.Layer.CreateAnonymous(".usda")
-    layer.subLayerPaths.append(str(path))
-    stage = Usd.Stage.Open(layer)
-    if skinning_method is not None:
-        for prim in stage.Traverse():
-            if prim.HasAttribute("primvars:skel:jointIndices") or prim.IsA(UsdSkel.Root):
-                attr = prim.CreateAttribute("primvars:skel:skinningMethod", Sdf.ValueTypeNames.Token,
-                                            variability=Sdf.VariabilityUniform)
-                attr.Set(skinning_method)
-    if not UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(float(codes[0]), float(codes[-1]))):
-        raise AssertionError(f"UsdSkel.BakeSkinning failed on {path}")
-    # The anonymous root layer has no upAxis of its own: read the asset's.
-    z_up = UsdGeom.GetStageUpAxis(Usd.Stage.Open(str(path))) == UsdGeom.Tokens.z
-    up = Z_UP_TO_Y_UP[:3, :3] if z_up else np.eye(3)
-    out = {}
-    for prim in stage.Traverse():
-        if not prim.IsA(UsdGeom.Mesh):
-            continue
-        mesh, xf = UsdGeom.Mesh(prim), UsdGeom.Xformable(prim)
-        points, normals = [], []
-        for c in (float(c) for c in codes):
-            m = np.asarray(xf.ComputeLocalToWorldTransform(c))  # row vectors: p · M
-            points.append(np.asarray(mesh.GetPointsAttr().Get(c), np.float64) @ m[:3, :3] + m[3, :3])
-            n = mesh.GetNormalsAttr().Get(c)
-            if n is not None and len(n):
-                normals.append(np.asarray(n, np.float64) @ np.linalg.inv(m[:3, :3]).T)
-        samples = set(mesh.GetPointsAttr().GetTimeSamples())
-        mask = np.array([c in samples for c in codes]) if samples else np.ones(len(codes), bool)
-        out[str(prim.GetPath())] = (
-            np.stack(points) @ up.T,
-            np.stack(normals) @ up.T if normals else None,
-            mask,
-        )
-    return out
 
 
 def angle(a, b):
