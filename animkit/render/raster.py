@@ -15,9 +15,9 @@ What it reproduces (and why each choice):
   edge functions could overflow int64 are also cut at a guard band far outside the viewport.
 - Triangles entirely outside one plane of the view volume, with no pixel centre in their
   bounding box, zero area, or non-finite coordinates are skipped before any per-pixel work.
-- Per-pixel work is binned: each triangle is evaluated over a fixed window of 1, 2, 4, 8 or 16
-  pixels per axis matching its bounding box (larger boxes are split into 16 × 16 tiles), one
-  vectorized pass per window shape. Visibility is one ``np.minimum.at`` over int64 keys that
+- Per-pixel work is binned: each triangle is evaluated over a fixed window of 1–16 pixels per
+  axis fitting its bounding box (larger boxes are split into 16 × 16 tiles), one vectorized
+  pass per window shape. Visibility is one ``np.minimum.at`` over int64 keys that
   pack the float32 depth above the triangle index: smallest depth wins and, on equal depth, the
   triangle drawn first, as GL's LESS test.
 """
@@ -33,7 +33,7 @@ ONE = 1 << SUBPIXEL_BITS
 HALF = ONE // 2
 #: largest window (per axis) evaluated for one triangle; bigger bounding boxes are tiled.
 TILE = 16
-_WINDOWS = (1, 2, 4, 8, 16)
+_WINDOWS = (1, 2, 3, 4, 5, 6, 8, 12, 16)
 _NO_KEY = np.iinfo(np.int64).max
 
 
@@ -103,7 +103,7 @@ def _clip_against(corners, weights, parent, plane):
 
 
 def _clip_planes(z_low, guard):
-    """Planes (a · c ≥ 0 inside) in clip space: the depth range and the guard band."""
+    """Planes (a · c ≥ 0 inside) in clip space: the depth range, then the guard band."""
     return np.array([
         [0.0, 0.0, 1.0, -z_low],  # z ≥ z_low · w (near plane, or far when reversed)
         [0.0, 0.0, -1.0, 1.0],    # z ≤ w
@@ -112,9 +112,47 @@ def _clip_planes(z_low, guard):
     ])
 
 
-def _window_sizes(n):
-    """Smallest window of _WINDOWS covering n pixels (TILE and tiling beyond)."""
-    return np.minimum(1 << np.ceil(np.log2(np.maximum(n, 1))).astype(np.int64), TILE)
+_N_CLIP = 6          # outcode bits 0-5: planes that are clipped against
+_CULL_MASK = 0x3FF   # bits 0-9: also x, y beyond ±w (outside the viewport: cull only)
+_NON_FINITE = 1 << 10
+
+
+def _outcodes(c, planes):
+    """Bit i set where a clip-space point is outside plane i (the six clip planes, then
+    x > w, x < −w, y > w, y < −w); bit 10 for non-finite points."""
+    x, y, w = c[..., 0], c[..., 1], c[..., 3]
+    code = np.zeros(c.shape[:-1], dtype=np.int32)
+    for i in range(_N_CLIP):
+        code |= ((c @ planes[i]) < 0).astype(np.int32) << i
+    for i, out in enumerate((x > w, x < -w, y > w, y < -w)):
+        code |= out.astype(np.int32) << (_N_CLIP + i)
+    code |= (~np.isfinite(c).all(-1)).astype(np.int32) << 10
+    return code
+
+
+def _to_window(c, width, height, zero_to_one):
+    """Window x, y (fixed point, int64), window z and 1/w of clip-space points (..., 4)."""
+    inv_w = 1.0 / c[..., 3]
+    xw = (c[..., 0] * inv_w + 1.0) * (width / 2.0)
+    yw = (c[..., 1] * inv_w + 1.0) * (height / 2.0)
+    zn = c[..., 2] * inv_w
+    zw = zn if zero_to_one else 0.5 * zn + 0.5
+    with np.errstate(invalid="ignore"):
+        X = np.rint(xw * ONE)
+        Y = np.rint(yw * ONE)
+    # Non-finite values (only in triangles that are skipped) must not poison the int cast.
+    X = np.where(np.isfinite(X), X, 0).astype(np.int64)
+    Y = np.where(np.isfinite(Y), Y, 0).astype(np.int64)
+    return X, Y, zw, inv_w
+
+
+# Window index for a bounding box of n pixels (n ≥ TILE: the tiled last window).
+_BIN_OF = np.minimum(np.searchsorted(np.asarray(_WINDOWS), np.arange(TILE + 1)), len(_WINDOWS) - 1)
+
+
+def _window_bins(n):
+    """Index into _WINDOWS of the smallest window covering n pixels (the last one tiles)."""
+    return _BIN_OF[np.minimum(n, TILE)]
 
 
 def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard", far=None,
@@ -125,10 +163,13 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
     whether the projection's NDC depth range is [0, 1] (else [−1, 1]). ``depth``: "standard"
     (LESS, cleared to 1), "reversed" (GREATER, cleared to 0) or "log" (Kemen's eq. 4.79 per
     pixel with the given ``far``; LESS, cleared to 1). Returns a :class:`Coverage`.
+
+    Per-triangle data is kept as one 1-D array per corner (structure of arrays): NumPy gathers
+    and arithmetic on 1-D arrays are several times faster than on (T, 3) rows.
     """
     width, height = int(width), int(height)
     clip = np.asarray(clip, dtype=np.float64)
-    faces = np.asarray(faces)
+    faces = np.asarray(faces, dtype=np.int64)
     z_low = 0.0 if zero_to_one else -1.0
     clear = 0.0 if depth == "reversed" else 1.0
     depth_img = np.full((height, width), clear, dtype=np.float32)
@@ -136,134 +177,145 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
                      depth_img, width, height)
     if faces.shape[0] == 0:
         return empty
+    corner_ids = [np.ascontiguousarray(faces[:, k]) for k in range(3)]
 
-    corners = clip[faces]  # (T, 3, 4)
-    finite = np.isfinite(corners).all(axis=(1, 2))
     # Guard band: |window coordinate| ≤ 2^20 pixels keeps edge functions (2^28)² below 2^63.
     guard = float(2 ** 21) / max(width, height) - 1.0
     planes = _clip_planes(z_low, guard)
-    dist = corners @ planes.T  # (T, 3, 6)
-    outside = dist < 0
-    # Frustum culling: all three corners outside the same plane (x and y at ±w as well).
-    xy = corners[..., :2]
-    w = corners[..., 3:4]
-    culled = outside.all(axis=1).any(axis=1) | (xy > w).all(axis=1).any(axis=1) | (xy < -w).all(axis=1).any(axis=1)
-    live = finite & ~culled
-    crossing = live & outside.any(axis=(1, 2))
+    # Classify vertices once, triangles by their corners' outcodes: all outside one plane →
+    # culled; some outside a clip plane → clipped; NaN anywhere → skipped.
+    code = _outcodes(clip, planes)
+    c0, c1, c2 = (code[ids] for ids in corner_ids)
+    both = c0 & c1 & c2
+    either = c0 | c1 | c2
+    live = ((both & _CULL_MASK) == 0) & ((either & _NON_FINITE) == 0)
+    crossing = live & ((either & ((1 << _N_CLIP) - 1)) != 0)
     direct = np.flatnonzero(live & ~crossing)
 
-    tri_c = corners[direct]
+    per_vertex = _to_window(clip, width, height, zero_to_one)  # X, Y, z_w, 1/w
+    fields = [[a[ids[direct]] for ids in corner_ids] for a in per_vertex]
     parent = direct
     weights = None
     if crossing.any():
         idx = np.flatnonzero(crossing)
-        c, wts, p = corners[idx], np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy(), idx
-        for k in range(planes.shape[0]):
+        c, wts, p = clip[faces[idx]], np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy(), idx
+        for k in range(_N_CLIP):
             if (c @ planes[k] < 0).any():
                 c, wts, p = _clip_against(c, wts, p, planes[k])
-        tri_c = np.concatenate([tri_c, c])
+        clipped = _to_window(c, width, height, zero_to_one)
+        fields = [[np.concatenate([f[k], a[:, k]]) for k in range(3)] for f, a in zip(fields, clipped)]
         parent = np.concatenate([parent, p])
         weights = np.concatenate([np.broadcast_to(np.eye(3), (direct.size, 3, 3)), wts])
-    if tri_c.shape[0] == 0:
+    (X0, X1, X2), (Y0, Y1, Y2) = fields[0], fields[1]
+    if X0.size == 0:
         return empty
 
-    # Viewport: NDC → window (y up, origin at the first row written), then 8-bit fixed point.
-    inv_w = 1.0 / tri_c[..., 3]
-    xw = (tri_c[..., 0] * inv_w + 1.0) * (width / 2.0)
-    yw = (tri_c[..., 1] * inv_w + 1.0) * (height / 2.0)
-    zn = tri_c[..., 2] * inv_w
-    zw = zn if zero_to_one else 0.5 * zn + 0.5
-    X = np.rint(xw * ONE).astype(np.int64)
-    Y = np.rint(yw * ONE).astype(np.int64)
-
-    area = (X[:, 1] - X[:, 0]) * (Y[:, 2] - Y[:, 0]) - (X[:, 2] - X[:, 0]) * (Y[:, 1] - Y[:, 0])
+    area = (X1 - X0) * (Y2 - Y0) - (X2 - X0) * (Y1 - Y0)
     # Counter-clockwise in window coordinates (y up) is front-facing (GL_CCW).
     keep = area > 0 if cull_backfaces else area != 0
     # Bounding box of the pixel centres (256 i + 128) the triangle can cover.
-    i0 = np.maximum((X.min(1) - HALF + ONE - 1) // ONE, 0)
-    i1 = np.minimum((X.max(1) - HALF) // ONE, width - 1)
-    j0 = np.maximum((Y.min(1) - HALF + ONE - 1) // ONE, 0)
-    j1 = np.minimum((Y.max(1) - HALF) // ONE, height - 1)
+    i0 = np.maximum((np.minimum(np.minimum(X0, X1), X2) - HALF + ONE - 1) // ONE, 0)
+    i1 = np.minimum((np.maximum(np.maximum(X0, X1), X2) - HALF) // ONE, width - 1)
+    j0 = np.maximum((np.minimum(np.minimum(Y0, Y1), Y2) - HALF + ONE - 1) // ONE, 0)
+    j1 = np.minimum((np.maximum(np.maximum(Y0, Y1), Y2) - HALF) // ONE, height - 1)
     keep &= (i1 >= i0) & (j1 >= j0)
-    sel = np.flatnonzero(keep)
+    nx, ny = i1 - i0 + 1, j1 - j0 + 1
+    # Sort the surviving triangles by window shape, so each shape is one contiguous slice.
+    n_bins = len(_WINDOWS)
+    shape_key = np.where(keep, _window_bins(nx) * n_bins + _window_bins(ny), n_bins * n_bins)
+    shape_key = shape_key.astype(np.int16)  # small keys: a stable sort is an O(n) radix sort
+    counts = np.bincount(shape_key, minlength=n_bins * n_bins + 1)[:-1]
+    # Windows larger than the box need the box test only where the screen border clamped it
+    # (elsewhere a centre outside the vertices' box is outside the triangle anyway).
+    clamped = keep & ((i1 == width - 1) | (j1 == height - 1) | (i0 == 0) | (j0 == 0))
+    needs_box = np.bincount(shape_key, weights=clamped, minlength=n_bins * n_bins + 1)[:-1] > 0
+    sel = np.argsort(shape_key, kind="stable")[: counts.sum()]
     if sel.size == 0:
         return empty
-    X, Y, area, zw, inv_w = X[sel], Y[sel], area[sel], zw[sel], inv_w[sel]
-    i0, i1, j0, j1 = i0[sel], i1[sel], j0[sel], j1[sel]
-    # Back faces (when drawn): swap two corners so every triangle is counter-clockwise.
-    flip = area < 0
-    order = np.where(flip[:, None], [0, 2, 1], [0, 1, 2])
-    rows = np.arange(sel.size)[:, None]
-    X, Y, zw, inv_w = X[rows, order], Y[rows, order], zw[rows, order], inv_w[rows, order]
+    X = [a[sel] for a in fields[0]]
+    Y = [a[sel] for a in fields[1]]
+    value = [a[sel] for a in (fields[3] if depth == "log" else fields[2])]
+    inv_w = [a[sel] for a in fields[3]]
+    area, i0, j0, nx, ny = area[sel], i0[sel], j0[sel], nx[sel], ny[sel]
+    # A clockwise (back-facing) triangle has all edge functions negative inside: reversing its
+    # edge vectors makes them positive with the same corner weights, and the fill rule then
+    # judges each edge in the direction a counter-clockwise triangle would run it.
+    orient = np.sign(area)
     area = np.abs(area)
 
     # Edge k runs from corner k+1 to corner k+2 (opposite corner k):
     # E_k(p) = dx (py − ya) − dy (px − xa) > 0 inside; E_k / area is corner k's weight.
-    a_idx, b_idx = [1, 2, 0], [2, 0, 1]
-    xa, ya, xb, yb = X[:, a_idx], Y[:, a_idx], X[:, b_idx], Y[:, b_idx]
-    dx, dy = xb - xa, yb - ya
-    # Top-left rule in this frame: an edge going down (dy < 0), or horizontal going right, owns
-    # the pixel centres on it; the others need E > 0, i.e. E − 1 ≥ 0 in integers.
-    bias = np.where((dy < 0) | ((dy == 0) & (dx > 0)), 0, -1)
-    px0 = (i0 * ONE + HALF)[:, None]
-    py0 = (j0 * ONE + HALF)[:, None]
-    e0 = dx * (py0 - ya) - dy * (px0 - xa) + bias  # (R, 3) at the window's first centre
-    step_x = -dy * ONE
-    step_y = dx * ONE
+    px0 = i0 * ONE + HALF
+    py0 = j0 * ONE + HALF
+    edges = []
+    for k in range(3):
+        a, b = (k + 1) % 3, (k + 2) % 3
+        dx, dy = (X[b] - X[a]) * orient, (Y[b] - Y[a]) * orient
+        # Top-left rule in this frame: an edge going down (dy < 0), or horizontal going right,
+        # owns the pixel centres on it; the others need E > 0, i.e. E − 1 ≥ 0 in integers.
+        bias = ((dy < 0) | ((dy == 0) & (dx > 0))).astype(np.int64) - 1
+        e_exact = dx * (py0 - Y[a]) - dy * (px0 - X[a])  # at the window's first centre
+        edges.append((dx, dy, X[a], Y[a], e_exact, e_exact + bias, -dy * ONE, dx * ONE))
 
     # Depth (or 1/w for log depth) as a plane over window pixels, from the same edge functions.
-    area_f = area.astype(np.float64)
-    value = inv_w if depth == "log" else zw
-    e_exact = (e0 - bias).astype(np.float64)
-    v0 = (e_exact * value).sum(1) / area_f
-    vx = (step_x * value).sum(1) / area_f
-    vy = (step_y * value).sum(1) / area_f
+    inv_area = 1.0 / area.astype(np.float64)
+    v0 = sum(e[4] * value[k] for k, e in enumerate(edges)) * inv_area
+    vx = sum(e[6] * value[k] for k, e in enumerate(edges)) * inv_area
+    vy = sum(e[7] * value[k] for k, e in enumerate(edges)) * inv_area
+    base = (height - 1 - j0) * width + i0  # image index of the window's first pixel
 
-    nx, ny = i1 - i0 + 1, j1 - j0 + 1
-    bx, by = _window_sizes(nx), _window_sizes(ny)
-    frag_pix, frag_tri, frag_val = [], [], []
-    for wx in _WINDOWS:
-        for wy in _WINDOWS:
-            group = np.flatnonzero((bx == wx) & (by == wy))
-            if group.size == 0:
-                continue
-            tx = (nx[group] + wx - 1) // wx
-            ty = (ny[group] + wy - 1) // wy
-            tiles = tx * ty
-            t = np.repeat(group, tiles)
-            # Tile origin (in pixels) of every (triangle, tile) pair.
-            first = np.repeat(np.cumsum(tiles) - tiles, tiles)
-            k = np.arange(t.size) - first
+    frag_tri, frag_x, frag_y = [], [], []
+    ends = np.cumsum(counts)
+    for key in np.flatnonzero(counts):
+        lo, hi = int(ends[key] - counts[key]), int(ends[key])
+        wx, wy = _WINDOWS[key // n_bins], _WINDOWS[key % n_bins]
+        t = np.arange(lo, hi)
+        cx = np.arange(wx)[None, :]  # pixel offsets from the box corner
+        cy = np.arange(wy)[None, :]
+        if wx == TILE or wy == TILE:
+            # Split bounding boxes larger than a window into tiles of the window's size.
+            tx = (nx[t] + wx - 1) // wx
+            tiles = tx * ((ny[t] + wy - 1) // wy)
+            t = np.repeat(t, tiles)
+            k = np.arange(t.size) - np.repeat(np.cumsum(tiles) - tiles, tiles)
             tx_rep = np.repeat(tx, tiles)
-            ox = (k % tx_rep) * wx
-            oy = (k // tx_rep) * wy
-            offx = np.arange(wx)
-            offy = np.arange(wy)
-            cx = ox[:, None] + offx  # (m, wx) pixel offset from i0
-            cy = oy[:, None] + offy  # (m, wy)
-            # Inside test: all three biased edge functions and the two box limits ≥ 0, folded
-            # into one sign check by OR-ing (negative iff any operand is negative).
-            acc = None
-            for e in range(3):
-                ex = e0[t, e][:, None] + cx * step_x[t, e][:, None]
-                ey = cy * step_y[t, e][:, None]
-                term = ex[:, None, :] + ey[:, :, None]
-                acc = term if acc is None else acc | term
-            acc |= ((i1[t] - i0[t])[:, None] - cx)[:, None, :]
-            acc |= ((j1[t] - j0[t])[:, None] - cy)[:, :, None]
-            m_idx, yy, xx = np.nonzero(acc >= 0)
-            tri = t[m_idx]
-            col = i0[tri] + cx[m_idx, xx]
-            row_up = j0[tri] + cy[m_idx, yy]
-            val = v0[tri] + cx[m_idx, xx] * vx[tri] + cy[m_idx, yy] * vy[tri]
-            frag_pix.append((height - 1 - row_up) * width + col)
-            frag_tri.append(tri)
-            frag_val.append(val)
-    pix = np.concatenate(frag_pix)
+            cx = ((k % tx_rep) * wx)[:, None] + cx
+            cy = ((k // tx_rep) * wy)[:, None] + cy
+            pick, small = t, False
+        else:
+            # No tiling: the group is a contiguous slice (no gather), and with boxes under
+            # TILE pixels every edge function fits in int32 (|E| ≤ 2 (TILE·256)² < 2³¹).
+            pick, small = slice(lo, hi), True
+
+        def col(a):
+            a = a[pick][:, None]
+            return a.astype(np.int32) if small and a.dtype == np.int64 else a
+
+        if small:
+            cx, cy = cx.astype(np.int32), cy.astype(np.int32)
+        # Inside: the three biased edge functions (and the box limits where needed) all ≥ 0,
+        # folded into one sign test by OR-ing (an OR of integers is negative iff one is).
+        acc = None
+        for e in edges:
+            term = (col(e[5]) + cx * col(e[6]))[:, None, :] + (cy * col(e[7]))[:, :, None]
+            acc = term if acc is None else (acc | term)
+        if needs_box[key] or not small:
+            acc |= (col(nx) - 1 - cx)[:, None, :] | (col(ny) - 1 - cy)[:, :, None]
+        m_idx, yy, xx = np.nonzero(acc >= 0)
+        if cx.shape[0] == 1:
+            frag_x.append(xx)
+            frag_y.append(yy)
+        else:
+            frag_x.append(cx[m_idx, xx])
+            frag_y.append(cy[m_idx, yy])
+        frag_tri.append(t[m_idx])
     tri = np.concatenate(frag_tri)
-    val = np.concatenate(frag_val)
-    if pix.size == 0:
+    if tri.size == 0:
         return empty
+    fx = np.concatenate(frag_x).astype(np.int64)
+    fy = np.concatenate(frag_y).astype(np.int64)
+    pix = base[tri] + fx - fy * width
+    val = v0[tri] + fx * vx[tri] + fy * vy[tri]
 
     if depth == "log":
         fc = 2.0 / np.log2(far + 1.0)
@@ -275,33 +327,31 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
     bits = z32.view(np.int32).astype(np.int64)
     if depth == "reversed":
         bits = 0x7FFFFFFF - bits  # GREATER: the largest depth gets the smallest key
-    key = (bits << 32) | tri
+    # Low bits: the triangle's draw order, so equal depths keep the first drawn (GL's LESS).
+    key = (bits << 32) | sel[tri]
     zbuf = np.full(width * height, _NO_KEY, dtype=np.int64)
     np.minimum.at(zbuf, pix, key)
     pixels = np.flatnonzero(zbuf != _NO_KEY)
     winner = zbuf[pixels]
-    r = winner & 0xFFFFFFFF
     wbits = winner >> 32
     if depth == "reversed":
         wbits = 0x7FFFFFFF - wbits
     depth_img.reshape(-1)[pixels] = wbits.astype(np.int32).view(np.float32)
 
     # Perspective-correct weights at the visible pixel centres (float64 from the exact edges).
-    row_up = height - 1 - pixels // width
-    col = pixels % width
-    px = col * ONE + HALF
-    py = row_up * ONE + HALF
-    e = dx[r] * (py[:, None] - ya[r]) - dy[r] * (px[:, None] - xa[r])
-    lam = e.astype(np.float64) / area_f[r][:, None]
-    persp = lam * inv_w[r]
+    orig = winner & 0xFFFFFFFF  # raster index before sorting
+    rank = np.empty(int(sel.max()) + 1, dtype=np.int64)
+    rank[sel] = np.arange(sel.size)
+    r = rank[orig]
+    px = (pixels % width) * ONE + HALF
+    py = (height - 1 - pixels // width) * ONE + HALF
+    persp = np.empty((pixels.size, 3))
+    for k, (dx, dy, xa, ya) in enumerate(e[:4] for e in edges):
+        persp[:, k] = (dx[r] * (py - ya[r]) - dy[r] * (px - xa[r])) * inv_w[k][r]
     persp /= persp.sum(1, keepdims=True)
-    # Undo the corner swap of back faces, then map clipped corners to the original ones.
-    unswapped = np.empty_like(persp)
-    np.put_along_axis(unswapped, order[r], persp, axis=1)
-    orig = sel[r]
     if weights is not None:
-        unswapped = np.einsum("ni,nij->nj", unswapped, weights[orig])
-    return Coverage(pixels, parent[orig], unswapped, depth_img, width, height)
+        persp = np.einsum("ni,nij->nj", persp, weights[orig])
+    return Coverage(pixels, parent[orig], persp, depth_img, width, height)
 
 
 def check_depth_mode(depth):
