@@ -586,6 +586,22 @@ def bake(path, times=None, method=None, *, progress=None) -> dict:
     return {m.path: evaluate(scene, m, seconds, method=method, progress=progress) for m in scene.meshes}
 
 
+def usdskel_bake_stage(path, codes, *, skinning_method=None):
+    """A stage over ``path`` (an anonymous root layer sublayering it) after
+    ``UsdSkel.BakeSkinning`` over the time codes ``codes``; see ``usdskel_bake``."""
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    layer.subLayerPaths.append(str(path))
+    stage = Usd.Stage.Open(layer)
+    if skinning_method is not None:
+        for prim in stage.Traverse():
+            if prim.HasAttribute("primvars:skel:jointIndices") or prim.IsA(UsdSkel.Root):
+                prim.CreateAttribute("primvars:skel:skinningMethod", Sdf.ValueTypeNames.Token,
+                                     variability=Sdf.VariabilityUniform).Set(skinning_method)
+    if not UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(float(np.min(codes)), float(np.max(codes)))):
+        raise FormatError(f"{path}: UsdSkel.BakeSkinning failed")
+    return stage
+
+
 def usdskel_bake(path, times=None, *, skinning_method=None):
     """USD's own evaluation of an asset, the anchor of tests and ``animkit bench usd``:
     ``UsdSkel.BakeSkinning`` on an anonymous layer that sublayers the asset (the file is never
@@ -599,16 +615,7 @@ def usdskel_bake(path, times=None, *, skinning_method=None):
     stage's range).
     """
     codes = time_codes(load(path)) if times is None else np.atleast_1d(np.asarray(times, dtype=np.float64))
-    layer = Sdf.Layer.CreateAnonymous(".usda")
-    layer.subLayerPaths.append(str(path))
-    stage = Usd.Stage.Open(layer)
-    if skinning_method is not None:
-        for prim in stage.Traverse():
-            if prim.HasAttribute("primvars:skel:jointIndices") or prim.IsA(UsdSkel.Root):
-                prim.CreateAttribute("primvars:skel:skinningMethod", Sdf.ValueTypeNames.Token,
-                                     variability=Sdf.VariabilityUniform).Set(skinning_method)
-    if not UsdSkel.BakeSkinning(stage.Traverse(), Gf.Interval(float(codes.min()), float(codes.max()))):
-        raise FormatError(f"{path}: UsdSkel.BakeSkinning failed")
+    stage = usdskel_bake_stage(path, codes, skinning_method=skinning_method)
     # The anonymous root layer has no upAxis of its own: the asset's decides.
     z_up = UsdGeom.GetStageUpAxis(Usd.Stage.Open(str(path))) == UsdGeom.Tokens.z
     up = Z_UP_TO_Y_UP[:3, :3] if z_up else np.eye(3)

@@ -1,0 +1,85 @@
+"""`animkit bench usd`: animkit's USD load + bake against UsdSkel.BakeSkinning, per asset.
+
+Both sides start from the file and end with every mesh's baked points of every time code of the
+stage's range: animkit by ``usd.load`` + ``scene.evaluate`` (blend shapes, then its own
+skinning), USD by opening a stage over the asset and running ``UsdSkel.BakeSkinning`` (which
+writes the points into an in-memory layer; reading them back is not timed, which favours USD).
+Medians of repeated runs in the same process; the error column is animkit's deviation from
+USD's bake (max over frames and points, as a fraction of the bounding-box diagonal).
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+from animkit.bench import Table, median_time
+
+#: The goal of issue 5: load + bake at least this many times faster than BakeSkinning for
+#: assets with more than GOAL_MIN_POINTS points.
+GOAL_SPEEDUP = 2.0
+GOAL_MIN_POINTS = 1000
+
+
+def _assets(data_dir):
+    folder = Path(data_dir) / "usd"
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.suffix in (".usd", ".usda", ".usdc", ".usdz"))
+
+
+def _bake_scene(scene, seconds):
+    from animkit.scene import evaluate
+
+    return {m.path: evaluate(scene, m, seconds) for m in scene.meshes}
+
+
+def run(*, data_dir, quick, report):
+    from animkit.io import usd
+
+    table = report.add(Table(
+        "USD: animkit load + bake vs UsdSkel.BakeSkinning",
+        ["asset", "meshes", "points", "frames", "load ms", "bake ms", "load+bake ms",
+         "BakeSkinning ms", "speed-up", "max err / diag"],
+    ))
+    assets = _assets(data_dir)
+    if not assets:
+        table.notes.append(f"no USD assets under {Path(data_dir) / 'usd'}: nothing measured")
+        return
+    repeat = 3 if quick else 11
+    misses = []
+    for path in assets:
+        scene = usd.load(path)
+        codes = usd.time_codes(scene)
+        seconds = codes / scene.frames_per_second
+        points = sum(m.vertex_count for m in scene.meshes)
+        t_load = median_time(lambda: usd.load(path), repeat=repeat)
+        t_bake = median_time(lambda: _bake_scene(scene, seconds), repeat=repeat)
+        t_total = median_time(lambda: usd.bake(path, codes), repeat=repeat)
+        t_usd = median_time(lambda: _usdskel_bake_only(path, codes), repeat=repeat)
+        ours = _bake_scene(scene, seconds)
+        reference = usd.usdskel_bake(path, codes)
+        err = 0.0
+        for name, (ref, _, baked) in reference.items():
+            flat = ref[baked].reshape(-1, 3)
+            diag = float(np.linalg.norm(flat.max(0) - flat.min(0))) or 1.0
+            err = max(err, float(np.abs(ours[name][baked] - ref[baked]).max()) / diag)
+        speedup = t_usd / t_total
+        table.add(path.name, len(scene.meshes), points, codes.size, 1e3 * t_load, 1e3 * t_bake,
+                  1e3 * t_total, 1e3 * t_usd, speedup, err)
+        if points > GOAL_MIN_POINTS and speedup < GOAL_SPEEDUP:
+            misses.append(f"{path.name} ({speedup:.2f}×)")
+    table.notes.append(
+        "load+bake = usd.bake(path) end to end (open, read, evaluate); BakeSkinning = open a stage "
+        "over the asset + UsdSkel.BakeSkinning over the range, results left in USD's layer"
+    )
+    table.notes.append(
+        f"goal: speed-up ≥ {GOAL_SPEEDUP:g}× for assets with > {GOAL_MIN_POINTS} points: "
+        + ("met" if not misses else "missed on " + ", ".join(misses))
+    )
+
+
+def _usdskel_bake_only(path, codes):
+    """The anchor's timed part (no read-back): a stage over the asset, BakeSkinning on it."""
+    from animkit.io import usd
+
+    return usd.usdskel_bake_stage(path, codes)
