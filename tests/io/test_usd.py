@@ -219,56 +219,42 @@ def test_write_point_cache_rejects_bad_input_naming_it(tmp_path):
 # Bad assets: one clear error naming the prim and the field
 
 
-def _edit(path, fn):
-    stage = Usd.Stage.Open(str(path))
-    fn(stage)
-    stage.GetRootLayer().Save()
-    return path
+def _set_joint_index(stage):
+    attr = stage.GetPrimAtPath("/Arm/Mesh").GetAttribute("primvars:skel:jointIndices")
+    values = list(attr.Get())
+    values[7] = 3  # point 3's second slot; the skeleton has 3 joints
+    attr.Set(Vt.IntArray(values))
 
 
-def test_missing_skeleton_binding_names_the_mesh(tmp_path):
-    path = author_arm(tmp_path / "a.usda", skeleton_rel=False)
-    with pytest.raises(FormatError, match=r"</Arm/Mesh>.*skel:skeleton"):
-        usd.load(path)
+def _drop_a_weight(stage):
+    attr = stage.GetPrimAtPath("/Arm/Mesh").GetAttribute("primvars:skel:jointWeights")
+    attr.Set(Vt.FloatArray(list(attr.Get())[:-1]))
 
 
-def test_skeleton_binding_to_a_non_skeleton_names_the_target(tmp_path):
-    path = _edit(author_arm(tmp_path / "a.usda"),
-                 lambda s: s.GetPrimAtPath("/Arm/Mesh").GetRelationship("skel:skeleton").SetTargets(["/Arm"]))
-    with pytest.raises(FormatError, match=r"skel:skeleton targets </Arm>.*expected a Skeleton"):
-        usd.load(path)
+def _bind_to_the_root(stage):
+    stage.GetPrimAtPath("/Arm/Mesh").GetRelationship("skel:skeleton").SetTargets(["/Arm"])
 
 
-def test_joint_index_out_of_range_names_the_point(tmp_path):
-    def bad(stage):
-        attr = stage.GetPrimAtPath("/Arm/Mesh").GetAttribute("primvars:skel:jointIndices")
-        values = list(attr.Get())
-        values[7] = 3  # the skeleton has 3 joints
-        attr.Set(Vt.IntArray(values))
-    path = _edit(author_arm(tmp_path / "a.usda"), bad)
-    with pytest.raises(FormatError, match=r"</Arm/Mesh>.*jointIndices.*point 3.*\[0, 3\)"):
-        usd.load(path)
+def _short_rotation_sample(stage):
+    stage.GetPrimAtPath("/Arm/Skel/Anim").GetAttribute("rotations").Set(Vt.QuatfArray([Gf.Quatf(1)]), 3)
 
 
-def test_weights_count_not_a_multiple_of_element_size(tmp_path):
-    def bad(stage):
-        attr = stage.GetPrimAtPath("/Arm/Mesh").GetAttribute("primvars:skel:jointWeights")
-        attr.Set(Vt.FloatArray(list(attr.Get())[:-1]))
-    path = _edit(author_arm(tmp_path / "a.usda"), bad)
-    with pytest.raises(FormatError, match=r"jointWeights' has 19 values, not a multiple of its elementSize 2"):
-        usd.load(path)
-
-
-def test_animation_without_samples_names_the_field(tmp_path):
-    path = author_arm(tmp_path / "a.usda", anim_rotations=False)
-    with pytest.raises(FormatError, match=r"animation </Arm/Skel/Anim>: 'rotations' has no samples"):
-        usd.load(path)
-
-
-def test_animation_sample_of_the_wrong_size_names_the_time(tmp_path):
-    path = _edit(author_arm(tmp_path / "a.usda"),
-                 lambda s: s.GetPrimAtPath("/Arm/Skel/Anim").GetAttribute("rotations").Set(Vt.QuatfArray([Gf.Quatf(1)]), 3))
-    with pytest.raises(FormatError, match=r"'rotations' at time 3.0 has 1 values, expected 3"):
+@pytest.mark.parametrize("options, edit, message", [
+    ({"skeleton_rel": False}, None, r"</Arm/Mesh>.*no 'skel:skeleton' binding"),
+    ({}, _bind_to_the_root, r"skel:skeleton targets </Arm>.*expected a Skeleton"),
+    ({}, _set_joint_index, r"</Arm/Mesh>.*jointIndices.*point 3.*\[0, 3\)"),
+    ({}, _drop_a_weight, r"jointWeights' has 19 values, not a multiple of its elementSize 2"),
+    ({"anim_rotations": False}, None, r"animation </Arm/Skel/Anim>: 'rotations' has no samples"),
+    ({}, _short_rotation_sample, r"'rotations' at time 3.0 has 1 values, expected 3"),
+], ids=["missing-binding", "binding-to-non-skeleton", "joint-index-out-of-range",
+        "weights-not-a-multiple-of-elementSize", "animation-without-samples", "sample-of-wrong-size"])
+def test_bad_asset_raises_one_error_naming_prim_and_field(tmp_path, options, edit, message):
+    path = author_arm(tmp_path / "a.usda", **options)
+    if edit is not None:
+        stage = Usd.Stage.Open(str(path))
+        edit(stage)
+        stage.GetRootLayer().Save()
+    with pytest.raises(FormatError, match=message):
         usd.load(path)
 
 
