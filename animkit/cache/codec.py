@@ -63,7 +63,7 @@ def _resolve(name, table, what):
 def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
     """Pick, per axis, the predictors with the smallest estimated residual entropy.
 
-    ``x`` is a group's quantized frames (n, V, 3) in rank order. The choice depends only on the
+    ``x`` is a group's quantized frames (V, n, 3), rank-major. The choice depends only on the
     group's own data, so groups stay independent and encoding stays deterministic.
     """
     force_s = _resolve(spatial, SPATIAL_BY_NAME, "spatial")
@@ -77,16 +77,16 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
             costs[mode] = entropy.estimated_bits(tables.residuals(z, (mode,) * 3))
         return costs
 
-    key_costs = best(x[:1], s_candidates)
+    key_costs = best(x[:, :1], s_candidates)
     key = tuple(int(min(key_costs, key=lambda m: (key_costs[m][a], m))) for a in range(3))
-    if x.shape[0] == 1:
+    if x.shape[1] == 1:
         return GroupChoice(key, (0, 0, 0), (0, 0, 0))
-    # Score on a few evenly spaced motion frames (each with the frames it depends on).
-    n = x.shape[0] - 1
+    # Score on a few evenly spaced motion frames.
+    n = x.shape[1] - 1
     picks = np.unique(np.linspace(1, n, min(n, SCORE_FRAMES)).round().astype(int))
     options = {}
     for k in k_candidates:
-        y = predict.temporal_forward(x, (k,) * 3)[picks - 1]
+        y = predict.temporal_forward(x, (k,) * 3)[:, picks - 1]
         for mode, cost in best(y, s_candidates).items():
             options[(k, mode)] = cost
     chosen = [min(options, key=lambda km: (options[km][a], km)) for a in range(3)]
@@ -94,33 +94,35 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
 
 
 def group_residuals(x, tables, choice):
-    """(n, V, 3) residuals of a group in rank order: keyframe first, then the motion frames."""
-    key = tables.residuals(x[:1], choice.key)
-    if x.shape[0] == 1:
+    """(V, n, 3) residuals of a group, rank-major: frame 0 (keyframe), then the motion frames."""
+    key = tables.residuals(x[:, :1], choice.key)
+    if x.shape[1] == 1:
         return key
     y = predict.temporal_forward(x, choice.orders)
-    return np.concatenate([key, tables.residuals(y, choice.spatial)])
+    return np.concatenate([key, tables.residuals(y, choice.spatial)], axis=1)
 
 
 def residual_stream(residuals):
-    """(n, V, D) residuals → (n·V, D) in stream order: the keyframe's V values, then vertex-major
-    motion (all motion frames of vertex 0, then of vertex 1, ...): a vertex's residuals are alike
+    """(V, n, D) residuals → (n·V, D) in stream order: the keyframe's V values, then vertex-major
+    motion (all motion frames of rank 0, then of rank 1, ...): a vertex's residuals are alike
     over time, and zstd's per-block statistics adapt better to them side by side."""
-    motion = residuals[1:].transpose(1, 0, 2).reshape(-1, residuals.shape[2])
-    return np.concatenate([residuals[0], motion])
+    motion = residuals[:, 1:].reshape(-1, residuals.shape[2])
+    return np.concatenate([residuals[:, 0], motion])
 
 
 def stream_residuals(stream, n, v):
-    """Inverse of residual_stream."""
-    motion = stream[v:].reshape(v, n - 1, stream.shape[1]).transpose(1, 0, 2)
-    return np.concatenate([stream[None, :v], motion])
+    """Inverse of residual_stream: (n·V, D) → (V, n, D)."""
+    out = np.empty((v, n, stream.shape[1]), dtype=np.int64)
+    out[:, 0] = stream[:v]
+    out[:, 1:] = stream[v:].reshape(v, n - 1, stream.shape[1])
+    return out
 
 
 def encode_group(x, first_frame, tables, *, level=DEFAULT_LEVEL, normals=None,
                  spatial="auto", temporal="auto"):
-    """One GRUP payload from a group's quantized frames ``x`` (n, V, 3) int64 in rank order.
+    """One GRUP payload from a group's quantized frames ``x`` (V, n, 3) int64, rank-major.
 
-    ``normals`` are the group's octahedral normals (n, V, 2) int64 in rank order, or None.
+    ``normals`` are the group's octahedral normals (V, n, 2) int64, rank-major, or None.
     """
     choice = choose_predictors(x, tables, spatial=spatial, temporal=temporal)
     data, planes = entropy.to_planes(residual_stream(group_residuals(x, tables, choice)))
@@ -131,13 +133,13 @@ def encode_group(x, first_frame, tables, *, level=DEFAULT_LEVEL, normals=None,
         nstream = entropy.compress(ndata, level)
         normal_part = STREAM_LEN.pack(len(nstream)) + nstream
     motion = tuple(motion_code(k, s) for k, s in zip(choice.orders, choice.spatial))
-    head = GROUP_HEAD.pack(first_frame, x.shape[0], *choice.key, *motion, planes, normal_planes)
+    head = GROUP_HEAD.pack(first_frame, x.shape[1], *choice.key, *motion, planes, normal_planes)
     return head + STREAM_LEN.pack(len(stream)) + stream + normal_part
 
 
 def _normal_residuals(oct_q):
     # Normals: frame 0 as is, later frames as differences to the previous frame.
-    return np.concatenate([oct_q[:1], np.diff(oct_q, axis=0)])
+    return np.concatenate([oct_q[:, :1], np.diff(oct_q, axis=1)], axis=1)
 
 
 def _read_stream(payload, at, what):
@@ -153,10 +155,24 @@ def _read_stream(payload, at, what):
 @dataclasses.dataclass(frozen=True)
 class DecodedGroup:
     first_frame: int
-    q: np.ndarray             # (n, V, 3) grid indices in vertex order
-    normals: np.ndarray | None  # (n, V, 2) octahedral indices in vertex order
+    q: np.ndarray             # (V, n, 3) grid indices, rank-major (see ``order``)
+    normals: np.ndarray | None  # (V, n, 2) octahedral indices, rank-major
+    order: np.ndarray         # vertex of each rank
     choice: GroupChoice
     stream_bytes: dict
+
+    def _vertex_order(self, ranked):
+        out = np.empty((ranked.shape[1], ranked.shape[0], ranked.shape[2]), dtype=ranked.dtype)
+        out[:, self.order] = ranked.transpose(1, 0, 2)
+        return out
+
+    def positions(self, grid, local=slice(None)):
+        """Frames ``local`` (indices within the group) as (k, V, 3) float32 in vertex order."""
+        return self._vertex_order(quantize.dequantize(self.q[:, local], grid))
+
+    def octahedral(self, local=slice(None)):
+        """Stored normals of frames ``local`` as (k, V, 2) octahedral indices in vertex order."""
+        return self._vertex_order(self.normals[:, local])
 
 
 def decode_group(payload, header, tables, expected_first, expected_count):
@@ -185,32 +201,32 @@ def decode_group(payload, header, tables, expected_first, expected_count):
     raw = entropy.decompress(stream, 3 * planes * n * v, f"{what} positions")
     residuals = stream_residuals(entropy.from_planes(raw, planes, (n * v, 3)), n, v)
     choice = GroupChoice(key, tuple(orders), tuple(spatial))
-    z0 = tables.reconstruct(residuals[:1], choice.key)
-    if n > 1:
-        y = tables.reconstruct(residuals[1:], choice.spatial)
-        x = np.concatenate([z0, predict.temporal_inverse(z0[0], y, choice.orders)])
+    if n > 1 and choice.key == choice.spatial:
+        # Same spatial predictor for keyframe and motion: one level-by-level pass for both.
+        z = tables.reconstruct(residuals, choice.key)
+        z[:, 1:] = predict.temporal_inverse(z[:, 0], z[:, 1:], choice.orders)
+        x = z
+    elif n > 1:
+        z0 = tables.reconstruct(residuals[:, :1], choice.key)
+        y = tables.reconstruct(residuals[:, 1:], choice.spatial)
+        x = np.concatenate([z0, predict.temporal_inverse(z0[:, 0], y, choice.orders)], axis=1)
     else:
-        x = z0
+        x = tables.reconstruct(residuals, choice.key)
     if x.min() < 0 or x.max() > (1 << header.bits) - 1:
         raise FormatError(f"{what}: decoded grid indices leave 0..{(1 << header.bits) - 1} (corrupt residuals)")
     sizes = {"positions": len(stream) + STREAM_LEN.size}
-    order = tables.t.order
-    q = np.empty_like(x)
-    q[:, order] = x
     normals = None
     if has_normals:
         nstream, at = _read_stream(payload, at, what)
         nraw = entropy.decompress(nstream, 2 * normal_planes * n * v, f"{what} normals")
-        oct_q = np.cumsum(stream_residuals(entropy.from_planes(nraw, normal_planes, (n * v, 2)), n, v), axis=0)
-        if oct_q.min() < 0 or oct_q.max() > (1 << header.normal_bits) - 1:
+        normals = np.cumsum(stream_residuals(entropy.from_planes(nraw, normal_planes, (n * v, 2)), n, v), axis=1)
+        if normals.min() < 0 or normals.max() > (1 << header.normal_bits) - 1:
             raise FormatError(f"{what}: decoded normals leave their {header.normal_bits}-bit grid")
-        normals = np.empty_like(oct_q)
-        normals[:, order] = oct_q
         sizes["normals"] = len(nstream) + STREAM_LEN.size
     if at != len(payload):
         raise FormatError(f"{what}: {len(payload) - at} unexpected bytes after the streams")
     sizes["group header"] = GROUP_HEAD.size
-    return DecodedGroup(first, q, normals, choice, sizes)
+    return DecodedGroup(first, x, normals, tables.t.order, choice, sizes)
 
 
 def faces_payload(faces, level):
@@ -235,8 +251,8 @@ def read_faces(payload, header):
 def uvs_payload(uvs, tables, level):
     """UVS_ payload: UVs on their own 16-bit grid, parallelogram-predicted along the traversal."""
     grid = quantize.grid_for(uvs.min(0), uvs.max(0), UV_BITS)
-    q = quantize.quantize(uvs[None], grid, what="uvs")[:, tables.t.order]
-    data, planes = entropy.to_planes(tables.residuals(q, (predict.SPATIAL_PARALLELOGRAM,) * 2)[0])
+    q = quantize.quantize(uvs[None], grid, what="uvs")[0, tables.t.order][:, None]
+    data, planes = entropy.to_planes(tables.residuals(q, (predict.SPATIAL_PARALLELOGRAM,) * 2)[:, 0])
     head = UV_HEAD.pack(UV_BITS, *grid.lo, *grid.hi, grid.step, planes)
     return head + entropy.compress(data, level)
 
@@ -249,12 +265,12 @@ def read_uvs(payload, tables):
         raise FormatError("UVS_: invalid grid or plane count")
     v = tables.t.vertex_count
     raw = entropy.decompress(payload[UV_HEAD.size:], 2 * planes * v, "UVS_")
-    q = tables.reconstruct(entropy.from_planes(raw, planes, (v, 2))[None], (predict.SPATIAL_PARALLELOGRAM,) * 2)
+    q = tables.reconstruct(entropy.from_planes(raw, planes, (v, 2))[:, None], (predict.SPATIAL_PARALLELOGRAM,) * 2)
     if q.min() < 0 or q.max() > (1 << bits) - 1:
         raise FormatError("UVS_: decoded UVs leave their grid")
     grid = quantize.Grid(np.array([l0, l1]), np.array([h0, h1]), step, bits)
     out = np.empty((v, 2), dtype=np.float32)
-    out[tables.t.order] = quantize.dequantize(q[0], grid)
+    out[tables.t.order] = quantize.dequantize(q[:, 0], grid)
     return out
 
 
@@ -346,10 +362,10 @@ class Encoder:
         base = self.frames_written
 
         def one(start):
-            part = q[start:start + size][:, order]
-            nrm = oct_q[start:start + size][:, order] if oct_q is not None else None
+            part = q[start:start + size][:, order].transpose(1, 0, 2)
+            nrm = oct_q[start:start + size][:, order].transpose(1, 0, 2) if oct_q is not None else None
             return encode_group(part, base + start, self.tables, level=self.level,
-                                normals=nrm, spatial=self.spatial, temporal=self.temporal), part.shape[0]
+                                normals=nrm, spatial=self.spatial, temporal=self.temporal), part.shape[1]
 
         if self.threads > 1 and len(starts) > 1:
             with ThreadPoolExecutor(self.threads) as pool:

@@ -20,12 +20,12 @@ MAX_EXPANSION = 1 << 15
 
 def zigzag(r):
     r = np.asarray(r, dtype=np.int64)
-    return np.where(r >= 0, 2 * r, -2 * r - 1)
+    return (r << 1) ^ (r >> 63)
 
 
 def unzigzag(z):
     z = np.asarray(z, dtype=np.int64)
-    return np.where(z & 1, -(z >> 1) - 1, z >> 1)
+    return (z >> 1) ^ -(z & 1)
 
 
 def planes_needed(z):

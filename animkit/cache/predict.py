@@ -3,7 +3,8 @@
 Each predictor is an encoder/decoder pair sharing one prediction function, as Draco does: the
 encoder subtracts the prediction from values it knows, the decoder adds it back level by level,
 so both compute exactly the same integers. Formulas are normative (data_formats/akc.md
-§Prediction). Arrays are ``(n, V, 3)`` int64 in *rank* order (the traversal's decoding order);
+§Prediction). Arrays are *rank-major*, ``(V, n, D)`` int64 with axis 0 in the traversal's decoding
+order (so gathering a neighbour copies one contiguous row of all its frames) and D coordinates;
 the mode arrays give one predictor per axis.
 """
 
@@ -29,11 +30,11 @@ def rounded_mean(total, count):
 
 
 def _segment_sums(values, keys, size, offset=0):
-    """Sum ``values[:, e]`` into row ``keys[e] - offset`` (keys sorted); (n, size, 3) int64."""
-    out = np.zeros((values.shape[0], size, values.shape[2]), dtype=np.int64)
+    """Sum ``values[e]`` into row ``keys[e] - offset`` (keys sorted); (size, ...) int64."""
+    out = np.zeros((size,) + values.shape[1:], dtype=np.int64)
     if keys.size:
         starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
-        out[:, keys[starts] - offset] = np.add.reduceat(values, starts, axis=1)
+        out[keys[starts] - offset] = np.add.reduceat(values, starts, axis=0)
     return out
 
 
@@ -43,12 +44,15 @@ class _Means:
     def __init__(self, count):
         self.two = np.flatnonzero(count == 2)
         self.many = np.flatnonzero(count > 2)
-        self.many_count = count[self.many][None, :, None]
+        self.many_count = count[self.many]
 
     def __call__(self, total):
         # Rows with count 0 have total 0 and stay 0; count 1 is the total itself.
-        total[:, self.two] = (total[:, self.two] + 1) >> 1
-        total[:, self.many] = rounded_mean(total[:, self.many], self.many_count)
+        if self.two.size:
+            total[self.two] = (total[self.two] + 1) >> 1
+        if self.many.size:
+            c = self.many_count.reshape((-1,) + (1,) * (total.ndim - 1))
+            total[self.many] = rounded_mean(total[self.many], c)
         return total
 
 
@@ -66,13 +70,14 @@ class _Entries:
 
     def values(self, z, a=None, b=None):
         cols = [c[a:b] for c in self.columns]
-        out = z[:, cols[0]]
+        out = z[cols[0]]
         if len(cols) == 3:  # parallelogram a + b - c
-            out = out + z[:, cols[1]] - z[:, cols[2]]
+            out += z[cols[1]]
+            out -= z[cols[2]]
         return out
 
     def all(self, z):
-        return self.means(_segment_sums(self.values(z), self.rank, z.shape[1]))
+        return self.means(_segment_sums(self.values(z), self.rank, z.shape[0]))
 
     def at_level(self, z, level, s, e):
         a, b = self.level[level], self.level[level + 1]
@@ -103,6 +108,13 @@ class SpatialTables:
 
     @staticmethod
     def _predict(z, modes, average, parallelogram, fallback):
+        if modes == (modes[0],) * len(modes):  # one mode for every axis: no per-axis copies
+            if modes[0] == SPATIAL_AVERAGE:
+                return average(z)
+            if modes[0] == SPATIAL_PARALLELOGRAM:
+                # Vertices without a parallelogram have a zero parallelogram mean and vice versa.
+                return parallelogram(z) + fallback(z)
+            return np.zeros(z.shape, dtype=np.int64)
         pred = np.zeros(z.shape, dtype=np.int64)
         if SPATIAL_AVERAGE in modes:
             avg = average(z)
@@ -110,7 +122,6 @@ class SpatialTables:
                 if mode == SPATIAL_AVERAGE:
                     pred[..., axis] = avg[..., axis]
         if SPATIAL_PARALLELOGRAM in modes:
-            # Vertices without a parallelogram have a zero parallelogram mean and vice versa.
             par = parallelogram(z) + fallback(z)
             for axis, mode in enumerate(modes):
                 if mode == SPATIAL_PARALLELOGRAM:
@@ -129,8 +140,8 @@ class SpatialTables:
             return z
         for level in range(1, t.level_count):
             s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
-            z[:, s:e] += self._predict(
-                z[:, s:e], modes,
+            z[s:e] += self._predict(
+                z[s:e], modes,
                 lambda _: self.average.at_level(z, level, s, e),
                 lambda _: self.parallelogram.at_level(z, level, s, e),
                 lambda _: self.fallback.at_level(z, level, s, e))
@@ -138,29 +149,30 @@ class SpatialTables:
 
 
 def temporal_forward(x, orders):
-    """Frames 1..n-1 of ``x`` (n, V, 3) as temporal residual sources, per axis order."""
-    out = np.empty((x.shape[0] - 1,) + x.shape[1:], dtype=np.int64)
+    """Frames 1..n-1 of ``x`` (V, n, D) as temporal residual sources (V, n-1, D), per axis order."""
+    out = np.empty((x.shape[0], x.shape[1] - 1, x.shape[2]), dtype=np.int64)
     for axis, k in enumerate(orders):
         xa = x[..., axis]
         if k == 0:
-            out[..., axis] = xa[1:]
+            out[..., axis] = xa[:, 1:]
         elif k == 1:
-            out[..., axis] = np.diff(xa, axis=0)
+            out[..., axis] = np.diff(xa, axis=1)
         else:
-            motion = np.diff(xa, axis=0)
-            out[..., axis] = np.concatenate([motion[:1], np.diff(motion, axis=0)])
+            motion = np.diff(xa, axis=1)
+            out[:, :1, axis] = motion[:, :1]
+            out[:, 1:, axis] = np.diff(motion, axis=1)
     return out
 
 
 def temporal_inverse(first, y, orders):
-    """Decoder: frames 1..n-1 from frame 0 ``first`` (V, 3) and ``y`` (n-1, V, 3): cumulative sums."""
+    """Decoder: frames 1..n-1 from frame 0 ``first`` (V, D) and ``y`` (V, n-1, D): cumulative sums."""
     out = np.empty(y.shape, dtype=np.int64)
     for axis, k in enumerate(orders):
         ya = y[..., axis]
         if k == 0:
             out[..., axis] = ya
         elif k == 1:
-            out[..., axis] = first[None, :, axis] + np.cumsum(ya, axis=0)
+            out[..., axis] = first[:, None, axis] + np.cumsum(ya, axis=1)
         else:
-            out[..., axis] = first[None, :, axis] + np.cumsum(np.cumsum(ya, axis=0), axis=0)
+            out[..., axis] = first[:, None, axis] + np.cumsum(np.cumsum(ya, axis=1), axis=1)
     return out

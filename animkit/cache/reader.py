@@ -131,9 +131,9 @@ class CacheReader:
             group = self._group(int(g))
             local = idx[where] - group.first_frame
             if field == "positions":
-                out[where] = quantize.dequantize(group.q[local], self.grid)
+                out[where] = group.positions(self.grid, local)
             else:
-                out[where] = quantize.octahedral_decode(group.normals[local], self.header.normal_bits)
+                out[where] = quantize.octahedral_decode(group.octahedral(local), self.header.normal_bits)
         return out
 
     def read(self, frames=None):
@@ -154,13 +154,12 @@ class CacheReader:
 
     def __iter__(self):
         for i, (first, count) in enumerate(self.group_ranges()):
-            block = quantize.dequantize(self._group(i).q, self.grid)
-            yield from block
+            yield from self._group(i).positions(self.grid)
 
     def iter_groups(self):
         """Yield (first_frame, positions (n, V, 3)) one group at a time."""
         for i, (first, count) in enumerate(self.group_ranges()):
-            yield first, quantize.dequantize(self._group(i).q, self.grid)
+            yield first, self._group(i).positions(self.grid)
 
     def close(self):
         self._handle.close()

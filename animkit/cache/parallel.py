@@ -1,0 +1,299 @@
+"""Encoding at studio scale: the groups of one long cache, or many caches, in parallel.
+
+Groups of frames are independent by design (data_formats/akc.md), so a file is encoded as
+``codec.encode_group`` tasks computed anywhere — inline, in local worker processes, or on a Dask
+cluster — and assembled in frame order by ``container.ContainerWriter`` behind the header that
+``codec.Encoder`` writes. The grid, the groups and each group's predictor choice are the serial
+encoder's, so the bytes are identical to ``animkit.cache.encode`` whichever way they were made;
+only the order of computation changes.
+
+Memory: ``encode_parallel`` reads its source a group at a time (a memory-mapped .npy, any array
+with frame slicing such as a CacheReader, or an iterable of frame chunks) and keeps at most
+``in_flight`` groups submitted, so a long cache never has all its frames in memory.
+
+Dask (``animkit[dask]``) is optional and imported only when a client or scheduler address is given.
+"""
+
+import collections
+import concurrent.futures
+import contextlib
+import dataclasses
+import glob
+import hashlib
+import os
+import time
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+
+import numpy as np
+
+from animkit.atomic import atomic_write
+from animkit.errors import AnimkitError, InputError, require
+
+from . import codec, predict, quantize, traversal
+
+#: Times Dask resubmits a task that raised (a worker that dies is rescheduled by Dask itself).
+DEFAULT_RETRIES = 2
+#: Frames read per chunk in the first (bounding-box) pass over a streamed source.
+BOUNDS_CHUNK_FRAMES = 256
+
+
+# -- one file, group by group -------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class GroupPlan:
+    """Everything a worker needs to encode any group of one file (small; sent with each task)."""
+
+    key: str              # digest of the connectivity: workers cache their traversal tables under it
+    faces: np.ndarray     # (T, 3) int64
+    vertex_count: int
+    grid: quantize.Grid
+    level: int
+    normal_bits: int      # 0: no normals stored
+    spatial: str
+    temporal: str
+
+
+_TABLES = collections.OrderedDict()  # per worker process: plan key → predict.SpatialTables
+_TABLES_KEPT = 4
+
+
+def _tables(plan):
+    # Building the traversal costs about as much as encoding a few frames: once per process and mesh.
+    tables = _TABLES.get(plan.key)
+    if tables is None:
+        tables = predict.SpatialTables(traversal.build(plan.faces, plan.vertex_count))
+        _TABLES[plan.key] = tables
+        while len(_TABLES) > _TABLES_KEPT:
+            _TABLES.popitem(last=False)
+    return tables
+
+
+def encode_group_task(plan, first_frame, positions, normals=None):
+    """GRUP payload of frames ``first_frame ...`` (n, V, 3): the serial encoder's steps for one group."""
+    q = quantize.quantize(positions, plan.grid, first_frame=first_frame)
+    tables = _tables(plan)
+    order = tables.t.order
+    oct_q = None
+    if plan.normal_bits:
+        normals = np.asarray(normals)
+        quantize.first_non_finite(normals, "normals", first_frame)
+        oct_q = quantize.octahedral_encode(normals, plan.normal_bits)[:, order]
+    return codec.encode_group(q[:, order], first_frame, tables, level=plan.level, normals=oct_q,
+                              spatial=plan.spatial, temporal=plan.temporal)
+
+
+class _FrameSource:
+    """Frames of a sequence read by range: an array-like (sliceable by frame) or chunk iterator."""
+
+    def __init__(self, source, what):
+        self.what = what
+        if isinstance(source, (str, os.PathLike)):
+            path = os.fspath(source)
+            if not path.lower().endswith(".npy"):
+                raise InputError(f"{what}: a path must be a .npy file (memory-mapped); load an .npz or "
+                                 f"OBJ sequence with animkit.io.meshes.load_sequence, got {path!r}")
+            try:
+                source = np.load(path, mmap_mode="r", allow_pickle=False)
+            except (OSError, ValueError) as exc:
+                raise InputError(f"{what}: cannot memory-map {path!r} ({exc})") from None
+        self.sliceable = hasattr(source, "__getitem__") and hasattr(source, "__len__")
+        self.source = source
+        self.frame_count = len(source) if self.sliceable else None
+        if self.sliceable and self.frame_count < 1:
+            raise InputError(f"{what}: expected at least one frame, got none")
+        self._iterator = None if self.sliceable else iter(source)
+        self._buffer, self._buffered = [], 0
+        self.vertex_count = None
+
+    def _check(self, chunk):
+        chunk = np.asarray(chunk)
+        if chunk.ndim == 2:
+            chunk = chunk[None]
+        if chunk.ndim != 3 or chunk.shape[2] != 3 or chunk.shape[1] < 1 or chunk.dtype.kind not in "fiu":
+            raise InputError(f"{self.what}: expected frames of shape (F, V, 3) of real numbers, got "
+                             f"{chunk.dtype} {chunk.shape}")
+        if self.vertex_count is None:
+            self.vertex_count = chunk.shape[1]
+        elif chunk.shape[1] != self.vertex_count:
+            raise InputError(f"{self.what}: expected {self.vertex_count} vertices per frame, got {chunk.shape[1]}")
+        return chunk
+
+    def ranges(self, size):
+        """(first frame, (n, V, 3) array) for consecutive ranges of ``size`` frames (the last shorter)."""
+        if self.sliceable:
+            for start in range(0, self.frame_count, size):
+                yield start, self._check(self.source[start:start + size])
+            return
+        start = 0
+        for chunk in self._iterator:
+            chunk = self._check(chunk)
+            self._buffer.append(chunk)
+            self._buffered += chunk.shape[0]
+            while self._buffered >= size:
+                yield start, self._take(size)
+                start += size
+        if self._buffered:
+            yield start, self._take(self._buffered)
+
+    def _take(self, size):
+        data = np.concatenate(self._buffer) if len(self._buffer) > 1 else self._buffer[0]
+        rest = data[size:]
+        self._buffer, self._buffered = ([rest], rest.shape[0]) if rest.shape[0] else ([], 0)
+        return data[:size]
+
+
+def streaming_bounds(source, *, what="positions"):
+    """(lo, hi) float64 over every frame of a sliceable source, a chunk at a time.
+
+    Equal to animkit.math.mesh.bounding_box of the whole array (min and max are exact), and
+    non-finite input is reported as the serial encoder reports it (first bad frame and vertex).
+    """
+    frames = _FrameSource(source, what)
+    if not frames.sliceable:
+        raise InputError(f"{what}: an iterator of frames can be read only once; pass bounds=(lo, hi) "
+                         f"or a sliceable array (np.load(..., mmap_mode='r'))")
+    lo = hi = None
+    for start, chunk in frames.ranges(BOUNDS_CHUNK_FRAMES):
+        quantize.first_non_finite(chunk, what, start)
+        flat = chunk.reshape(-1, 3)
+        c_lo, c_hi = flat.min(0).astype(np.float64), flat.max(0).astype(np.float64)
+        lo = c_lo if lo is None else np.minimum(lo, c_lo)
+        hi = c_hi if hi is None else np.maximum(hi, c_hi)
+    return lo, hi
+
+
+class _Inline:
+    """The executor of workers=1: compute on submit, in this process."""
+
+    def submit(self, fn, *args):
+        future = concurrent.futures.Future()
+        try:
+            future.set_result(fn(*args))
+        except BaseException as exc:  # surfaces at .result(), as from a pool
+            future.set_exception(exc)
+        return future
+
+    def shutdown(self):
+        pass
+
+
+class _DaskSubmitter:
+    def __init__(self, client, retries):
+        self.client, self.retries = client, retries
+
+    def submit(self, fn, *args):
+        return self.client.submit(fn, *args, retries=self.retries, pure=False)
+
+    def shutdown(self):
+        pass
+
+
+def _executor(workers, client, retries):
+    if client is not None:
+        return _DaskSubmitter(client, retries)
+    if not isinstance(workers, (int, np.integer)) or isinstance(workers, bool) or workers < 1:
+        raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
+    if workers == 1:
+        return _Inline()
+    # Processes, not threads: measured on 2 cores, zstd-19 + NumPy group encoding scales better
+    # in processes (animkit/bench/parallel.py times both).
+    return concurrent.futures.ProcessPoolExecutor(int(workers))
+
+
+def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None, bits=16,
+                    keyframe_interval=32, max_error=None, level=codec.DEFAULT_LEVEL, normals=None,
+                    normal_bits=codec.DEFAULT_NORMAL_BITS, uvs=None, spatial="auto", temporal="auto",
+                    bounds=None, in_flight=None, retries=DEFAULT_RETRIES, progress=None):
+    """Encode like ``animkit.cache.encode`` (same options, same bytes), its groups in parallel.
+
+    ``positions_or_reader``: an (F, V, 3) array, a memory-mapped .npy (array or path), any object
+    sliceable by frame with ``len()`` (e.g. a CacheReader), or an iterable of (n, V, 3) chunks
+    (then ``bounds=(lo, hi)`` is required: the grid must be fixed before the first group).
+    Without ``bounds`` a first pass computes the box a chunk at a time. ``normals`` is a source of
+    the same kind, frame-aligned with the positions, or None. ``workers`` local processes (1:
+    this process), or ``client`` a dask.distributed Client. At most ``in_flight`` groups (default
+    2 × workers) are read and not yet written, which bounds memory. ``progress`` is called with
+    the number of frames written. Returns codec.EncodeStats.
+    """
+    start_time = time.perf_counter()
+    if bounds is None:
+        bounds = streaming_bounds(positions_or_reader)
+    lo, hi = (np.asarray(b, dtype=np.float64).reshape(-1) for b in bounds)
+    if max_error is not None:
+        bits = quantize.bits_for_error(lo, hi, max_error)
+    quantize.check_bits(bits)
+    frames = _FrameSource(positions_or_reader, "positions")
+    normal_frames = _FrameSource(normals, "normals") if normals is not None else None
+    if in_flight is None:
+        in_flight = 2 * (_cluster_size(client) if client is not None else workers)
+    if not isinstance(in_flight, (int, np.integer)) or in_flight < 1:
+        raise InputError(f"in_flight: expected an integer >= 1, got {in_flight!r}")
+    with atomic_write(path) as handle:
+        encoder = None
+        pending = collections.deque()  # (future, first frame, frame count), in frame order
+        executor = _executor(workers, client, retries)
+        try:
+            for first, chunk, nrm in _groups(frames, normal_frames, keyframe_interval):
+                if encoder is None:
+                    # The serial encoder's own constructor writes HEAD, FACE and UVS_: the same bytes.
+                    encoder = codec.Encoder(handle, faces, chunk.shape[1], (lo, hi), bits=bits,
+                                            keyframe_interval=keyframe_interval, level=level,
+                                            normals=normals is not None, normal_bits=normal_bits,
+                                            uvs=uvs, spatial=spatial, temporal=temporal)
+                    plan = _plan(encoder, normal_bits if normals is not None else 0)
+                while len(pending) >= in_flight:
+                    _write_next(encoder, pending, progress)
+                pending.append((executor.submit(encode_group_task, plan, first, chunk, nrm), first,
+                                chunk.shape[0]))
+            while pending:
+                _write_next(encoder, pending, progress)
+        except BaseException:
+            for future, _, _ in pending:
+                future.cancel()
+            raise
+        finally:
+            executor.shutdown()
+        if encoder is None:
+            raise InputError("positions: no frames were given")
+        size = encoder.writer.finish()
+    raw = encoder.writer.frames * encoder.vertex_count * 12
+    return codec.EncodeStats(str(path), size, raw, encoder.grid.bits, encoder.grid.error_bound(),
+                             time.perf_counter() - start_time)
+
+
+def _cluster_size(client):
+    return max(1, len(client.scheduler_info().get("workers", {})))
+
+
+def _groups(frames, normal_frames, keyframe_interval):
+    if not isinstance(keyframe_interval, (int, np.integer)) or keyframe_interval < 0:
+        raise InputError(f"keyframe_interval: expected an integer >= 0, got {keyframe_interval!r}")
+    if keyframe_interval == 0:  # one group: all frames at once, as the serial encoder does
+        size = frames.frame_count if frames.sliceable else 2**31
+    else:
+        size = int(keyframe_interval)
+    normal_ranges = normal_frames.ranges(size) if normal_frames is not None else None
+    for first, chunk in frames.ranges(size):
+        nrm = None
+        if normal_ranges is not None:
+            _, nrm = next(normal_ranges, (None, None))
+            if nrm is None or nrm.shape != chunk.shape:
+                raise InputError(f"normals: expected frames of shape {chunk.shape} at frame {first}, got "
+                                 f"{None if nrm is None else nrm.shape}")
+        yield first, chunk, nrm
+
+
+def _plan(encoder, normal_bits):
+    faces = np.ascontiguousarray(encoder.faces, dtype=np.int64)
+    digest = hashlib.blake2b(faces.tobytes(), digest_size=16)
+    digest.update(str(encoder.vertex_count).encode())
+    return GroupPlan(digest.hexdigest(), faces, encoder.vertex_count, encoder.grid, encoder.level,
+                     normal_bits, encoder.spatial, encoder.temporal)
+
+
+def _write_next(encoder, pending, progress):
+    future, first, count = pending.popleft()
+    encoder.writer.add_group(future.result(), first, count)
+    if progress is not None:
+        progress(count)
