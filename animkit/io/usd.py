@@ -646,7 +646,7 @@ def _prim_path(name):
 
 
 def write_point_cache(path, meshes, times, *, faces, normals=None, frames_per_second=24.0,
-                      meters_per_unit=None, progress=None):
+                      meters_per_unit=0.01, progress=None):
     """Write meshes with time-sampled points (and normals) as a USD stage usdview opens.
 
     ``meshes``: name → ``(F, V, 3)`` positions (world space, y up). A name that is a prim path
@@ -654,8 +654,10 @@ def write_point_cache(path, meshes, times, *, faces, normals=None, frames_per_se
     ``times``: ``(F,)`` **seconds** of the frames (animkit's convention); they are written at USD
     time codes ``times · frames_per_second``. ``faces``: one ``(T, 3)`` array shared by every mesh,
     or name → ``(T, 3)``. ``normals``: optional name → ``(F, V, 3)`` (vertex interpolation).
-    The format follows the extension (.usda text, .usdc/.usd crate); the file appears complete
-    or not at all. ``progress`` is called with 1 per frame written.
+    ``meters_per_unit`` is written as stage metadata (default: USD's own fallback, 0.01; pass
+    the source's ``Scene.meters_per_unit``). The stage is y up. The format follows the extension
+    (.usda text, .usdc/.usd crate); the file appears complete or not at all. ``progress`` is
+    called with 1 per frame written.
     """
     path = Path(path)
     if path.suffix.lower() not in (".usda", ".usdc", ".usd"):
@@ -692,8 +694,7 @@ def write_point_cache(path, meshes, times, *, faces, normals=None, frames_per_se
         stage.SetStartTimeCode(float(codes[0]))
         stage.SetEndTimeCode(float(codes[-1]))
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-        if meters_per_unit is not None:
-            UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
+        UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
         written = []
         for prim_path, p, f, n in items:
             for ancestor in reversed(list(prim_path.GetParentPath().GetPrefixes())):

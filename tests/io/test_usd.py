@@ -179,6 +179,19 @@ def test_write_point_cache_round_trips_points_normals_and_times(tmp_path, suffix
     np.testing.assert_array_equal(baked["/Root/plain_name"], positions[:, ::-1])
 
 
+def test_written_point_cache_passes_usds_own_validators(tmp_path):
+    # What usdview, Houdini and Blender rely on: a stage USD's validation framework accepts.
+    validation = pytest.importorskip("pxr.UsdValidation")
+    positions = np.random.default_rng(2).normal(size=(3, 4, 3)).astype(np.float32)
+    out = usd.write_point_cache(tmp_path / "pc.usdc", {"/Shot/quad": positions}, [0, 1 / 24, 2 / 24],
+                                faces=np.array([[0, 1, 2], [0, 2, 3]]),
+                                normals={"/Shot/quad": positions / np.linalg.norm(positions, axis=-1, keepdims=True)})
+    registry = validation.ValidationRegistry()
+    context = validation.ValidationContext(registry.GetOrLoadAllValidators())
+    errors = context.Validate(Usd.Stage.Open(str(out)))
+    assert not errors, [(e.GetName(), e.GetMessage()) for e in errors]
+
+
 def test_point_cache_round_trip_through_the_codec_stays_within_its_bound(tmp_path):
     cache = pytest.importorskip("animkit.cache")
     if not hasattr(cache, "encode"):
