@@ -1,0 +1,124 @@
+"""Skeleton topology (sorting, bad parents, cycles) and evaluation local → world → skinning."""
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from animkit.anim.clip import Clip
+from animkit.anim.skeleton import Skeleton
+from animkit.errors import InputError
+from animkit.math import quat, xform
+
+
+def _random_tree(seed, count):
+    rng = np.random.default_rng(seed)
+    parents = np.array([-1] + [int(rng.integers(0, i)) for i in range(1, count)])  # sorted tree
+    perm = rng.permutation(count)  # shuffled: input joint perm[i] is sorted joint i
+    inv = np.argsort(perm)
+    shuffled_parents = np.empty(count, dtype=np.int64)
+    shuffled_parents[perm] = np.where(parents >= 0, perm[np.maximum(parents, 0)], -1)
+    local = xform.compose_trs(rng.normal(size=(count, 3)), quat.normalize(rng.normal(size=(count, 4))))
+    return shuffled_parents, local[inv], rng
+
+
+def _world_by_recursion(parents, local):
+    """World transforms by walking up each joint's chain (the obvious, slow way)."""
+    out = []
+    for j in range(len(parents)):
+        m = local[j]
+        p = parents[j]
+        while p >= 0:
+            m = local[p] @ m
+            p = parents[p]
+        out.append(m)
+    return np.stack(out)
+
+
+@given(st.integers(0, 10_000), st.integers(1, 30))
+def test_any_joint_order_is_sorted_parents_first_and_mapped_back(seed, count):
+    parents, local, _ = _random_tree(seed, count)
+    names = [f"joint{i}" for i in range(count)]
+    skel = Skeleton(names, parents, local, local)
+    assert (skel.parents < np.arange(count)).all()
+    # order / input_to_sorted map between input and stored joints.
+    assert [skel.names[skel.input_to_sorted[i]] for i in range(count)] == names
+    np.testing.assert_array_equal(skel.order[skel.input_to_sorted], np.arange(count))
+    for stored, parent in enumerate(skel.parents):
+        expected = parents[skel.order[stored]]
+        assert (parent == -1) == (expected == -1)
+        if parent >= 0:
+            assert skel.order[parent] == expected
+    world = skel.world_transforms(skel.rest_transforms)
+    np.testing.assert_allclose(world, _world_by_recursion(parents, local)[skel.order], atol=1e-12)
+
+
+@pytest.mark.parametrize("parents, message", [
+    ([1, 2, 0], "cycle"),
+    ([-1, 2, 1], "cycle"),
+    ([-1, 1], "joint 1 has parent 1"),
+    ([-1, 5], "joint 1 has parent 5"),
+    ([-2, 0], "joint 0"),
+])
+def test_bad_parents_raise_input_error(parents, message):
+    count = len(parents)
+    eye = np.tile(np.eye(4), (count, 1, 1))
+    with pytest.raises(InputError, match=message):
+        Skeleton([f"j{i}" for i in range(count)], parents, eye, eye)
+
+
+def test_duplicate_names_and_bad_matrices_raise():
+    eye = np.tile(np.eye(4), (2, 1, 1))
+    with pytest.raises(InputError, match="'a'"):
+        Skeleton(["a", "a"], [-1, 0], eye, eye)
+    with pytest.raises(InputError, match="bind_transforms"):
+        Skeleton(["a", "b"], [-1, 0], eye[:1], eye)
+    bad = eye.copy()
+    bad[1, 0, 0] = np.nan
+    with pytest.raises(InputError, match="rest_transforms: joint 1"):
+        Skeleton(["a", "b"], [-1, 0], eye, bad)
+
+
+def test_bind_pose_gives_identity_skinning_transforms():
+    parents, local, _ = _random_tree(5, 12)
+    world = _world_by_recursion(parents, local)
+    skel = Skeleton([str(i) for i in range(12)], parents, world, local)
+    skin = skel.skinning_transforms(skel.world_transforms(skel.rest_transforms))
+    np.testing.assert_allclose(skin, np.tile(np.eye(4), (12, 1, 1)), atol=1e-12)
+
+
+def test_evaluate_all_frames_is_world_times_inverse_bind():
+    parents, local, rng = _random_tree(6, 8)
+    names = [f"j{i}" for i in range(8)]
+    skel = Skeleton(names, parents, _world_by_recursion(parents, local), local)
+    frames = 5
+    rotations = quat.normalize(rng.normal(size=(frames, 8, 4)))
+    translations = rng.normal(size=(frames, 8, 3))
+    scales = rng.uniform(0.5, 2, size=(frames, 8, 3))
+    # The clip names joints in its own (input) order.
+    clip = Clip(np.arange(frames) / 24.0, names, translations, rotations, scales)
+    got = skel.evaluate(clip)
+    for f in range(frames):
+        local_f = xform.compose_trs(translations[f], rotations[f], scales[f])
+        world = _world_by_recursion(parents, local_f)[skel.order]
+        np.testing.assert_allclose(got[f], world @ np.linalg.inv(skel.bind_transforms), atol=1e-10)
+
+
+def test_joints_the_clip_does_not_animate_keep_their_rest_transform():
+    eye = np.tile(np.eye(4), (2, 1, 1))
+    rest = eye.copy()
+    rest[1, :3, 3] = [0, 2, 0]
+    skel = Skeleton(["a", "a/b"], [-1, 0], eye, rest)
+    clip = Clip([0.0], ["a"], [[[1.0, 0, 0]]], [[[0, 0, 0, 1.0]]])
+    world = skel.world_transforms(skel.local_transforms(clip))
+    np.testing.assert_allclose(world[0, 1, :3, 3], [1, 2, 0])
+
+
+def test_only_needed_joints_are_evaluated():
+    parents = np.array([-1, 0, 1, 0])
+    eye = np.tile(np.eye(4), (4, 1, 1))
+    skel = Skeleton(list("abcd"), parents, eye, eye)
+    world = skel.world_transforms(eye, joints=[skel.index("c")])
+    # c needs its ancestors b and a; d is left out (NaN, so using it by mistake shows).
+    for name in "abc":
+        assert np.isfinite(world[skel.index(name)]).all()
+    assert np.isnan(world[skel.index("d")]).all()
