@@ -99,11 +99,25 @@ REVERSED = ["shoulder/elbow/hand", "shoulder", "shoulder/elbow"]
     {"element_size": 1},                              # one influence per point
     {"root_offset": (1.0, 2.0, 3.0)},                 # a transformed SkelRoot
     {"animate": False},                               # no animation: the rest pose
+    {"blend_shapes": True},                           # blend shapes, then skinning
 ], ids=lambda v: "-".join(v) or "plain")
 def test_each_usdskel_convention_matches_usdskel(tmp_path, variant):
     path = author_arm(tmp_path / "arm.usda", **variant)
     _compare(path)
     _compare(path, "dqs")
+
+
+def test_cor_moves_single_influence_points_exactly_like_lbs(tmp_path):
+    # CoR only changes points blended between joints (a point of one joint has no center of
+    # rotation and is skinned rigidly), so those must match LBS to float32 round-off.
+    path = author_arm(tmp_path / "arm.usda")
+    scene = usd.load(path)
+    mesh = scene.meshes[0]
+    single = (mesh.skin.influences.weights != 0).sum(axis=1) == 1
+    assert single.any() and not single.all()
+    lbs, cor = usd.bake(path, method="lbs")[mesh.path], usd.bake(path, method="cor")[mesh.path]
+    np.testing.assert_allclose(cor[:, single], lbs[:, single], atol=1e-6)
+    assert np.isfinite(cor).all()
 
 
 def test_z_up_stage_is_rotated_to_y_up(tmp_path):

@@ -26,14 +26,16 @@ def diagonal(points):
 
 def author_arm(path, *, mesh_joints=None, anim_joints=None, constant=False, indexed=False,
                element_size=2, up_axis="Y", animate=True, skeleton_rel=True, root_offset=None,
-               anim_rotations=True):
+               anim_rotations=True, blend_shapes=False):
     """A 3-joint arm (a strip of 4 quads along +x) with a bend at the elbow over 5 frames.
 
     Options vary one convention at a time: ``mesh_joints`` (the mesh's own skel:joints order),
     ``anim_joints`` (the animation's joint order), ``constant`` influences, ``indexed``
     jointIndices/jointWeights primvars, ``up_axis``, ``animate`` (no animation source when
     False), ``skeleton_rel`` (no skel:skeleton when False), ``root_offset`` (an xformOp on the
-    SkelRoot), ``anim_rotations`` (author the rotations or not).
+    SkelRoot), ``anim_rotations`` (author the rotations or not), ``blend_shapes`` (two shapes,
+    one sparse with an in-between at 0.5, listed by the mesh and the animation in different
+    orders, weights animated from −0.25 to 1.5).
     """
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, up_axis)
@@ -108,5 +110,21 @@ def author_arm(path, *, mesh_joints=None, anim_joints=None, constant=False, inde
             ji.Set(Vt.IntArray([int(v) for v in idx.reshape(-1)]))
             jw.Set(Vt.FloatArray([float(v) for v in w.reshape(-1)]))
     binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
+    if blend_shapes:
+        bulge = UsdSkel.BlendShape.Define(stage, "/Arm/Mesh/bulge")
+        bulge.CreateOffsetsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0.5), Gf.Vec3f(0, 0, 0.8), Gf.Vec3f(0, 0.2, 0.5)]))
+        bulge.CreatePointIndicesAttr(Vt.IntArray([1, 2, 7]))
+        bulge.CreateInbetween("half").SetOffsets(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0.4)] * 3))
+        bulge.GetInbetween("half").SetWeight(0.5)
+        flat = UsdSkel.BlendShape.Define(stage, "/Arm/Mesh/flat")
+        flat.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(np.tile(np.float32([[0.1, 0, 0]]), (10, 1))))
+        binding.CreateBlendShapesAttr(["bulge", "flat"])
+        binding.CreateBlendShapeTargetsRel().SetTargets([bulge.GetPath(), flat.GetPath()])
+        anim = UsdSkel.Animation(stage.GetPrimAtPath("/Arm/Skel/Anim"))
+        anim.CreateBlendShapesAttr(["flat", "bulge"])
+        weights = anim.CreateBlendShapeWeightsAttr()
+        for frame in range(1, 6):
+            w = -0.25 + 0.4375 * (frame - 1)
+            weights.Set(Vt.FloatArray([1.0 - w, w]), frame)
     stage.GetRootLayer().Save()
     return path
