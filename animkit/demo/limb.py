@@ -140,14 +140,3 @@ def biceps_bulge(mesh, *, height=0.08, center=0.75, length=0.35):
     amount = height * along * inner
     amount[mesh.axial <= 0.0] = 0.0  # the shoulder cap stays put
     return (normals * amount[:, None]).astype(np.float32)
-
-
-def enclosed_volume(points, faces):
-    """Volume inside a closed, outward-oriented triangle mesh, ``(...)`` for points ``(..., V, 3)``.
-
-    Divergence theorem: the sum of the signed volumes of the tetrahedra (origin, p0, p1, p2),
-    computed in float64 so that float32 positions do not lose the small differences we compare.
-    """
-    p = np.asarray(points, dtype=np.float64)
-    p0, p1, p2 = (p[..., faces[:, k], :] for k in range(3))
-    return np.einsum("...ti,...ti->...", p0, np.cross(p1, p2)) / 6.0

@@ -6,9 +6,9 @@ driven by the bend, and a two-second clip — the elbow bends to ``BEND_DEG``, t
 twists by ``TWIST_DEG`` about the forearm. A 180° twist is the case where linear blend skinning
 collapses the wrist to a line ("candy wrapper"): halfway between a rotation by 0 and one by 180°
 the average of the two matrices maps every point onto the axis.
-"""
 
-import dataclasses
+Units: 1 = 10 cm (``meters_per_unit`` 0.1), so the arm is about 41 cm long.
+"""
 
 import numpy as np
 
@@ -18,6 +18,7 @@ from animkit.anim.influences import Influences
 from animkit.anim.skeleton import Skeleton
 from animkit.demo import limb
 from animkit.math import quat, xform
+from animkit.scene import Mesh, Rig, Scene, Skin, TransformTrack
 
 JOINTS = ("shoulder", "elbow", "wrist")
 PARENTS = (-1, 0, 1)
@@ -29,23 +30,6 @@ FRAMES = 48
 _BEND_SPAN = (0, 20)
 _TWIST_SPAN = (20, 42)
 _KEY_EVERY = 2  # frames between keys; slerp between keys 2 frames apart is smooth enough
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class DemoRig:
-    """A skinned mesh with its skeleton, influences, blend shapes and one clip.
-
-    ``points`` (V, 3) float32 and ``faces`` (T, 3) int32 are the bind pose (world space);
-    ``frame_times`` (F,) seconds are the frames the demo evaluates.
-    """
-
-    points: np.ndarray
-    faces: np.ndarray
-    skeleton: Skeleton
-    influences: Influences
-    blend_shapes: tuple
-    clip: Clip
-    frame_times: np.ndarray
 
 
 def _ease(frames, span):
@@ -90,19 +74,31 @@ def demo_skeleton():
     return Skeleton(names=JOINTS, parents=np.array(PARENTS), bind_transforms=bind, rest_transforms=local)
 
 
-def demo_rig(*, segments=72, ring_spacing=0.04):
-    """The demo arm: about 8,000 vertices with the defaults."""
-    mesh = limb.limb_mesh(segments=segments, ring_spacing=ring_spacing)
-    indices, weights = limb.skin_weights(mesh.axial)
-    bulge = BlendShape(name="biceps", offsets=limb.biceps_bulge(mesh))
-    return DemoRig(
-        points=mesh.points,
-        faces=mesh.faces,
-        skeleton=demo_skeleton(),
-        influences=Influences(indices, weights),
-        blend_shapes=(bulge,),
-        clip=demo_clip(),
-        frame_times=np.arange(FRAMES) / FPS,
+def demo_scene(*, segments=72, ring_spacing=0.04):
+    """The demo arm as a Scene: one skinned Mesh (about 8,000 vertices with the defaults) bound
+    to one Rig, so that it is evaluated by the same path as an imported USD character
+    (``animkit.scene.evaluate``: blend shapes, then skinning)."""
+    surface = limb.limb_mesh(segments=segments, ring_spacing=ring_spacing)
+    indices, weights = limb.skin_weights(surface.axial)
+    faces = surface.faces
+    triangles = faces.shape[0]
+    arm = Mesh(
+        path="/DemoArm/Arm",
+        points=surface.points,
+        faces=faces,
+        triangle_face=np.arange(triangles, dtype=np.int32),
+        corners=np.arange(3 * triangles, dtype=np.int32).reshape(triangles, 3),
+        corner_points=faces.reshape(-1),
+        local_to_world=TransformTrack.constant(),
+        rig=0,
+        skin=Skin(influences=Influences(indices, weights), geom_bind=np.eye(4), method="lbs"),
+        blend_shapes=(BlendShape(name="biceps", offsets=limb.biceps_bulge(surface)),),
+    )
+    rig = Rig(path="/DemoArm/Skeleton", skeleton=demo_skeleton(), clip=demo_clip(),
+              local_to_world=TransformTrack.constant())
+    return Scene(
+        meshes=(arm,), rigs=(rig,), start_time=0.0, end_time=(FRAMES - 1) / FPS,
+        frames_per_second=float(FPS), meters_per_unit=0.1, path="animkit demo arm",
     )
 
 
