@@ -167,15 +167,6 @@ class Mesh:
     def is_skinned(self) -> bool:
         return self.skin is not None
 
-    @property
-    def is_deformed(self) -> bool:
-        """Whether the points change over time by themselves (not counting the transform)."""
-        return self.is_point_cache or self.is_skinned or bool(self.blend_shapes)
-
-    def vertex_normals_or_none(self):
-        """Rest normals with one per point (CORNER normals cannot be, so None)."""
-        return self.normals if self.normals_interpolation == VERTEX else None
-
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Scene:
@@ -208,12 +199,18 @@ class Scene:
         raise InputError(f"mesh: {path!r} is not a mesh of {self.path or 'the scene'} (meshes: {names})")
 
     def frame_times(self) -> np.ndarray:
-        """Seconds of every frame of the source's range (one frame at its start if it has none)."""
-        if self.start_time is None:
-            return np.zeros(1)
+        """Seconds of every frame of the source's range; without a range, of the span of its
+        clips' and point caches' keys (at ``frames_per_second``); else the single time 0."""
         fps = self.frames_per_second
-        first = round(self.start_time * fps)
-        last = round(self.end_time * fps)
+        if self.start_time is not None:
+            first, last = round(self.start_time * fps), round(self.end_time * fps)
+        else:
+            keys = [r.clip.times for r in self.rigs if r.clip is not None]
+            keys += [m.point_times for m in self.meshes if m.point_times is not None]
+            if not keys:
+                return np.zeros(1)
+            span = np.concatenate(keys) * fps
+            first, last = int(np.floor(span.min())), int(np.ceil(span.max()))
         return np.arange(first, max(first, last) + 1, dtype=np.float64) / fps
 
     def blend_shape_weights(self, mesh: Mesh, times) -> np.ndarray:

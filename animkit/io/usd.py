@@ -559,17 +559,8 @@ def load(path) -> Scene:
 
 
 def time_codes(scene: Scene) -> np.ndarray:
-    """Every integer time code of the scene's range (float64); without an authored range, of the
-    span of its animation and point-cache samples; else the single code 0."""
-    fps = scene.frames_per_second
-    if scene.start_time is not None:
-        return np.arange(round(scene.start_time * fps), round(scene.end_time * fps) + 1, dtype=np.float64)
-    keys = [r.clip.times for r in scene.rigs if r.clip is not None]
-    keys += [m.point_times for m in scene.meshes if m.point_times is not None]
-    if not keys:
-        return np.zeros(1)
-    allk = np.concatenate(keys) * fps
-    return np.arange(np.floor(allk.min()), np.ceil(allk.max()) + 1, dtype=np.float64)
+    """Every integer time code of the scene's range (float64); see ``Scene.frame_times``."""
+    return np.round(scene.frame_times() * scene.frames_per_second)
 
 
 def bake(path, times=None, method=None, *, progress=None) -> dict:
