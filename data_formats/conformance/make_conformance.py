@@ -1,0 +1,79 @@
+"""Regenerate nothing: this script documents how the version-1.0 conformance files were made.
+
+Run once (python data_formats/conformance/make_conformance.py) by animkit 0.1.0; the files it
+wrote are committed and must never be rewritten. Each NAME.akc has NAME.expected.npz with the
+decoded `positions` (F, V, 3) float32 (computed by the slow reference decoder
+animkit/cache/reference.py, and equal to the encoder's own reconstruction), `faces`, and
+`normals`/`uvs` where the file stores them. Inputs are made here from fixed formulas (no data
+files).
+"""
+
+from pathlib import Path
+
+import numpy as np
+
+import animkit.cache as cache
+from animkit.cache import reference
+
+HERE = Path(__file__).resolve().parent
+
+
+def grid_mesh(n):
+    """An n×n vertex grid in the xz plane, two triangles per cell."""
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).reshape(-1)
+    quads = np.stack([a, a + n, a + 1, a + 1, a + n, a + n + 1], axis=1).reshape(-1, 3)
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    rest = np.stack([u.reshape(-1), np.zeros(n * n), v.reshape(-1)], axis=1)
+    return rest, quads
+
+
+def wave(rest, frames):
+    t = np.arange(frames)[:, None]
+    out = np.repeat(rest[None], frames, axis=0)
+    out[..., 1] = 0.2 * np.sin(6.0 * rest[None, :, 0] + 0.4 * t) * np.cos(3.0 * rest[None, :, 2] - 0.3 * t)
+    out[..., 0] += 0.05 * t
+    return out.astype(np.float32)
+
+
+def cases():
+    rest, faces = grid_mesh(6)
+    yield "quad_4bit", dict(
+        positions=np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]],
+                            [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]]], np.float32),
+        faces=np.array([[0, 1, 2], [2, 1, 3]]), bits=4)
+    yield "grid_wave_k4", dict(positions=wave(rest, 10), faces=faces, keyframe_interval=4)
+    yield "grid_wave_one_group_extrapolate", dict(positions=wave(rest, 7), faces=faces,
+                                                  keyframe_interval=0, temporal="extrapolate", bits=12)
+    yield "grid_wave_average_intra", dict(positions=wave(rest, 5), faces=faces, spatial="average",
+                                          temporal="intra", bits=10)
+    # A non-manifold fan (5 triangles on edge 0-1), an isolated vertex (7) and a degenerate triangle.
+    fan = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [1, 0, 5], [0, 1, 6], [2, 2, 3]])
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1], [0.5, 0, -1],
+                    [0.5, 0.7, 0.7], [3, 3, 3]], np.float64)
+    moving = np.stack([pts + [0.1 * k, 0.05 * k * k, 0] for k in range(6)]).astype(np.float32)
+    yield "fan_isolated_k3", dict(positions=moving, faces=fan, keyframe_interval=3)
+    normals = np.broadcast_to(np.float32([0, 0.6, 0.8]), (4,) + rest.shape).copy()
+    uvs = rest[:, [0, 2]].astype(np.float32)
+    yield "grid_normals_uvs", dict(positions=wave(rest, 4), faces=faces, normals=normals, uvs=uvs)
+    yield "one_vertex_one_frame", dict(positions=np.float32([[[1.5, -2.0, 3.25]]]),
+                                       faces=np.zeros((0, 3), np.int64))
+
+
+def main():
+    for name, kwargs in cases():
+        path = HERE / f"{name}.akc"
+        positions, faces = kwargs.pop("positions"), kwargs.pop("faces")
+        cache.encode(path, positions, faces, **kwargs)
+        expected = {"positions": reference.decode(path), "faces": np.asarray(faces, np.int32)}
+        with cache.CacheReader(path) as reader:
+            if reader.has_normals:
+                expected["normals"] = reader.normals()
+            if reader.uvs is not None:
+                expected["uvs"] = reader.uvs
+        np.savez(HERE / f"{name}.expected.npz", **expected)
+        print(f"{path.name}: {path.stat().st_size} bytes")
+
+
+if __name__ == "__main__":
+    main()
