@@ -103,11 +103,17 @@ class Skin:
     geom_bind: np.ndarray
     method: str = "lbs"
 
+    def __post_init__(self):
+        infl = self.influences
+        # Computed once: the joints some point is bound to with a non-zero weight.
+        used = np.unique(infl.indices[infl.weights != 0])
+        used.flags.writeable = False
+        object.__setattr__(self, "_used", used)
+
     def used_joints(self) -> np.ndarray:
         """Indices of the skeleton joints some point is bound to with a non-zero weight (the
         only ones whose transforms skinning needs)."""
-        infl = self.influences
-        return np.unique(infl.indices[infl.weights != 0])
+        return self._used
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
