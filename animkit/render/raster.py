@@ -152,7 +152,7 @@ _BIN_OF = np.minimum(np.searchsorted(np.asarray(_WINDOWS), np.arange(TILE + 1)),
 
 def _window_bins(n):
     """Index into _WINDOWS of the smallest window covering n pixels (the last one tiles)."""
-    return _BIN_OF[np.minimum(n, TILE)]
+    return _BIN_OF[np.clip(n, 0, TILE)]
 
 
 def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard", far=None,
