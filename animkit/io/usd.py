@@ -94,16 +94,38 @@ def _column_matrices(value):
     return np.asarray(value, dtype=np.float64).reshape(-1, 4, 4).transpose(0, 2, 1)
 
 
-def _inherited_attr(prim, name):
-    """The nearest authored attribute ``name`` on ``prim`` or an ancestor (UsdSkel binding
-    properties inherit down namespace), or None."""
+class _Name:
+    """A prim's name for error messages, formatted only when a message is (most loads raise
+    nothing, and formatting a path costs more than the read it describes)."""
+
+    __slots__ = ("prim",)
+
+    def __init__(self, prim):
+        self.prim = prim
+
+    def __format__(self, spec):
+        return _prim_name(self.prim)
+
+
+#: UsdSkel binding properties a mesh inherits from its ancestors.
+_INHERITED = ("primvars:skel:jointIndices", "primvars:skel:jointWeights", "skel:joints",
+              "primvars:skel:geomBindTransform", "primvars:skel:skinningMethod")
+
+
+def _inherited_attrs(prim, names=_INHERITED):
+    """name → the nearest authored attribute of that name on ``prim`` or an ancestor (UsdSkel
+    binding properties inherit down namespace); one walk up for all names."""
+    found = {}
+    wanted = set(names)
     p = prim
-    while p and not p.IsPseudoRoot():
-        attr = p.GetAttribute(name)
-        if attr and attr.HasAuthoredValue():
-            return attr
+    while wanted and p and not p.IsPseudoRoot():
+        for n in wanted.intersection(p.GetAuthoredPropertyNames()):
+            attr = p.GetAttribute(n)
+            if attr and attr.HasAuthoredValue():
+                found[n] = attr
+        wanted.difference_update(found)
         p = p.GetParent()
-    return None
+    return found
 
 
 def _inherited_rel(prim, name):
@@ -160,7 +182,7 @@ def _world_track(prim, tcps, up):
 
 def _read_skeleton(skel_prim):
     skel = UsdSkel.Skeleton(skel_prim)
-    name = _prim_name(skel_prim)
+    name = _Name(skel_prim)
     joints = list(skel.GetJointsAttr().Get(_FIRST) or [])
     if not joints:
         # Valid: a skeleton that only carries blend-shape animation.
@@ -190,7 +212,7 @@ def _read_skeleton(skel_prim):
 
 def _read_clip(anim_prim, skeleton, tcps):
     anim = UsdSkel.Animation(anim_prim)
-    name = _prim_name(anim_prim)
+    name = _Name(anim_prim)
     joints = list(anim.GetJointsAttr().Get(_FIRST) or [])
     shapes = list(anim.GetBlendShapesAttr().Get(_FIRST) or [])
     attrs = {"translations": anim.GetTranslationsAttr(), "rotations": anim.GetRotationsAttr(),
@@ -307,7 +329,7 @@ def _primvar_values(prim, names, attr_fallback=None):
 
 def _read_mesh(prim, tcps, up, rig_of):
     mesh = UsdGeom.Mesh(prim)
-    name = _prim_name(prim)
+    name = _Name(prim)
     counts = _array(mesh.GetFaceVertexCountsAttr().Get(_FIRST), np.int64)
     corner_points = _array(mesh.GetFaceVertexIndicesAttr().Get(_FIRST), np.int64)
     if counts is None or corner_points is None:
@@ -437,9 +459,10 @@ class _Rigs:
 
     def binding(self, prim, count):
         """(rig index or None, Skin or None) of a mesh."""
-        name = _prim_name(prim)
-        indices_attr = _inherited_attr(prim, "primvars:skel:jointIndices")
-        weights_attr = _inherited_attr(prim, "primvars:skel:jointWeights")
+        name = _Name(prim)
+        inherited = _inherited_attrs(prim)
+        indices_attr = inherited.get("primvars:skel:jointIndices")
+        weights_attr = inherited.get("primvars:skel:jointWeights")
         has_shapes = prim.GetAttribute("skel:blendShapes").HasAuthoredValue()
         if not (indices_attr or weights_attr or has_shapes) or not _in_skel_root(prim):
             return None, None
@@ -457,7 +480,7 @@ class _Rigs:
         if not (indices_attr or weights_attr):
             return rig, None
         skeleton = self.rigs[rig].skeleton
-        return rig, _read_skin(prim, count, indices_attr, weights_attr, skeleton)
+        return rig, _read_skin(prim, count, inherited, skeleton)
 
 
 def _in_skel_root(prim):
@@ -469,8 +492,10 @@ def _in_skel_root(prim):
     return prim.IsA(UsdSkel.Root)
 
 
-def _read_skin(prim, count, indices_attr, weights_attr, skeleton):
-    name = _prim_name(prim)
+def _read_skin(prim, count, inherited, skeleton):
+    name = _Name(prim)
+    indices_attr = inherited.get("primvars:skel:jointIndices")
+    weights_attr = inherited.get("primvars:skel:jointWeights")
     for field, attr in (("primvars:skel:jointIndices", indices_attr), ("primvars:skel:jointWeights", weights_attr)):
         if attr is None:
             raise FormatError(f"mesh {name}: '{field}' is missing (both jointIndices and jointWeights are needed)")
@@ -501,7 +526,7 @@ def _read_skin(prim, count, indices_attr, weights_attr, skeleton):
     else:
         raise FormatError(f"mesh {name}: jointIndices interpolation {interp!r}, expected 'vertex' or 'constant'")
 
-    joints_attr = _inherited_attr(prim, "skel:joints")
+    joints_attr = inherited.get("skel:joints")
     if joints_attr is not None:
         own = list(joints_attr.Get(_FIRST) or [])
         missing = [j for j in own if j not in skeleton.names]
@@ -520,9 +545,9 @@ def _read_skin(prim, count, indices_attr, weights_attr, skeleton):
     if bad_w.any():
         v = int(np.argwhere(bad_w)[0, 0])
         raise FormatError(f"mesh {name}: 'primvars:skel:jointWeights' of point {v} is not finite")
-    geom_attr = _inherited_attr(prim, "primvars:skel:geomBindTransform")
+    geom_attr = inherited.get("primvars:skel:geomBindTransform")
     geom = np.eye(4) if geom_attr is None else np.asarray(geom_attr.Get(_FIRST), dtype=np.float64).T
-    method_attr = _inherited_attr(prim, "primvars:skel:skinningMethod")
+    method_attr = inherited.get("primvars:skel:skinningMethod")
     method_token = "classicLinear" if method_attr is None else str(method_attr.Get(_FIRST))
     if method_token not in _METHODS:
         raise FormatError(f"mesh {name}: 'primvars:skel:skinningMethod' is {method_token!r}, expected classicLinear or dualQuaternion")
