@@ -689,6 +689,8 @@ def write_point_cache(path, meshes, times, *, faces, normals=None, frames_per_se
         p = np.asarray(positions, dtype=np.float32)
         if p.ndim != 3 or p.shape[2] != 3 or p.shape[0] != t.size:
             raise InputError(f"meshes[{name!r}]: expected ({t.size}, V, 3) positions (one frame per time), got {p.shape}")
+        if isinstance(faces, dict) and name not in faces:
+            raise InputError(f"faces: no triangles for mesh {name!r} (give one (T, 3) array for all, or one per name)")
         f = np.asarray(faces[name] if isinstance(faces, dict) else faces)
         if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu":
             raise InputError(f"faces[{name!r}]: expected integer (T, 3) triangles, got {f.dtype} {f.shape}")

@@ -237,6 +237,8 @@ def test_write_point_cache_rejects_bad_input_naming_it(tmp_path):
         usd.write_point_cache(tmp_path / "x.usda", {"m": p}, [0, 1, 2], faces=f)
     with pytest.raises(InputError, match=r"faces\['m'\]"):
         usd.write_point_cache(tmp_path / "x.usda", {"m": p}, [0, 1], faces=np.array([[0, 1, 3]]))
+    with pytest.raises(InputError, match="no triangles for mesh 'm'"):
+        usd.write_point_cache(tmp_path / "x.usda", {"m": p}, [0, 1], faces={"other": f})
     with pytest.raises(InputError, match="increasing"):
         usd.write_point_cache(tmp_path / "x.usda", {"m": p}, [1, 1], faces=f)
     assert not list(tmp_path.iterdir())
