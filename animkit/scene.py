@@ -329,9 +329,14 @@ def _apply_blend_shapes(scene, mesh, t, base, base_n):
 
 
 def _transform(m, p):
-    """Points ``(F, N, 3)`` by matrices ``(F, 4, 4)`` (column vectors), float64 math."""
+    """Points ``(F, N, 3)`` by matrices ``(F, 4, 4)`` (column vectors), in the points' precision
+    (a batched matmul; float32 points stay float32, which is what the result is stored as).
+    Identity transforms, the usual case of a point cache, cost nothing."""
     m = np.asarray(m)
-    return np.einsum("fij,fnj->fni", m[:, :3, :3], p, optimize=True) + m[:, None, :3, 3]
+    if (m == np.eye(4)).all():
+        return p
+    dtype = p.dtype if p.dtype in (np.float32, np.float64) else np.float64
+    return p @ m[:, :3, :3].transpose(0, 2, 1).astype(dtype) + m[:, None, :3, 3].astype(dtype)
 
 
 def _transform_normals(m, n):
