@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from animkit.math import projection as pr
-from animkit.math import xform
 from animkit.render import (CapsuleLight, DirectionalLight, InverseSquare, Material, PointLight,
                             Smooth, SpotLight, glref, render)
 from tests.render.scenes import load_mesh, psnr
@@ -140,7 +139,8 @@ def test_near_plane_cutting_the_mesh_with_and_without_culling_matches_gl(gl, spo
 
 
 def test_non_uniform_model_matrix_matches_gl(gl, spot):
-    rot = xform.compose_trs((0.1, -0.2, 0.0), (0.0, np.sin(0.4), 0.0, np.cos(0.4)), (1.3, 0.7, 1.0))
+    c, s = np.cos(0.8), np.sin(0.8)
+    rot = np.array([[c, 0, s, 0.1], [0, 1, 0, -0.2], [-s, 0, c, 0], [0, 0, 0, 1]]) @ np.diag([1.3, 0.7, 1.0, 1.0])
     view, proj = _camera()
     _compare(gl, spot, lights=[KEY], view=view, projection=proj, model=rot, shading="pixel")
     _compare(gl, spot, lights=[KEY], view=view, projection=proj, model=rot, shading="vertex")
