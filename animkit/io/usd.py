@@ -256,8 +256,7 @@ def _read_clip(anim_prim, skeleton, tcps):
         scales = read("scales", 3)
         scales = None if scales is None else scales[:, keep]
     else:
-        translations = rotations = np.zeros((len(samples), 0, 3))
-        rotations = np.zeros((len(samples), 0, 4))
+        translations, rotations = np.zeros((len(samples), 0, 3)), np.zeros((len(samples), 0, 4))
         scales = None
     weights = read("blendShapeWeights", 1)[..., 0] if shapes else None
     seconds = np.array(codes, dtype=np.float64) / tcps if codes else np.zeros(1)
@@ -344,11 +343,11 @@ def _read_mesh(prim, tcps, up, rig_of):
     codes = list(points_attr.GetTimeSamples())
     point_samples = point_times = normal_samples = None
     if len(codes) > 1:
-        frames = [_array(points_attr.Get(t), np.float32, 3) for t in codes]  # one pxr read per sample
-        sizes = {f.shape[0] for f in frames}
+        frames = [points_attr.Get(t) for t in codes]  # one pxr read per sample, one conversion
+        sizes = {0 if f is None else len(f) for f in frames}
         if len(sizes) != 1:
             raise FormatError(f"mesh {name}: 'points' changes its count over time ({sorted(sizes)}); animkit needs fixed connectivity")
-        point_samples = np.stack(frames)
+        point_samples = np.array(frames, dtype=np.float32).reshape(len(codes), -1, 3)
         point_times = np.asarray(codes, dtype=np.float64) / tcps
         points = point_samples[0]
     else:
