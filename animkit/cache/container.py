@@ -15,6 +15,8 @@ import numpy as np
 
 from animkit.errors import FormatError
 
+from .entropy import MAX_EXPANSION
+
 SIGNATURE = b"\x89AKC\r\n\x1a\n"
 TRAILER_MAGIC = b"AKCTAIL\x00"
 TRAILER = struct.Struct("<Q8s")
@@ -190,6 +192,11 @@ def read_layout(handle, file_size):
             raise FormatError(f"INDX: group {i} at byte {offset} lies past the index")
         handle.seek(offset + 4)
         (length,) = struct.unpack("<Q", handle.read(8))
+        # The group's positions stream must decompress to 3·planes·count·V >= 3·count·V bytes, at
+        # most MAX_EXPANSION times its size: this bounds V by the file size before any allocation.
+        if 3 * count * header.vertex_count > MAX_EXPANSION * length + 1024:
+            raise FormatError(f"INDX: group {i} of {length} bytes cannot hold {count} frames of "
+                              f"{header.vertex_count} vertices")
         expect_offset = offset + CHUNK_HEAD.size + length + CRC.size
         expect_frame = first + count
     if expect_offset != index_at or expect_frame != frame_count:

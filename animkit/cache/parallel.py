@@ -20,7 +20,10 @@ import contextlib
 import dataclasses
 import glob
 import hashlib
+import inspect
+import multiprocessing
 import os
+import threading
 import time
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -73,14 +76,19 @@ def encode_group_task(plan, first_frame, positions, normals=None):
     """GRUP payload of frames ``first_frame ...`` (n, V, 3): the serial encoder's steps for one group."""
     q = quantize.quantize(positions, plan.grid, first_frame=first_frame)
     tables = _tables(plan)
-    order = tables.t.order
     oct_q = None
     if plan.normal_bits:
         normals = np.asarray(normals)
         quantize.first_non_finite(normals, "normals", first_frame)
-        oct_q = quantize.octahedral_encode(normals, plan.normal_bits)[:, order]
-    return codec.encode_group(q[:, order], first_frame, tables, level=plan.level, normals=oct_q,
-                              spatial=plan.spatial, temporal=plan.temporal)
+        oct_q = _rank_major(quantize.octahedral_encode(normals, plan.normal_bits), tables)
+    return codec.encode_group(_rank_major(q, tables), first_frame, tables, level=plan.level,
+                              normals=oct_q, spatial=plan.spatial, temporal=plan.temporal)
+
+
+def _rank_major(frames, tables):
+    # (n, V, D) in vertex order → (V, n, D) in traversal rank order, as Encoder hands groups to
+    # encode_group (codec.Encoder._flush).
+    return frames[:, tables.t.order].transpose(1, 0, 2)
 
 
 class _FrameSource:
@@ -196,9 +204,20 @@ def _executor(workers, client, retries):
         raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
     if workers == 1:
         return _Inline()
+    return _process_pool(workers)
+
+
+def _process_pool(workers):
     # Processes, not threads: measured on 2 cores, zstd-19 + NumPy group encoding scales better
-    # in processes (animkit/bench/parallel.py times both).
-    return concurrent.futures.ProcessPoolExecutor(int(workers))
+    # in processes (animkit/bench/parallel.py times both). Fork is the fastest start and needs no
+    # `if __name__ == "__main__"` guard in scripts, but forking a process that runs other threads
+    # (a Dask client, say) can deadlock the child: then a fork server starts the workers.
+    if threading.active_count() == 1 and "fork" in multiprocessing.get_all_start_methods():
+        context = multiprocessing.get_context("fork")
+    else:
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload(["animkit.cache.parallel"])
+    return concurrent.futures.ProcessPoolExecutor(int(workers), mp_context=context)
 
 
 def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None, bits=16,
@@ -297,3 +316,294 @@ def _write_next(encoder, pending, progress):
     encoder.writer.add_group(future.result(), first, count)
     if progress is not None:
         progress(count)
+
+
+# -- many files -----------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class JobResult:
+    """The outcome of encoding one input: ``ok`` with sizes, or the message that failed it."""
+
+    input: str
+    output: str
+    ok: bool
+    message: str = ""
+    frames: int = 0
+    vertices: int = 0
+    raw_bytes: int = 0
+    file_bytes: int = 0
+    seconds: float = 0.0
+
+    @property
+    def ratio(self):
+        return self.raw_bytes / self.file_bytes if self.file_bytes else 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class EncodeSummary:
+    """Per input, in the order given: what was written or why it failed."""
+
+    results: tuple
+    seconds: float
+
+    @property
+    def succeeded(self):
+        return tuple(r for r in self.results if r.ok)
+
+    @property
+    def failed(self):
+        return tuple(r for r in self.results if not r.ok)
+
+    @property
+    def all_ok(self):
+        return not self.failed
+
+
+SEQUENCE_SUFFIXES = (".obj", ".ply")
+
+
+def expand_inputs(patterns):
+    """Inputs from paths and globs: each .npz is one input; an OBJ/PLY glob is one sequence.
+
+    ``'shots/*.npz'`` gives one input per file; ``'shot/frame_*.obj'`` gives one input (the
+    glob) whose frames are the matching files. A pattern that matches nothing raises InputError.
+    """
+    if isinstance(patterns, (str, os.PathLike)):
+        patterns = [patterns]
+    inputs = []
+    for pattern in patterns:
+        text = os.fspath(pattern)
+        if not glob.has_magic(text):
+            inputs.append(text)
+            continue
+        matches = sorted(glob.glob(text))
+        if not matches:
+            raise InputError(f"input {text!r}: matches no file")
+        if all(m.lower().endswith(SEQUENCE_SUFFIXES) for m in matches):
+            inputs.append(text)
+        else:
+            inputs.extend(matches)
+    if not inputs:
+        raise InputError("inputs: expected at least one .npz file or OBJ/PLY glob")
+    return inputs
+
+
+def output_name(input):
+    """The .akc name of an input: the .npz's stem, or the folder of an OBJ/PLY sequence."""
+    path = Path(os.fspath(input))
+    if glob.has_magic(str(path)) or path.suffix.lower() in SEQUENCE_SUFFIXES:
+        # Frames of a sequence usually share a folder named after the shot (shot/frame_0001.obj).
+        folder = path.parent
+        while glob.has_magic(folder.name):
+            folder = folder.parent
+        stem = folder.resolve().name or path.stem
+    else:
+        stem = path.stem
+    return f"{stem}.akc"
+
+
+def _outputs(inputs, out_dir):
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        raise InputError(f"out_dir {str(out_dir)!r}: not an existing folder")
+    outputs, seen = [], {}
+    for item in inputs:
+        out = out_dir / output_name(item)
+        if out in seen:
+            raise InputError(f"inputs {seen[out]!r} and {item!r} would both be written to {str(out)!r}; "
+                             f"encode them into different folders")
+        seen[out] = item
+        outputs.append(out)
+    return outputs
+
+
+def _sequence_arguments(seq, normals, uvs, what):
+    # Which normals/UVs to store, as `animkit encode` decides it (None: when the input has them).
+    from animkit.math.mesh import vertex_normals
+
+    positions = seq["positions"]
+    stored_normals = None
+    if normals or (normals is None and "normals" in seq):
+        stored_normals = seq.get("normals")
+        if stored_normals is None:
+            stored_normals = vertex_normals(positions, seq["faces"])
+        elif stored_normals.ndim == 2:
+            stored_normals = np.broadcast_to(stored_normals, positions.shape)
+    stored_uvs = None
+    if uvs or (uvs is None and "uvs" in seq):
+        if "uvs" not in seq:
+            raise InputError(f"uvs: {what} has no UVs")
+        stored_uvs = seq["uvs"]
+        if stored_uvs.ndim == 3:
+            if not (stored_uvs == stored_uvs[:1]).all():
+                raise InputError(f"uvs: {what} has UVs that change over time, which .akc does not store")
+            stored_uvs = stored_uvs[0]
+    return stored_normals, stored_uvs
+
+
+def load_input(input):
+    """The sequence of one input (animkit.io.meshes.load_sequence); a seam tests patch in workers."""
+    from animkit.io import meshes
+
+    return meshes.load_sequence(input)
+
+
+def encode_file(input, output, options, *, workers=1, client=None, retries=DEFAULT_RETRIES):
+    """Encode one input file to ``output``; a bad input gives a failed JobResult, never a raise.
+
+    Unexpected errors (not AnimkitError or OSError) do raise, so that Dask retries the task.
+    """
+    start = time.perf_counter()
+    options = dict(options)
+    normals, uvs = options.pop("normals", None), options.pop("uvs", None)
+    try:
+        seq = load_input(input)
+        stored_normals, stored_uvs = _sequence_arguments(seq, normals, uvs, input)
+        positions = seq["positions"]
+        if workers == 1 and client is None:
+            stats = codec.encode(output, positions, seq["faces"], normals=stored_normals, uvs=stored_uvs,
+                                 **options)
+        else:
+            stats = encode_parallel(output, positions, seq["faces"], workers=workers, client=client,
+                                    normals=stored_normals, uvs=stored_uvs, retries=retries, **options)
+    except (AnimkitError, OSError) as exc:
+        return JobResult(str(input), str(output), False, f"{type(exc).__name__}: {exc}",
+                         seconds=time.perf_counter() - start)
+    return JobResult(str(input), str(output), True, "", positions.shape[0], positions.shape[1],
+                     stats.raw_bytes, stats.file_bytes, time.perf_counter() - start)
+
+
+def _remove_leftovers(output):
+    # A worker killed while writing cannot clean up after atomic_write: drop its temporary file.
+    for leftover in output.parent.glob(f".{glob.escape(output.name)}.*.part"):
+        with contextlib.suppress(FileNotFoundError):
+            leftover.unlink()
+
+
+def encode_many(inputs, out_dir, *, client=None, workers=1, retries=DEFAULT_RETRIES, timeout=None,
+                progress=None, **codec_options):
+    """Encode each input (an .npz, or an OBJ/PLY glob; globs of .npz expand) to ``out_dir/NAME.akc``.
+
+    Work goes to ``client`` (a dask.distributed Client or a scheduler address) or to ``workers``
+    local processes; one input alone is encoded group-parallel instead. A bad input fails its
+    own job (its message in the summary) and the others finish; tasks that raise unexpectedly are
+    retried ``retries`` times, and a worker that dies is replaced and its job run again. Outputs
+    are written atomically, so a failed job leaves no file. ``codec_options`` are those of
+    ``animkit.cache.encode`` with ``normals`` / ``uvs`` as True, False or None (store them when
+    the input has them). ``timeout`` (seconds) bounds the whole run. ``progress`` is called with
+    1 per input finished. Returns an EncodeSummary.
+    """
+    start = time.perf_counter()
+    _check_options(codec_options)
+    inputs = expand_inputs(inputs)
+    outputs = _outputs(inputs, out_dir)
+    own_client = isinstance(client, str)
+    if own_client:
+        client = connect(client)
+    try:
+        if len(inputs) == 1:
+            results = [encode_file(inputs[0], outputs[0], codec_options, workers=workers, client=client,
+                                   retries=retries)]
+            if progress is not None:
+                progress(1)
+        elif client is not None:
+            results = _many_on_dask(client, inputs, outputs, codec_options, retries, timeout, progress)
+        else:
+            results = _many_local(workers, inputs, outputs, codec_options, retries, timeout, progress)
+    finally:
+        if own_client:
+            client.close()
+        for out in outputs:
+            _remove_leftovers(out)
+    return EncodeSummary(tuple(results), time.perf_counter() - start)
+
+
+def _check_options(options):
+    known = set(inspect.signature(codec.encode).parameters) - {"path", "positions", "faces", "progress"}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise InputError(f"codec options: unknown {', '.join(unknown)}; expected some of {', '.join(sorted(known))}")
+    for name in ("normals", "uvs"):
+        if options.get(name) not in (None, True, False):
+            raise InputError(f"{name}: expected True, False or None (store when the input has them), "
+                             f"got {type(options[name]).__name__}")
+
+
+def connect(address, *, timeout=30):
+    """A dask.distributed Client for a scheduler address (Dask is the optional animkit[dask])."""
+    distributed = require("dask.distributed", feature="--scheduler", extra="dask")
+    try:
+        return distributed.Client(address, timeout=timeout)
+    except (OSError, TimeoutError) as exc:
+        raise InputError(f"scheduler {address!r}: cannot connect ({exc})") from None
+
+
+def _crashed(input, output, exc):
+    return JobResult(str(input), str(output), False, f"{type(exc).__name__}: {exc}")
+
+
+def _many_local(workers, inputs, outputs, options, retries, timeout, progress):
+    if not isinstance(workers, (int, np.integer)) or isinstance(workers, bool) or workers < 1:
+        raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
+    results = [None] * len(inputs)
+    if workers == 1:
+        for i, (item, out) in enumerate(zip(inputs, outputs)):
+            results[i] = encode_file(item, out, options)
+            if progress is not None:
+                progress(1)
+        return results
+    deadline = None if timeout is None else time.monotonic() + timeout
+    attempts = [0] * len(inputs)
+    todo = list(range(len(inputs)))
+    while todo:
+        # A worker process that dies breaks the whole pool: start a new one for the jobs it took.
+        again = []
+        with _process_pool(min(int(workers), len(todo))) as pool:
+            futures = {pool.submit(encode_file, inputs[i], outputs[i], options): i for i in todo}
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            try:
+                for future in concurrent.futures.as_completed(futures, timeout=left):
+                    i = futures[future]
+                    try:
+                        results[i] = future.result()
+                    except BrokenProcessPool as exc:
+                        attempts[i] += 1
+                        if attempts[i] <= retries:
+                            again.append(i)
+                            continue
+                        results[i] = _crashed(inputs[i], outputs[i], exc)
+                    except Exception as exc:  # a bug, not a bad input: report it, finish the others
+                        results[i] = _crashed(inputs[i], outputs[i], exc)
+                    if progress is not None:
+                        progress(1)
+            except concurrent.futures.TimeoutError:
+                for future in futures:
+                    future.cancel()
+                for i in todo:
+                    if results[i] is None:
+                        results[i] = JobResult(inputs[i], str(outputs[i]), False, f"timed out after {timeout} s")
+                return results
+        todo = sorted(again)
+    return results
+
+
+def _many_on_dask(client, inputs, outputs, options, retries, timeout, progress):
+    distributed = require("dask.distributed", feature="--scheduler", extra="dask")
+    futures = {client.submit(encode_file, item, str(out), options, retries=retries, pure=False): i
+               for i, (item, out) in enumerate(zip(inputs, outputs))}
+    results = [None] * len(inputs)
+    try:
+        for future in distributed.as_completed(futures, timeout=timeout):
+            i = futures[future]
+            try:
+                results[i] = future.result()
+            except Exception as exc:  # retries exhausted, or the worker died too often (KilledWorker)
+                results[i] = _crashed(inputs[i], outputs[i], exc)
+            if progress is not None:
+                progress(1)
+    except (TimeoutError, distributed.TimeoutError):
+        for future, i in futures.items():
+            if results[i] is None:
+                future.cancel()
+                results[i] = JobResult(inputs[i], str(outputs[i]), False, f"timed out after {timeout} s")
+    return results

@@ -1,0 +1,128 @@
+"""Corrupt, truncated and hostile files raise FormatError; bad input raises InputError."""
+
+import struct
+import zlib
+
+import numpy as np
+import pytest
+
+import animkit.cache as cache
+from animkit.errors import FormatError, InputError
+
+from .helpers import grid_mesh, wave
+
+
+@pytest.fixture(scope="module")
+def small_file(tmp_path_factory):
+    rest, faces = grid_mesh(4)
+    path = tmp_path_factory.mktemp("robust") / "small.akc"
+    normals = np.broadcast_to(np.float32([0, 1, 0]), (5, 16, 3))
+    cache.encode(path, wave(rest, 5), faces, keyframe_interval=2, bits=10, normals=normals,
+                 uvs=rest[:, [0, 2]])
+    return path.read_bytes()
+
+
+def decode_bytes(tmp_path, data):
+    path = tmp_path / "x.akc"
+    path.write_bytes(data)
+    with cache.CacheReader(path) as reader:
+        reader.read()
+        reader.normals()
+        return reader
+
+
+def test_small_file_decodes(tmp_path, small_file):
+    decode_bytes(tmp_path, small_file)
+
+
+def test_truncation_at_every_byte_offset_raises_format_error(tmp_path, small_file):
+    for cut in range(len(small_file)):
+        with pytest.raises(FormatError):
+            decode_bytes(tmp_path, small_file[:cut])
+
+
+def test_random_byte_mutations_raise_format_error(tmp_path, small_file):
+    # Any changed byte sits in the signature, a chunk header, a payload, a CRC or the trailer,
+    # and each of those is checked, so every mutation must be caught (never a wrong decode).
+    rng = np.random.default_rng(1234)
+    for _ in range(2000):
+        data = bytearray(small_file)
+        for at in rng.integers(0, len(data), size=rng.integers(1, 4)):
+            data[at] ^= int(rng.integers(1, 256))
+        with pytest.raises(FormatError):
+            decode_bytes(tmp_path, bytes(data))
+
+
+def rewrite_chunk(data, tag, edit):
+    """Apply ``edit`` to the payload of chunk ``tag`` and fix its CRC: a forged, 'valid' file."""
+    at = 8
+    while True:
+        found, length = struct.unpack_from("<4sQ", data, at)
+        if found == tag:
+            payload = bytearray(data[at + 12:at + 12 + length])
+            edit(payload)
+            head = struct.pack("<4sQ", tag, len(payload))
+            crc = struct.pack("<I", zlib.crc32(bytes(payload), zlib.crc32(head)))
+            return data[:at] + head + bytes(payload) + crc + data[at + 16 + length:]
+        at += 16 + length
+
+
+def test_forged_huge_vertex_count_is_rejected_before_allocating(tmp_path, small_file):
+    def huge(payload):
+        payload[4:8] = struct.pack("<I", 2**32 - 1)
+
+    with pytest.raises(FormatError):
+        decode_bytes(tmp_path, rewrite_chunk(small_file, b"HEAD", huge))
+
+
+def test_forged_bits_outside_range_is_rejected(tmp_path, small_file):
+    def bad_bits(payload):
+        payload[16] = 40
+
+    with pytest.raises(FormatError, match="bits"):
+        decode_bytes(tmp_path, rewrite_chunk(small_file, b"HEAD", bad_bits))
+
+
+def test_forged_unknown_predictor_is_rejected(tmp_path, small_file):
+    def bad_mode(payload):
+        payload[8] = 9
+
+    with pytest.raises(FormatError, match="predictor"):
+        decode_bytes(tmp_path, rewrite_chunk(small_file, b"GRUP", bad_mode))
+
+
+def test_not_an_akc_file(tmp_path):
+    with pytest.raises(FormatError, match="signature"):
+        decode_bytes(tmp_path, b"hello world, this is not a cache file at all")
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_input_names_first_frame_and_vertex(tmp_path, bad):
+    rest, faces = grid_mesh(3)
+    p = wave(rest, 4)
+    p[2, 5, 1] = bad
+    p[3, 1, 0] = bad
+    with pytest.raises(InputError, match=r"frame 2, vertex 5"):
+        cache.encode(tmp_path / "a.akc", p, faces)
+    assert not (tmp_path / "a.akc").exists()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(bits=0), "bits"), (dict(bits=17), "bits"), (dict(keyframe_interval=-1), "keyframe_interval"),
+    (dict(level=0), "level"), (dict(spatial="fancy"), "spatial"), (dict(temporal="x"), "temporal"),
+    (dict(max_error=-1.0), "max_error"), (dict(max_error=1e-30), "max_error"),
+])
+def test_bad_options_raise_input_error(tmp_path, kwargs, match):
+    rest, faces = grid_mesh(3)
+    with pytest.raises(InputError, match=match):
+        cache.encode(tmp_path / "a.akc", wave(rest, 2), faces, **kwargs)
+
+
+def test_bad_shapes_and_faces_raise_input_error(tmp_path):
+    rest, faces = grid_mesh(3)
+    with pytest.raises(InputError, match="positions"):
+        cache.encode(tmp_path / "a.akc", rest, faces)
+    with pytest.raises(InputError, match="faces"):
+        cache.encode(tmp_path / "a.akc", wave(rest, 2), faces + 100)
+    with pytest.raises(InputError, match="uvs"):
+        cache.encode(tmp_path / "a.akc", wave(rest, 2), faces, uvs=np.zeros((3, 2)))
