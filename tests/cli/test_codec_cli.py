@@ -1,0 +1,94 @@
+"""`animkit encode | decode | info` end to end through click."""
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from animkit_cli.main import cli
+from tests.cache.helpers import expected_reconstruction, grid_mesh, wave
+
+
+@pytest.fixture()
+def sequence_npz(tmp_path):
+    rest, faces = grid_mesh(6)
+    p = wave(rest, 12)
+    path = tmp_path / "seq.npz"
+    np.savez(path, positions=p, faces=faces)
+    return path, p, faces
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+def test_encode_decode_info_round_trip(tmp_path, sequence_npz):
+    src, p, faces = sequence_npz
+    akc, out = tmp_path / "seq.akc", tmp_path / "out.npz"
+    result = run("encode", src, "-o", akc, "--keyframe-interval", 5, "--quiet")
+    assert result.exit_code == 0, result.output
+    assert "ratio" in result.output and "error bound" in result.output and "measured max error" in result.output
+    result = run("decode", akc, "-o", out, "--frames", "2:9")
+    assert result.exit_code == 0, result.output
+    data = np.load(out)
+    np.testing.assert_array_equal(data["positions"], expected_reconstruction(akc, p)[2:9])
+    np.testing.assert_array_equal(data["faces"], faces)
+    result = run("info", akc)
+    assert result.exit_code == 0 and "3 groups" in result.output and "16 bits" in result.output
+
+
+def test_max_error_option_meets_the_bound(tmp_path, sequence_npz):
+    src, p, _ = sequence_npz
+    akc = tmp_path / "seq.akc"
+    assert run("encode", src, "-o", akc, "--max-error", "1e-3").exit_code == 0
+    result = run("info", akc, "--json")
+    import json
+
+    info = json.loads(result.output)
+    assert info["error_bound"] <= 1e-3 and info["bits"] < 16
+
+
+def test_obj_glob_input(tmp_path):
+    import trimesh
+
+    rest, faces = grid_mesh(4)
+    p = wave(rest, 3)
+    for i, frame in enumerate(p):
+        trimesh.Trimesh(frame, faces, process=False).export(tmp_path / f"f{i:02d}.obj")
+    akc = tmp_path / "o.akc"
+    result = run("encode", str(tmp_path / "f*.obj"), "-o", akc)
+    assert result.exit_code == 0, result.output
+    from animkit.cache import decode
+
+    # OBJ text keeps ~7 significant digits, so compare within the bound plus that rounding.
+    assert np.abs(decode(akc) - p).max() <= 1e-5
+
+
+@pytest.mark.parametrize("args, message", [
+    (["encode", "missing.npz", "-o", "x.akc"], "no such file"),
+    (["info", "missing.akc"], "No such file"),
+    (["encode", "{src}", "-o", "x.akc", "--bits", "8", "--max-error", "0.1"], "exclude"),
+    (["decode", "{akc}", "-o", "out.txt"], "expected an .npz"),
+    (["decode", "{akc}", "-o", "out.npz", "--frames", "50:60"], "selects no frame"),
+    (["info", "{src}"], "signature"),
+])
+def test_user_mistakes_are_one_line_with_status_2(tmp_path, sequence_npz, monkeypatch, args, message):
+    src, _, _ = sequence_npz
+    akc = tmp_path / "seq.akc"
+    assert run("encode", src, "-o", akc).exit_code == 0
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(cli, [a.format(src=src, akc=akc) for a in args])
+    assert result.exit_code == 2, result.output
+    assert message in result.output
+    assert "Traceback" not in result.output
+
+
+def test_decode_to_usd_uses_the_point_cache_writer(tmp_path, sequence_npz):
+    pytest.importorskip("pxr")
+    src, p, _ = sequence_npz
+    akc, usd = tmp_path / "seq.akc", tmp_path / "seq.usda"
+    assert run("encode", src, "-o", akc).exit_code == 0
+    result = run("decode", akc, "-o", usd, "--frames", "0:4")
+    if result.exit_code == 2 and "not available" in result.output:
+        pytest.skip("animkit.io.usd.write_point_cache is not available yet")
+    assert result.exit_code == 0, result.output
+    assert usd.exists()
