@@ -81,17 +81,25 @@ def _blocked(kernel, batch, tail, dtype, *operands):
     into ``out`` (a view of the final array, so no block is allocated or copied twice).
     """
     n = int(np.prod(batch, dtype=np.int64))
+    if n <= BLOCK:
+        # One block: the kernels broadcast by themselves, so skip flattening (small inputs are
+        # dominated by per-call overhead, e.g. the joint-by-joint loops of a skeleton).
+        # A single element gets a batch axis of 1 so that kernels may write with out=.
+        lead = () if batch else (1,)
+        out = np.empty(lead + batch + tail, dtype)
+        kernel(out, *(a.reshape(lead + a.shape) for a, _ in operands), at=None)
+        return out.reshape(batch + tail)
     flat = []
     for a, core in operands:
         own = a.shape[: a.ndim - core]
-        if own == () and batch != ():
+        if own == ():
             flat.append((a, False))
             continue
         if own != batch:
             a = np.broadcast_to(a, batch + a.shape[a.ndim - core:])
         flat.append((a.reshape((n,) + a.shape[a.ndim - core:]), True))
     out = np.empty((n,) + tail, dtype)
-    for start in range(0, max(n, 1), BLOCK):
+    for start in range(0, n, BLOCK):
         rows = slice(start, start + BLOCK)
         kernel(out[rows], *[a[rows] if split else a for a, split in flat], at=(start, batch))
     return out.reshape(batch + tail)
@@ -242,9 +250,10 @@ def to_axis_angle(q):
     raise_where((nv == 0) & (q[..., 3] == 0), "q", "zero quaternion is not a rotation")
     angle = 2 * np.arctan2(nv, np.abs(q[..., 3]))
     sign = np.where(q[..., 3] < 0, -1, 1).astype(q.dtype)
-    safe = np.where(nv > 0, nv, 1)
+    # Written as "== 0" so that NaN stays NaN instead of becoming the default axis.
+    safe = np.where(nv == 0, 1, nv)
     axis = q[..., :3] * (sign / safe)[..., None]
-    axis[..., 0] = np.where(nv > 0, axis[..., 0], 1)
+    axis[..., 0] = np.where(nv == 0, 1, axis[..., 0])
     return axis, angle
 
 
@@ -253,8 +262,8 @@ def exp(q):
     q = _quat(q, "q", result_dtype(q))
     theta = np.sqrt(dot3(q, q))
     # sin(θ)/θ is accurate for every θ > 0 (no cancellation); only θ = 0 needs its limit 1.
-    sinc = np.sin(theta) / np.where(theta > 0, theta, 1)
-    sinc = np.where(theta > 0, sinc, 1)
+    sinc = np.sin(theta) / np.where(theta == 0, 1, theta)
+    sinc = np.where(theta == 0, 1, sinc)
     scale = np.exp(q[..., 3])
     out = np.empty_like(q)
     out[..., :3] = q[..., :3] * (scale * sinc)[..., None]
@@ -276,7 +285,7 @@ def log(q):
     phi = np.arctan2(nv, w)
     # Where |q_v| = 0 the vector part is 0 whatever the ratio; for w < 0 the axis is then
     # arbitrary and +x is used (angle π).
-    ratio = phi / np.where(nv > 0, nv, 1)
+    ratio = phi / np.where(nv == 0, 1, nv)
     out = np.empty_like(q)
     out[..., :3] = q[..., :3] * ratio[..., None]
     out[..., 0] = np.where((nv == 0) & (w < 0), np.pi, out[..., 0])
@@ -324,7 +333,7 @@ def _to_matrix_kernel(m, q, at):
     n2 += z * z
     n2 += w * w
     raise_where(n2 == 0, "q", "zero quaternion is not a rotation", at)
-    s = np.divide(2, n2, out=n2)
+    s = 2 / n2
     xs, ys, zs = x * s, y * s, z * s
     o = m.reshape(m.shape[:-2] + (9,))
     xx, yy, zz = x * xs, y * ys, z * zs

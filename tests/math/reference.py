@@ -1,0 +1,115 @@
+"""Independent references for the rotation tests: exact-as-possible values in extended precision.
+
+Errors are measured against values built in ``np.longdouble`` (80-bit x87 on x86-64, 64-bit
+mantissa, eps 1.1e-19), so the reference itself is ~1000× more precise than the float64 code
+under test and its own rounding never eats into a tolerance.
+
+The angle between two rotations is taken from their relative quaternion ``r = a b*`` as
+``2 atan2(|r_v|, |r_w|)``, never ``acos``: near 0, ``acos(1 − x)`` turns a rounding of 1e-19 in
+its argument into an angle of 4.7e-10, which would make a 1e-13 tolerance unmeasurable.
+"""
+
+import numpy as np
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+LD = np.longdouble
+
+
+def ld_normalize(q):
+    q = np.asarray(q, LD)
+    return q / np.sqrt((q * q).sum(-1, keepdims=True))
+
+
+def ld_multiply(p, q):
+    p, q = np.asarray(p, LD), np.asarray(q, LD)
+    px, py, pz, pw = np.moveaxis(p, -1, 0)
+    qx, qy, qz, qw = np.moveaxis(q, -1, 0)
+    return np.stack([
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy + py * qw + pz * qx - px * qz,
+        pw * qz + pz * qw + px * qy - py * qx,
+        pw * qw - px * qx - py * qy - pz * qz,
+    ], axis=-1)
+
+
+def ld_conjugate(q):
+    q = np.array(q, LD)
+    q[..., :3] *= -1
+    return q
+
+
+def rotation_angle_error(q, q_ref):
+    """Angle (radians, float64) of the rotation taking ``q_ref`` to ``q``; sign-insensitive."""
+    r = ld_multiply(ld_normalize(q), ld_conjugate(ld_normalize(q_ref)))
+    nv = np.sqrt((r[..., :3] ** 2).sum(-1))
+    return (2 * np.arctan2(nv, np.abs(r[..., 3]))).astype(np.float64)
+
+
+def ld_from_axis_angle(axis, angle):
+    """Unit quaternion in longdouble of ``angle`` about ``axis`` (normalized in longdouble)."""
+    axis = np.asarray(axis, LD)
+    axis = axis / np.sqrt((axis * axis).sum(-1, keepdims=True))
+    half = np.asarray(angle, LD)[..., None] / 2
+    shape = np.broadcast_shapes(axis.shape[:-1] + (1,), half.shape)
+    return np.concatenate([axis * np.sin(half), np.broadcast_to(np.cos(half), shape)], axis=-1)
+
+
+def ld_to_matrix(q):
+    """Eq. 4.46 in longdouble of a unit quaternion."""
+    x, y, z, w = np.moveaxis(np.asarray(q, LD), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def ld_rotate(q, v):
+    """``q v q*`` in longdouble."""
+    v = np.asarray(v, LD)
+    pure = np.concatenate([v, np.zeros(v.shape[:-1] + (1,), LD)], -1)
+    return ld_multiply(ld_multiply(q, pure), ld_conjugate(q))[..., :3]
+
+
+def vector_angle(a, b):
+    """Angle between vectors, longdouble ``2 atan2(|â − b̂|, |â + b̂|)`` (accurate at 0 and π)."""
+    a, b = np.asarray(a, LD), np.asarray(b, LD)
+    a = a / np.sqrt((a * a).sum(-1, keepdims=True))
+    b = b / np.sqrt((b * b).sum(-1, keepdims=True))
+    return (2 * np.arctan2(np.sqrt(((a - b) ** 2).sum(-1)), np.sqrt(((a + b) ** 2).sum(-1)))).astype(np.float64)
+
+
+# --- hypothesis strategies -------------------------------------------------------------------
+
+_coordinate = st.floats(-1, 1, allow_nan=False, width=64)
+
+
+def batches(last, *, min_norm=0.1, max_rows=8):
+    """(n, last) float64 arrays of rows with norm ≥ min_norm (away from the zero vector)."""
+    return hnp.arrays(
+        np.float64, st.tuples(st.integers(1, max_rows), st.just(last)), elements=_coordinate
+    ).filter(lambda a: bool((np.linalg.norm(a, axis=-1) >= min_norm).all()))
+
+
+def unit_quats(max_rows=8):
+    return batches(4, max_rows=max_rows).map(lambda a: a / np.linalg.norm(a, axis=-1, keepdims=True))
+
+
+def vectors(max_rows=8):
+    return batches(3, max_rows=max_rows)
+
+
+DTYPES = [np.float32, np.float64]
+
+
+def tolerance(dtype, f64=1e-12):
+    """Angle tolerances of the issue, justified once here.
+
+    float64: 1e-12 for well-conditioned operations. Each function is a fixed chain of at most
+    ~40 roundings of eps = 2.2e-16 on values of order 1, so its error is a few 1e-15; 1e-12
+    leaves two orders of magnitude of margin while still catching any formula that loses
+    digits to cancellation (those err by 1e-8 and more). float32: 2e-6 ≈ 17 eps32 for the same
+    reason (eps32 = 1.2e-7), including the rounding of the float64 reference input to float32.
+    """
+    return f64 if np.dtype(dtype) == np.float64 else 2e-6
