@@ -200,11 +200,15 @@ class _DaskSubmitter:
 def _executor(workers, client, retries):
     if client is not None:
         return _DaskSubmitter(client, retries)
-    if not isinstance(workers, (int, np.integer)) or isinstance(workers, bool) or workers < 1:
-        raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
     if workers == 1:
         return _Inline()
     return _process_pool(workers)
+
+
+def _check_workers(workers):
+    if not isinstance(workers, (int, np.integer)) or isinstance(workers, bool) or workers < 1:
+        raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
+    return int(workers)
 
 
 def _process_pool(workers):
@@ -236,6 +240,8 @@ def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None,
     the number of frames written. Returns codec.EncodeStats.
     """
     start_time = time.perf_counter()
+    if client is None:
+        workers = _check_workers(workers)
     if bounds is None:
         bounds = streaming_bounds(positions_or_reader)
     lo, hi = (np.asarray(b, dtype=np.float64).reshape(-1) for b in bounds)
@@ -543,12 +549,14 @@ def _crashed(input, output, exc):
 
 
 def _many_local(workers, inputs, outputs, options, retries, timeout, progress):
-    if not isinstance(workers, (int, np.integer)) or isinstance(workers, bool) or workers < 1:
-        raise InputError(f"workers: expected an integer >= 1, got {workers!r}")
+    workers = _check_workers(workers)
     results = [None] * len(inputs)
     if workers == 1:
         for i, (item, out) in enumerate(zip(inputs, outputs)):
-            results[i] = encode_file(item, out, options)
+            try:
+                results[i] = encode_file(item, out, options)
+            except Exception as exc:  # a bug, not a bad input: report it, finish the others
+                results[i] = _crashed(item, out, exc)
             if progress is not None:
                 progress(1)
         return results

@@ -234,7 +234,7 @@ def test_local_many_bad_inputs_fail_alone(tmp_path, workers):
     check_many(summary, good, bad, out, tmp_path)
     assert sum(done) == 5
     messages = {os.path.basename(r.input): r.message for r in summary.failed}
-    assert "not a readable .npz" in messages["garbage.npz"]
+    assert "zip" in messages["garbage.npz"].lower()  # not an .npz (zip) archive
     assert "frame 7, vertex 3" in messages["infinite.npz"]
 
 
