@@ -1,19 +1,22 @@
 """The demo's pictures: the methods side by side, labelled, as a PNG and an animated GIF.
 
 Each panel is one method's decoded frame drawn by animkit's rasterizer with the same camera and
-lights, so the panels differ only by the skinning. The camera frames the points it is given
-(the twist frame for the PNG, every frame for the GIF) from a three-quarter view. Labels are
-drawn with Pillow's ImageDraw into a coverage mask, which is then blended into the linear float
-image, so the writer's own colour handling applies to text and render alike.
+lights (``animkit render``'s three-point rig), so the panels differ only by the skinning. The
+camera fits the points it is given (the twist frame for the PNG, every frame for the GIF) as
+tightly as the frustum allows, from a three-quarter view. Labels are drawn with Pillow's
+ImageDraw into a coverage mask that is blended into the linear float image, so text and render
+go through the same writer.
 """
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from animkit.math import projection
+from animkit.math.mesh import bounding_box
 from animkit.render import Material, render
+from animkit.render.camera import bounding_sphere
 from animkit.render.image import write_gif, write_png
-from animkit.render.lights import DirectionalLight
+from animkit.render.lights import three_point_rig
 
 PNG_PANEL = 420
 GIF_PANEL = 300
@@ -59,19 +62,15 @@ def _camera(points, aspect):
     return view, proj
 
 
-def _lights():
-    # Key from the upper left front, a dimmer fill from the right, a rim from behind.
-    return [
-        DirectionalLight(direction=(0.5, -0.6, -0.7), color=(0.95, 0.92, 0.88)),
-        DirectionalLight(direction=(-0.7, -0.1, -0.5), color=(0.35, 0.38, 0.45)),
-        DirectionalLight(direction=(0.0, -0.4, 0.9), color=(0.3, 0.3, 0.3)),
-    ]
+def _lights(points):
+    # animkit render's default key/fill/rim rig, around the bounding sphere of what is framed.
+    return three_point_rig(*bounding_sphere(*bounding_box(points)))
 
 
-def _panel(points, faces, camera, size):
-    view, proj = camera
+def _panel(points, faces, setup, size):
+    view, proj, lights = setup
     result = render(
-        points, faces, view=view, projection=proj, lights=_lights(),
+        points, faces, view=view, projection=proj, lights=lights,
         material=Material(model="lambert", surface_color=SURFACE),
         width=size, height=size, background=BACKGROUND,
     )
@@ -126,22 +125,24 @@ def draw_comparison(out_dir, faces, decoded, details, *, twist_frame, gif_every,
     tick = progress or (lambda n: None)
     methods = list(decoded)
     twist_points = np.concatenate([decoded[m][twist_frame] for m in methods])
-    camera = _camera(twist_points, 1.0)
+    setup = (*_camera(twist_points, 1.0), _lights(twist_points))
     panels = []
     for m in methods:
-        panels.append(_panel(decoded[m][twist_frame], faces, camera, PNG_PANEL))
+        panels.append(_panel(decoded[m][twist_frame], faces, setup, PNG_PANEL))
         tick(1)
     png = out_dir / "comparison.png"
     write_png(png, _compose(panels, [(m, details[m]) for m in methods], title))
 
     frames = range(0, decoded[methods[0]].shape[0], gif_every)
-    # One camera for the whole clip (every method, every frame) so the GIF does not zoom.
-    camera = _camera(np.concatenate([decoded[m][::gif_every].reshape(-1, 3) for m in methods]), 1.0)
+    # One camera and one light rig for the whole clip (every method, every frame) so the GIF
+    # neither zooms nor flickers.
+    clip_points = np.concatenate([decoded[m][::gif_every].reshape(-1, 3) for m in methods])
+    setup = (*_camera(clip_points, 1.0), _lights(clip_points))
     gif_frames = []
     for f in frames:
         row = []
         for m in methods:
-            row.append(_panel(decoded[m][f], faces, camera, GIF_PANEL))
+            row.append(_panel(decoded[m][f], faces, setup, GIF_PANEL))
             tick(1)
         gif_frames.append(_compose(row, methods))
     gif = out_dir / "comparison.gif"

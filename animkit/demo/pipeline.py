@@ -128,7 +128,7 @@ def run_demo(out_dir, *, progress=None, scene=None):
         decoded[method] = back
 
     outputs = {f"{r.method.lower()}.akc": r.cache_path for r in results}
-    details = {r.method: f"volume {100 * r.volume_change:+.1f}%".replace("-", "\u2212") for r in results}
+    details = {r.method: f"volume {100 * r.volume_change:+.1f}%" for r in results}
     outputs.update(picture.draw_comparison(
         out, mesh.faces, decoded, details, twist_frame=twist_frame, gif_every=GIF_EVERY,
         title=(f"frame {twist_frame}: elbow bent {BEND_DEG:.0f}°, wrist twisted {TWIST_DEG:.0f}°;"
