@@ -1,0 +1,238 @@
+"""`animkit bench codec`: the .akc codec against the tools users have today, in the same run.
+
+Per sequence (horse first 24 frames — its 48 frames are two identical cycles, so 24 is the fair
+figure —, horse 48, samba) and setting (bits 11, 14, 16; each predictor forced; keyframe
+interval 8, 32, 0): ratio (raw float32 bytes / file bytes), max error as a fraction of the
+bounding-box diagonal, encode and decode MB/s of raw float32. Anchors on the same grid: zstd-19 of
+the raw float32; frame deltas + zigzag + byte planes + zstd-19; meshoptimizer's vertex codec on
+the quantized frame deltas + zstd-19; Draco per frame (connectivity in every frame). The goals of
+issue 4 are checked in a summary table: ratio ≥ 1.5× the best anchor, ≥ 10× raw on smooth
+sequences, decode ≥ 0.5× zstd's decompression speed of the raw float32, encode ≥ 10 MB/s.
+"""
+
+import importlib
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import zstandard
+
+from animkit import cache
+from animkit.bench import Table, median_time
+from animkit.bench.plots import scatter
+from animkit.cache import entropy, quantize
+from animkit.cache.codec import DEFAULT_LEVEL
+from animkit.math.mesh import bounding_box
+
+ANCHOR_LEVEL = 19
+PREDICTORS = [(t, s) for t in ("intra", "previous", "extrapolate") for s in ("none", "average", "parallelogram")]
+
+
+def _optional(name):
+    try:
+        return importlib.import_module(name)
+    except ImportError:
+        return None
+
+
+def sequences(data_dir, quick):
+    path = Path(data_dir) / "caches"
+    out = []
+    horse, samba = path / "horse_gallop.npz", path / "samba.npz"
+    if horse.exists():
+        d = np.load(horse)
+        out.append(("horse-24", d["positions"][:24], d["faces"]))
+        if not quick:
+            out.append(("horse-48", d["positions"], d["faces"]))
+    if samba.exists():
+        d = np.load(samba)
+        out.append(("samba" if not quick else "samba-48", d["positions"] if not quick else d["positions"][:48],
+                    d["faces"]))
+    return out
+
+
+class Measure:
+    """Times and errors of one method on one sequence (MB/s are of the raw float32 stream)."""
+
+    def __init__(self, positions, repeat):
+        self.p = positions
+        self.raw = positions.nbytes
+        lo, hi = bounding_box(positions)
+        self.diagonal = float(np.linalg.norm(hi - lo))
+        self.repeat = repeat
+
+    def row(self, encode, decode):
+        """encode() → size in bytes; decode() → positions or None when the method cannot say."""
+        size = encode()
+        t_enc = median_time(encode, repeat=self.repeat, warmup=0)
+        out = decode()
+        t_dec = median_time(decode, repeat=self.repeat, warmup=0)
+        err = float("nan") if out is None else float(np.abs(out.astype(np.float64) - self.p).max()) / self.diagonal
+        return self.raw / size, err, self.raw / t_enc / 1e6, self.raw / t_dec / 1e6
+
+
+def grid_of(positions, bits):
+    lo, hi = bounding_box(positions)
+    grid = quantize.grid_for(lo, hi, bits)
+    return grid, quantize.quantize(positions, grid)
+
+
+def anchor_zstd_raw(m):
+    blob = {}
+
+    def enc():
+        blob["z"] = zstandard.ZstdCompressor(level=ANCHOR_LEVEL).compress(m.p.tobytes())
+        return len(blob["z"])
+
+    def dec():
+        return np.frombuffer(zstandard.ZstdDecompressor().decompress(blob["z"]), np.float32).reshape(m.p.shape)
+
+    return enc, dec
+
+
+def anchor_delta_planes(m, bits):
+    grid, q = grid_of(m.p, bits)
+    blob = {}
+
+    def enc():
+        d = np.diff(q, axis=0, prepend=0).reshape(-1, 3)
+        data, planes = entropy.to_planes(d)
+        blob["z"], blob["planes"] = zstandard.ZstdCompressor(level=ANCHOR_LEVEL).compress(data), planes
+        return len(blob["z"])
+
+    def dec():
+        raw = zstandard.ZstdDecompressor().decompress(blob["z"])
+        d = entropy.from_planes(raw, blob["planes"], (q.size // 3, 3)).reshape(q.shape)
+        return quantize.dequantize(np.cumsum(d, axis=0), grid)
+
+    return enc, dec
+
+
+def anchor_meshopt(m, bits, meshopt):
+    grid, q = grid_of(m.p, bits)
+    v = q.shape[1]
+    blob = {}
+
+    def enc():
+        # Frame deltas wrap modulo 2^16 (lossless for grids of <= 16 bits); the vertex codec
+        # wants a multiple of 4 bytes per vertex, so xyz are padded with a zero channel.
+        d = np.diff(q, axis=0, prepend=0).astype(np.uint16)
+        padded = np.zeros((q.shape[0], v, 4), np.uint16)
+        padded[..., :3] = d
+        frames = [meshopt.encode_vertex_buffer(padded[f], v, 8) for f in range(q.shape[0])]
+        blob["sizes"] = [len(f) for f in frames]
+        blob["z"] = zstandard.ZstdCompressor(level=ANCHOR_LEVEL).compress(b"".join(frames))
+        return len(blob["z"]) + 4 * len(frames)  # + a frame size table
+
+    def dec():
+        raw = zstandard.ZstdDecompressor().decompress(blob["z"])
+        at, out = 0, []
+        for size in blob["sizes"]:
+            # Not dtype=: meshoptimizer 0.26's Python wrapper then allocates vertex_count elements
+            # instead of bytes and overruns its buffer; the default float32 view is reinterpreted.
+            decoded = meshopt.decode_vertex_buffer(v, 8, raw[at:at + size])
+            out.append(np.ascontiguousarray(decoded).view(np.uint16).reshape(v, 4)[:, :3])
+            at += size
+        d = np.stack(out).astype(np.int64)
+        return quantize.dequantize(np.cumsum(d, axis=0) & 0xFFFF, grid)
+
+    return enc, dec
+
+
+def anchor_draco(m, faces, bits, draco):
+    blob = {}
+
+    def enc():
+        blob["frames"] = [draco.encode(frame, faces, quantization_bits=bits, compression_level=7)
+                          for frame in m.p]
+        return sum(len(b) for b in blob["frames"])
+
+    def dec():
+        for b in blob["frames"]:
+            draco.decode(b)
+        return None  # Draco reorders vertices: its error is its grid's half step, not measured here
+
+    return enc, dec
+
+
+def animkit_method(m, faces, folder, **options):
+    path = Path(folder) / "bench.akc"
+
+    def enc():
+        cache.encode(path, m.p, faces, **options)
+        return path.stat().st_size
+
+    def dec():
+        return cache.decode(path)
+
+    return enc, dec
+
+
+def run(*, data_dir, quick, report):
+    meshopt, draco = _optional("meshoptimizer"), _optional("DracoPy")
+    repeat = 1 if quick else 3
+    seqs = sequences(data_dir, quick)
+    columns = ["sequence", "method", "bits", "predictor", "keyframe interval", "ratio",
+               "max error / diagonal", "encode MB/s", "decode MB/s"]
+    main = Table("codec: animkit vs anchors (same grid, same run)", columns)
+    sweep = Table("codec: predictors and keyframe intervals (16 bits)", columns)
+    goals = Table("codec: issue 4 goals (16 bits, keyframe interval 32)",
+                  ["sequence", "animkit ratio", "best anchor", "anchor ratio", "× best anchor (goal ≥ 1.5)",
+                   "ratio vs raw (goal ≥ 10 smooth)", "decode MB/s", "zstd raw decompress MB/s",
+                   "decode / zstd (goal ≥ 0.5)", "encode MB/s (goal ≥ 10)"])
+    if not seqs:
+        main.notes.append(f"no sequences found under {Path(data_dir) / 'caches'}")
+    if meshopt is None or draco is None:
+        main.notes.append("meshoptimizer and/or DracoPy missing: install animkit[bench] for every anchor")
+    bits_list = (16,) if quick else (11, 14, 16)
+    plot = {}
+    with tempfile.TemporaryDirectory() as folder:
+        for name, p, faces in seqs:
+            m = Measure(p, repeat)
+            results = {}
+            for bits in bits_list:
+                methods = {"animkit": animkit_method(m, faces, folder, bits=bits, keyframe_interval=32,
+                                                     level=DEFAULT_LEVEL),
+                           "delta+planes+zstd19": anchor_delta_planes(m, bits)}
+                if meshopt is not None:
+                    methods["meshopt(delta)+zstd19"] = anchor_meshopt(m, bits, meshopt)
+                if draco is not None:
+                    methods["draco/frame cl7"] = anchor_draco(m, faces, bits, draco)
+                if bits == 16:
+                    methods["zstd19 raw float32"] = anchor_zstd_raw(m)
+                for method, (enc, dec) in methods.items():
+                    ratio, err, e_mb, d_mb = m.row(enc, dec)
+                    shown_bits = "-" if method.startswith("zstd19 raw") else bits
+                    main.add(name, method, shown_bits, "auto" if method == "animkit" else "-",
+                             32 if method == "animkit" else "-", ratio, err, e_mb, d_mb)
+                    results[(method, bits)] = (ratio, err, e_mb, d_mb)
+                    if name == seqs[0][0] or not quick:
+                        grid_err = err if err == err else 0.5 / (2**bits - 1)
+                        plot.setdefault(f"{name} {method}", []).append((grid_err, ratio))
+            predictors = [("auto", "auto")] + ([] if quick else PREDICTORS)
+            for temporal, spatial in predictors:
+                for interval in ((8, 32, 0) if (temporal, spatial) == ("auto", "auto") else (32,)):
+                    enc, dec = animkit_method(m, faces, folder, bits=16, keyframe_interval=interval,
+                                              temporal=temporal, spatial=spatial)
+                    sweep.add(name, "animkit", 16, f"{temporal}+{spatial}", interval, *m.row(enc, dec))
+            ours = results[("animkit", 16)]
+            anchors = {k[0]: v for k, v in results.items() if k[1] == 16 and k[0] != "animkit"}
+            best = max(anchors, key=lambda k: anchors[k][0])
+            zstd_dec = anchors["zstd19 raw float32"][3]
+            goals.add(name, ours[0], best, anchors[best][0], ours[0] / anchors[best][0], ours[0],
+                      ours[3], zstd_dec, ours[3] / zstd_dec, ours[2])
+    main.notes += [
+        "ratio = raw float32 bytes / compressed bytes (animkit: the whole file, connectivity included; "
+        "meshopt and delta anchors: vertex data only; Draco: connectivity in every frame)",
+        "max error / diagonal is measured against the input; Draco's is not measured (it reorders vertices)",
+        f"animkit zstd level {DEFAULT_LEVEL}; anchors zstd level {ANCHOR_LEVEL}; medians of {repeat} run(s)",
+    ]
+    goals.notes.append("horse-48 repeats its 24-frame cycle exactly; horse-24 is the fair horse figure")
+    for table in (goals, main, sweep):
+        report.add(table)
+    path = report.plot_path("codec_ratio_vs_error")
+    if path is not None and _optional("matplotlib") is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        scatter(path, plot, xlabel="max error / bbox diagonal (Draco: grid half step)",
+                ylabel="compression ratio (raw float32 / compressed)", title="codec: ratio against error",
+                logx=True, lines=True)
