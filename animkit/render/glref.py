@@ -205,7 +205,9 @@ class GLScene:
 
     def __init__(self, vertices, faces, *, view, projection, lights, material, width, height,
                  shading="pixel", model=None, normals=None, background=(0, 0, 0), cull_backfaces=False,
-                 depth="standard", zero_to_one=False, far=None):
+                 depth="standard", zero_to_one=False, far=None, shaders=None):
+        """``shaders``: (vertex, fragment) GLSL sources to use instead of this module's, e.g.
+        the reference shaders (point lights only)."""
         from animkit.math import mesh, xform
 
         moderngl, ctx = _context()
@@ -229,6 +231,8 @@ class GLScene:
                    else np.asarray(normals, np.float64)).astype(np.float32)
             pos, index = v, f.astype(np.int32)
         vs, fs = (_VERT_GOURAUD, _FRAG_GOURAUD) if shading == "vertex" else (_VERT_PIXEL, _FRAG_PIXEL)
+        if shaders is not None:
+            vs, fs = shaders
         self.prog = ctx.program(vertex_shader=vs, fragment_shader=fs)
         n, kind, falloff, u = _light_uniforms(lights)
         uniforms = {
@@ -239,6 +243,17 @@ class GLScene:
             "u_shading_model": 0 if material.model == "gooch" else 1,
             "u_logfc": 2.0 / np.log2(far + 1.0) if depth == "log" else 0.0, **u,
         }
+        # The uniforms of the reference shaders in ../shared/data/render/shaders (point lights
+        # with the windowed ε inverse square), so they can be drawn through this class too.
+        points = [light for light in lights if isinstance(light, PointLight)]
+        ref = {"u_light_pos": np.zeros((4, 3)), "u_light_color": np.zeros((4, 3)), "u_light_rmax": np.ones(4)}
+        for i, light in enumerate(points[:4]):
+            ref["u_light_pos"][i], ref["u_light_color"][i] = light.position, light.color
+            ref["u_light_rmax"][i] = light.falloff.range
+        if points:
+            ref["u_r0"] = getattr(points[0].falloff, "r0", 1.0)
+            ref["u_eps"] = getattr(points[0].falloff, "epsilon", None) or 0.0
+        uniforms.update(ref)
         for name, value in uniforms.items():
             if name in self.prog:
                 arr = np.asarray(value)
