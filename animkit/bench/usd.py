@@ -4,15 +4,17 @@ Both sides start from the file and end with every mesh's baked points of every t
 stage's range: animkit by ``usd.load`` + ``scene.evaluate`` (blend shapes, then its own
 skinning), USD by opening a stage over the asset and running ``UsdSkel.BakeSkinning`` (which
 writes the points into an in-memory layer; reading them back is not timed, which favours USD).
-Medians of repeated runs in the same process; the error column is animkit's deviation from
+Medians of interleaved repeated runs in the same process; the error column is animkit's deviation from
 USD's bake (max over frames and points, as a fraction of the bounding-box diagonal).
 """
 
+import statistics
+import time
 from pathlib import Path
 
 import numpy as np
 
-from animkit.bench import Table, median_time
+from animkit.bench import Table
 
 #: The goal of issue 5: load + bake at least this many times faster than BakeSkinning for
 #: assets with more than GOAL_MIN_POINTS points.
@@ -25,6 +27,23 @@ def _assets(data_dir):
     if not folder.is_dir():
         return []
     return sorted(p for p in folder.iterdir() if p.suffix in (".usd", ".usda", ".usdc", ".usdz"))
+
+
+def _interleaved_medians(fns, repeat):
+    """Median wall time of each of ``fns``, run in turn ``repeat`` times after one warm-up each.
+
+    Unlike timing one function's repeats and then the other's, interleaving makes a swing in
+    the machine's load (2 shared cores) hit animkit and its anchor alike.
+    """
+    for fn in fns:
+        fn()
+    samples = [[] for _ in fns]
+    for _ in range(repeat):
+        for fn, out in zip(fns, samples):
+            start = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - start)
+    return [statistics.median(s) for s in samples]
 
 
 def _bake_scene(scene, seconds):
@@ -45,17 +64,19 @@ def run(*, data_dir, quick, report):
     if not assets:
         table.notes.append(f"no USD assets under {Path(data_dir) / 'usd'}: nothing measured")
         return
-    repeat = 3 if quick else 11
+    repeat = 3 if quick else 21
     misses = []
     for path in assets:
         scene = usd.load(path)
         codes = usd.time_codes(scene)
         seconds = codes / scene.frames_per_second
         points = sum(m.vertex_count for m in scene.meshes)
-        t_load = median_time(lambda: usd.load(path), repeat=repeat)
-        t_bake = median_time(lambda: _bake_scene(scene, seconds), repeat=repeat)
-        t_total = median_time(lambda: usd.bake(path, codes), repeat=repeat)
-        t_usd = median_time(lambda: _usdskel_bake_only(path, codes), repeat=repeat)
+        t_load, t_bake, t_total, t_usd = _interleaved_medians([
+            lambda: usd.load(path),
+            lambda: _bake_scene(scene, seconds),
+            lambda: usd.bake(path, codes),
+            lambda: usd.usdskel_bake_stage(path, codes),
+        ], repeat)
         ours = _bake_scene(scene, seconds)
         reference = usd.usdskel_bake(path, codes)
         err = 0.0
@@ -76,10 +97,3 @@ def run(*, data_dir, quick, report):
         f"goal: speed-up ≥ {GOAL_SPEEDUP:g}× for assets with > {GOAL_MIN_POINTS} points: "
         + ("met" if not misses else "missed on " + ", ".join(misses))
     )
-
-
-def _usdskel_bake_only(path, codes):
-    """The anchor's timed part (no read-back): a stage over the asset, BakeSkinning on it."""
-    from animkit.io import usd
-
-    return usd.usdskel_bake_stage(path, codes)
