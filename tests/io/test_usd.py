@@ -98,6 +98,7 @@ REVERSED = ["shoulder/elbow/hand", "shoulder", "shoulder/elbow"]
     {"indexed": True},                                # indexed jointIndices/jointWeights
     {"element_size": 1},                              # one influence per point
     {"root_offset": (1.0, 2.0, 3.0)},                 # a transformed SkelRoot
+    {"root_scale": (2.0, 1.0, 0.5)},                  # a non-rigid skeleton-to-world transform
     {"animate": False},                               # no animation: the rest pose
     {"blend_shapes": True},                           # blend shapes, then skinning
 ], ids=lambda v: "-".join(v) or "plain")

@@ -26,14 +26,15 @@ def diagonal(points):
 
 def author_arm(path, *, mesh_joints=None, anim_joints=None, constant=False, indexed=False,
                element_size=2, up_axis="Y", animate=True, skeleton_rel=True, root_offset=None,
-               anim_rotations=True, blend_shapes=False):
+               anim_rotations=True, blend_shapes=False, root_scale=None):
     """A 3-joint arm (a strip of 4 quads along +x) with a bend at the elbow over 5 frames.
 
     Options vary one convention at a time: ``mesh_joints`` (the mesh's own skel:joints order),
     ``anim_joints`` (the animation's joint order), ``constant`` influences, ``indexed``
     jointIndices/jointWeights primvars, ``up_axis``, ``animate`` (no animation source when
-    False), ``skeleton_rel`` (no skel:skeleton when False), ``root_offset`` (an xformOp on the
-    SkelRoot), ``anim_rotations`` (author the rotations or not), ``blend_shapes`` (two shapes,
+    False), ``skeleton_rel`` (no skel:skeleton when False), ``root_offset`` / ``root_scale``
+    (xformOps on the SkelRoot; a non-uniform scale makes the skeleton's world transform
+    non-rigid), ``anim_rotations`` (author the rotations or not), ``blend_shapes`` (two shapes,
     one sparse with an in-between at 0.5, listed by the mesh and the animation in different
     orders, weights animated from −0.25 to 1.5).
     """
@@ -45,6 +46,8 @@ def author_arm(path, *, mesh_joints=None, anim_joints=None, constant=False, inde
     root = UsdSkel.Root.Define(stage, "/Arm")
     if root_offset is not None:
         UsdGeom.Xformable(root.GetPrim()).AddTranslateOp().Set(Gf.Vec3d(*root_offset))
+    if root_scale is not None:
+        UsdGeom.Xformable(root.GetPrim()).AddScaleOp().Set(Gf.Vec3f(*root_scale))
     names = ["shoulder", "shoulder/elbow", "shoulder/elbow/hand"]
     skel = UsdSkel.Skeleton.Define(stage, "/Arm/Skel")
     skel.CreateJointsAttr(names)
