@@ -91,10 +91,12 @@ def _mesh_inputs(vertices, faces, normals):
 
 
 def _gather(values, corners, weights):
-    """Σ_k weights[:, k] · values[corners[:, k]] as (C, n) rows, values given as (C, V)."""
-    out = values[:, corners[:, 0]] * weights[:, 0]
-    out += values[:, corners[:, 1]] * weights[:, 1]
-    out += values[:, corners[:, 2]] * weights[:, 2]
+    """Σ_k weights[k] · values[:, corners[k]] as (C, n) rows; values (C, V), corners and
+    weights per corner as 1-D arrays (1-D gathers are several times faster than 2-D ones)."""
+    out = np.empty((values.shape[0], corners[0].size), dtype=values.dtype)
+    for c in range(values.shape[0]):
+        row = values[c]
+        out[c] = row[corners[0]] * weights[0] + row[corners[1]] * weights[1] + row[corners[2]] * weights[2]
     return out
 
 
@@ -155,43 +157,45 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
 
 def _shade_visible(v64, f, normals, model, view, lights, material, shading, cov):
     """Colours (3, n) of the visible pixels: each pixel shaded once (deferred)."""
-    world = xform.transform_points(model, v64).astype(np.float32)  # (V, 3)
+    # Structure of arrays, (3, V): world positions and normals as the vertex shader makes them.
+    world = (model[:3, :3] @ v64.T + model[:3, 3:4]).astype(np.float32)
     nmat = xform.normal_matrix(model)
     eye = np.linalg.inv(view)[:3, 3]
     # Light culling against the mesh's world bounding sphere: lights that cannot reach it cost
     # nothing more than this test.
-    lo, hi = world.min(0).astype(np.float64), world.max(0).astype(np.float64)
+    lo, hi = world.min(axis=1).astype(np.float64), world.max(axis=1).astype(np.float64)
     center, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2
     lights = [light for light in lights if light.reaches(center, radius)]
 
-    corners = f[cov.triangle]  # (n, 3)
-    w = cov.weights.astype(np.float32)
+    corners = [f[:, k][cov.triangle] for k in range(3)]
+    w = cov.weights.T.astype(np.float32)  # (3, n): one contiguous row per corner
     if shading == "vertex":
         # Gouraud: shade only the vertices of visible triangles, interpolate the colours.
-        used = np.unique(corners)
-        n_used = _vertex_normals(v64, f, normals, used)
-        n_world = _normalize_rows((n_used @ nmat.T).T.astype(np.float32))
+        used = np.zeros(v64.shape[0], dtype=bool)
+        for c in corners:
+            used[c] = True
+        used = np.flatnonzero(used)
+        n_world = _normalize_rows((nmat @ _vertex_normals(v64, f, normals)[used].T).astype(np.float32))
         per_vertex = np.zeros((3, v64.shape[0]), dtype=np.float32)
-        per_vertex[:, used] = shade(world[used].T, n_world, eye, lights, material)
+        per_vertex[:, used] = shade(world[:, used], n_world, eye, lights, material)
         return _gather(per_vertex, corners, w)
-    p = _gather(world.T, corners, w)
+    p = _gather(world, corners, w)
     if shading == "flat":
         # The triangle's geometric normal (object space, float64 as the reference), lit at
         # every pixel's own position.
-        tri_pos = v64[corners]  # (n, 3, 3)
-        fn = np.cross(tri_pos[:, 1] - tri_pos[:, 0], tri_pos[:, 2] - tri_pos[:, 0])
-        n_pix = (fn @ nmat.T).T.astype(np.float32)
+        a, b, c = (v64.T[:, k] for k in corners)
+        e1, e2 = b - a, c - a
+        fn = np.stack([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]])
+        n_pix = (nmat @ fn).astype(np.float32)
     else:
-        used = np.unique(corners)
-        n_obj = np.zeros((v64.shape[0], 3), dtype=np.float64)
-        n_obj[used] = _vertex_normals(v64, f, normals, used)
         # As the vertex shader: N · n per vertex, interpolated, normalized per pixel.
-        n_pix = _gather((n_obj @ nmat.T).T.astype(np.float32), corners, w)
+        n_world = (nmat @ _vertex_normals(v64, f, normals).T).astype(np.float32)
+        n_pix = _gather(n_world, corners, w)
     return shade(p, _normalize_rows(n_pix), eye, lights, material)
 
 
-def _vertex_normals(v64, f, normals, used):
-    """Object-space normals of the ``used`` vertices: given, or area-weighted (float64)."""
+def _vertex_normals(v64, f, normals):
+    """Object-space vertex normals (V, 3): given, or area-weighted (float64)."""
     if normals is not None:
-        return np.asarray(normals, dtype=np.float64)[used]
-    return mesh.vertex_normals(v64, f)[used]
+        return np.asarray(normals, dtype=np.float64)
+    return mesh.vertex_normals(v64, f)

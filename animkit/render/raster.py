@@ -120,13 +120,15 @@ _NON_FINITE = 1 << 10
 def _outcodes(c, planes):
     """Bit i set where a clip-space point is outside plane i (the six clip planes, then
     x > w, x < −w, y > w, y < −w); bit 10 for non-finite points."""
-    x, y, w = c[..., 0], c[..., 1], c[..., 3]
+    x, y, z, w = (np.ascontiguousarray(c[..., i]) for i in range(4))
     code = np.zeros(c.shape[:-1], dtype=np.int32)
-    for i in range(_N_CLIP):
-        code |= ((c @ planes[i]) < 0).astype(np.int32) << i
-    for i, out in enumerate((x > w, x < -w, y > w, y < -w)):
-        code |= out.astype(np.int32) << (_N_CLIP + i)
-    code |= (~np.isfinite(c).all(-1)).astype(np.int32) << 10
+    with np.errstate(invalid="ignore"):
+        for i in range(_N_CLIP):
+            a = planes[i]
+            code |= ((a[0] * x + a[1] * y + a[2] * z + a[3] * w) < 0).astype(np.int32) << i
+        for i, out in enumerate((x > w, x < -w, y > w, y < -w)):
+            code |= out.astype(np.int32) << (_N_CLIP + i)
+    code |= (~(np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & np.isfinite(w))).astype(np.int32) << 10
     return code
 
 
@@ -193,7 +195,8 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
     direct = np.flatnonzero(live & ~crossing)
 
     per_vertex = _to_window(clip, width, height, zero_to_one)  # X, Y, z_w, 1/w
-    fields = [[a[ids[direct]] for ids in corner_ids] for a in per_vertex]
+    direct_ids = [ids[direct] for ids in corner_ids]
+    fields = [[a[ids] for ids in direct_ids] for a in per_vertex]
     parent = direct
     weights = None
     if crossing.any():
@@ -245,75 +248,79 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
 
     # Edge k runs from corner k+1 to corner k+2 (opposite corner k):
     # E_k(p) = dx (py − ya) − dy (px − xa) > 0 inside; E_k / area is corner k's weight.
+    # The three edges are stacked as (3, R) arrays so each step below is one NumPy call.
+    Xs, Ys = np.stack(X), np.stack(Y)
+    a_idx, b_idx = [1, 2, 0], [2, 0, 1]
+    dx = (Xs[b_idx] - Xs[a_idx]) * orient
+    dy = (Ys[b_idx] - Ys[a_idx]) * orient
+    # Top-left rule in this frame: an edge going down (dy < 0), or horizontal going right, owns
+    # the pixel centres on it; the others need E > 0, i.e. E − 1 ≥ 0 in integers.
+    bias = ((dy < 0) | ((dy == 0) & (dx > 0))).astype(np.int64) - 1
     px0 = i0 * ONE + HALF
     py0 = j0 * ONE + HALF
-    edges = []
-    for k in range(3):
-        a, b = (k + 1) % 3, (k + 2) % 3
-        dx, dy = (X[b] - X[a]) * orient, (Y[b] - Y[a]) * orient
-        # Top-left rule in this frame: an edge going down (dy < 0), or horizontal going right,
-        # owns the pixel centres on it; the others need E > 0, i.e. E − 1 ≥ 0 in integers.
-        bias = ((dy < 0) | ((dy == 0) & (dx > 0))).astype(np.int64) - 1
-        e_exact = dx * (py0 - Y[a]) - dy * (px0 - X[a])  # at the window's first centre
-        edges.append((dx, dy, X[a], Y[a], e_exact, e_exact + bias, -dy * ONE, dx * ONE))
+    e_exact = dx * (py0 - Ys[a_idx]) - dy * (px0 - Xs[a_idx])  # at the window's first centre
+    e_start = e_exact + bias
+    step_x = -dy * ONE
+    step_y = dx * ONE
+    # Boxes under TILE pixels keep every edge function within int32 (|E| ≤ 2 (TILE·256)² < 2³¹):
+    # half the memory traffic in the per-pixel pass.
+    small32 = [a.astype(np.int32) for a in (e_start, step_x, step_y)]
 
     # Depth (or 1/w for log depth) as a plane over window pixels, from the same edge functions.
     inv_area = 1.0 / area.astype(np.float64)
-    v0 = sum(e[4] * value[k] for k, e in enumerate(edges)) * inv_area
-    vx = sum(e[6] * value[k] for k, e in enumerate(edges)) * inv_area
-    vy = sum(e[7] * value[k] for k, e in enumerate(edges)) * inv_area
+    vals = np.stack(value)
+    v0 = (e_exact * vals).sum(0) * inv_area
+    vx = (step_x * vals).sum(0) * inv_area
+    vy = (step_y * vals).sum(0) * inv_area
     base = (height - 1 - j0) * width + i0  # image index of the window's first pixel
 
+    # Per-pixel pass, one NumPy expression per window shape. Arrays are laid out (edge, window
+    # row, window column, triangle): the triangle axis is innermost and long, which keeps
+    # NumPy's broadcasting loops fast (a short innermost axis costs ~20× more per element).
     frag_tri, frag_x, frag_y = [], [], []
     ends = np.cumsum(counts)
     for key in np.flatnonzero(counts):
         lo, hi = int(ends[key] - counts[key]), int(ends[key])
         wx, wy = _WINDOWS[key // n_bins], _WINDOWS[key % n_bins]
         t = np.arange(lo, hi)
-        cx = np.arange(wx)[None, :]  # pixel offsets from the box corner
-        cy = np.arange(wy)[None, :]
-        if wx == TILE or wy == TILE:
-            # Split bounding boxes larger than a window into tiles of the window's size.
+        cx = np.arange(wx, dtype=np.int32)[None, :, None]  # (1, wx, 1) offsets from the box corner
+        cy = np.arange(wy, dtype=np.int32)[:, None, None]  # (wy, 1, 1)
+        tiled = wx == TILE or wy == TILE
+        if tiled:
+            # Split bounding boxes larger than a window into tiles of the window's size (int64).
             tx = (nx[t] + wx - 1) // wx
             tiles = tx * ((ny[t] + wy - 1) // wy)
             t = np.repeat(t, tiles)
             k = np.arange(t.size) - np.repeat(np.cumsum(tiles) - tiles, tiles)
             tx_rep = np.repeat(tx, tiles)
-            cx = ((k % tx_rep) * wx)[:, None] + cx
-            cy = ((k // tx_rep) * wy)[:, None] + cy
-            pick, small = t, False
+            ox, oy = (k % tx_rep) * wx, (k // tx_rep) * wy
+            cx = cx + ox  # (1, wx, m)
+            cy = cy + oy  # (wy, 1, m)
+            e0, sx, sy = e_start[:, t], step_x[:, t], step_y[:, t]
         else:
-            # No tiling: the group is a contiguous slice (no gather), and with boxes under
-            # TILE pixels every edge function fits in int32 (|E| ≤ 2 (TILE·256)² < 2³¹).
-            pick, small = slice(lo, hi), True
-
-        def col(a):
-            a = a[pick][:, None]
-            return a.astype(np.int32) if small and a.dtype == np.int64 else a
-
-        if small:
-            cx, cy = cx.astype(np.int32), cy.astype(np.int32)
-        # Inside: the three biased edge functions (and the box limits where needed) all ≥ 0,
-        # folded into one sign test by OR-ing (an OR of integers is negative iff one is).
-        acc = None
-        for e in edges:
-            term = (col(e[5]) + cx * col(e[6]))[:, None, :] + (cy * col(e[7]))[:, :, None]
-            acc = term if acc is None else (acc | term)
-        if needs_box[key] or not small:
-            acc |= (col(nx) - 1 - cx)[:, None, :] | (col(ny) - 1 - cy)[:, :, None]
-        m_idx, yy, xx = np.nonzero(acc >= 0)
-        if cx.shape[0] == 1:
-            frag_x.append(xx)
-            frag_y.append(yy)
-        else:
-            frag_x.append(cx[m_idx, xx])
-            frag_y.append(cy[m_idx, yy])
+            # No tiling: the group is a contiguous slice (no gather) in int32.
+            e0, sx, sy = (a[:, lo:hi] for a in small32)
+        m = t.size
+        # Edge functions (3, wy, wx, m); inside where all three (and the box limits where the
+        # screen border clamped the box) are ≥ 0: one sign test on their OR (negative iff one is).
+        term = (e0[:, None, None, :] + sx[:, None, None, :] * cx) + sy[:, None, None, :] * cy
+        acc = term[0] | term[1] | term[2]
+        if needs_box[key] or tiled:
+            acc |= (nx[t] - 1 - cx) | (ny[t] - 1 - cy)
+        flat = np.flatnonzero(acc >= 0)
+        rest, m_idx = np.divmod(flat, m)
+        yy, xx = np.divmod(rest, wx)
+        if tiled:  # add the tile's origin
+            xx = xx + ox[m_idx]
+            yy = yy + oy[m_idx]
+        frag_x.append(xx)
+        frag_y.append(yy)
         frag_tri.append(t[m_idx])
     tri = np.concatenate(frag_tri)
     if tri.size == 0:
         return empty
-    fx = np.concatenate(frag_x).astype(np.int64)
-    fy = np.concatenate(frag_y).astype(np.int64)
+    fx = np.concatenate(frag_x)
+    fy = np.concatenate(frag_y)
     pix = base[tri] + fx - fy * width
     val = v0[tri] + fx * vx[tri] + fy * vy[tri]
 
@@ -338,17 +345,20 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
         wbits = 0x7FFFFFFF - wbits
     depth_img.reshape(-1)[pixels] = wbits.astype(np.int32).view(np.float32)
 
-    # Perspective-correct weights at the visible pixel centres (float64 from the exact edges).
+    # Perspective-correct weights at the visible pixel centres: E_k / w_k from the exact integer
+    # edge functions, normalized (the area cancels).
     orig = winner & 0xFFFFFFFF  # raster index before sorting
     rank = np.empty(int(sel.max()) + 1, dtype=np.int64)
     rank[sel] = np.arange(sel.size)
     r = rank[orig]
-    px = (pixels % width) * ONE + HALF
-    py = (height - 1 - pixels // width) * ONE + HALF
-    persp = np.empty((pixels.size, 3))
-    for k, (dx, dy, xa, ya) in enumerate(e[:4] for e in edges):
-        persp[:, k] = (dx[r] * (py - ya[r]) - dy[r] * (px - xa[r])) * inv_w[k][r]
-    persp /= persp.sum(1, keepdims=True)
+    col = pixels % width - i0[r]
+    row = (height - 1 - pixels // width) - j0[r]
+    persp = np.empty((3, pixels.size))
+    for k in range(3):
+        e = e_exact[k][r] + col * step_x[k][r] + row * step_y[k][r]
+        persp[k] = e * inv_w[k][r]
+    persp /= persp.sum(0)
+    persp = persp.T
     if weights is not None:
         persp = np.einsum("ni,nij->nj", persp, weights[orig])
     return Coverage(pixels, parent[orig], persp, depth_img, width, height)
