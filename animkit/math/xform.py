@@ -12,7 +12,7 @@ import numpy as np
 from animkit.errors import InputError
 
 from . import quat
-from .quat import any_perpendicular, as_float_array, half_way, raise_where, result_dtype, unit_vectors
+from .quat import any_perpendicular, as_float_array, dot3, half_way, raise_where, result_dtype, unit_vectors
 
 __all__ = [
     "compose_trs", "decompose_trs", "affine_inverse", "normal_matrix", "transform_points",
@@ -175,21 +175,31 @@ def transform_vectors(m, v):
 def rotation_between(s, t):
     """(..., 3, 3) rotation taking direction ``s`` onto direction ``t`` (eqs. 4.57–4.58).
 
-    ``R = e I + h v vᵀ + [v]×`` with ``v = s × t``, ``e = s·t``, ``h = 1/(1+e)``. ``1 + e`` is
-    taken as ``|ŝ + t̂|²/2`` and ``v`` as ``ŝ × (ŝ + t̂)``, which stay accurate next to 180°
-    where ``1 + s·t`` cancels (see :func:`animkit.math.quat.half_way`). Opposite directions
-    get the rotation by π about an axis ``u`` perpendicular to ``s``, ``R = 2 u uᵀ − I``;
-    equal ones the identity. Zero vectors raise InputError naming ``s`` or ``t``.
+    ``R = e I + h v vᵀ + [v]×`` with ``v = s × t``, ``e = s·t``, ``h = 1/(1+e)``. Each factor
+    is taken from a well-conditioned form: ``1 + e = |ŝ + t̂|²/2`` and ``1 − e = |ŝ − t̂|²/2``
+    (no cancellation near 180° and 0° respectively), the direction of ``v`` from
+    ``ŝ × (ŝ + t̂)`` (see :func:`animkit.math.quat.half_way`) and its length from
+    ``|v|² = (1 + e)(1 − e)``. Tying all three to one pair (1 ± e) keeps ``R`` orthogonal even
+    though ``ŝ`` and ``t̂`` are unit only to rounding, which 180° would otherwise amplify
+    (``h`` grows as 1/gap²). Opposite directions get the rotation by π about an axis ``u``
+    perpendicular to ``s``, ``R = 2 u uᵀ − I``; equal ones the identity. Zero vectors raise
+    InputError naming ``s`` or ``t``.
     """
     dtype = result_dtype(s, t)
     s, t = unit_vectors(s, "s", dtype), unit_vectors(t, "t", dtype)
     v, d2, opposite = half_way(s, t)
+    minus = s - t
+    plus_e, minus_e = 0.5 * d2, 0.5 * dot3(minus, minus)
+    unit = 0.5 * (plus_e + minus_e)  # = 1 for exactly unit inputs
+    plus_e, minus_e = plus_e / unit, minus_e / unit
+    length = np.sqrt(dot3(v, v))
+    v = v * (np.sqrt(plus_e * minus_e) / np.where(length == 0, 1, length))[..., None]
     if np.any(opposite):
         # Rotation by π about unit u: e = −1, h v vᵀ = 2 u uᵀ (v = u, h = 2) and no [v]× term.
         u = np.broadcast_to(any_perpendicular(s), v.shape)
         v = np.where(opposite[..., None], u, v)
-    e = np.where(opposite, -1, 0.5 * d2 - 1)
-    h = np.where(opposite, 2, 2 / np.where(opposite, 1, d2))
+    e = np.where(opposite, -1, 0.5 * (plus_e - minus_e))
+    h = np.where(opposite, 2, 1 / np.where(opposite, 1, plus_e))
     skew = (~opposite).astype(dtype)
     vx, vy, vz = v[..., 0], v[..., 1], v[..., 2]
     r = np.empty(v.shape[:-1] + (3, 3), dtype)

@@ -86,10 +86,20 @@ _coordinate = st.floats(-1, 1, allow_nan=False, width=64)
 
 
 def batches(last, *, min_norm=0.1, max_rows=8):
-    """(n, last) float64 arrays of rows with norm ≥ min_norm (away from the zero vector)."""
-    return hnp.arrays(
+    """(n, last) float64 arrays of rows with norm ≥ min_norm (away from the zero vector).
+
+    Half the examples come element by element (hypothesis then tries 0, ±1, tiny values and
+    shrinks failures), half from a seeded generator (cheap to draw, so more examples per second).
+    """
+    by_element = hnp.arrays(
         np.float64, st.tuples(st.integers(1, max_rows), st.just(last)), elements=_coordinate
-    ).filter(lambda a: bool((np.linalg.norm(a, axis=-1) >= min_norm).all()))
+    )
+    seeded = st.tuples(st.integers(1, max_rows), st.integers(0, 2**32 - 1)).map(
+        lambda ns: np.random.default_rng(ns[1]).uniform(-1, 1, (ns[0], last))
+    )
+    return st.one_of(by_element, seeded).filter(
+        lambda a: bool((np.linalg.norm(a, axis=-1) >= min_norm).all())
+    )
 
 
 def unit_quats(max_rows=8):
