@@ -64,32 +64,38 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
     """Pick, per axis, the predictors with the smallest estimated residual entropy.
 
     ``x`` is a group's quantized frames (V, n, 3), rank-major. The choice depends only on the
-    group's own data, so groups stay independent and encoding stays deterministic.
+    group's own data, so groups stay independent and encoding stays deterministic. The rigid
+    motion mode predicts all three axes together, so it is chosen for all axes or none.
     """
     force_s = _resolve(spatial, SPATIAL_BY_NAME, "spatial")
     force_k = _resolve(temporal, TEMPORAL_BY_NAME, "temporal")
-    s_candidates = predict.SPATIAL_MODES if force_s is None else (force_s,)
+    key_candidates = predict.SPATIAL_MODES if force_s in (None, predict.SPATIAL_RIGID) else (force_s,)
+    linear = predict.SPATIAL_MODES if force_s is None else tuple(m for m in (force_s,) if m != predict.SPATIAL_RIGID)
+    use_rigid = force_s in (None, predict.SPATIAL_RIGID)
     k_candidates = predict.TEMPORAL_ORDERS if force_k is None else (force_k,)
 
-    def best(z, candidates):
-        costs = {}
-        for mode in candidates:
-            costs[mode] = entropy.estimated_bits(tables.residuals(z, (mode,) * 3))
-        return costs
-
-    key_costs = best(x[:, :1], s_candidates)
+    key_costs = {m: entropy.estimated_bits(tables.residuals(x[:, :1], (m,) * 3)) for m in key_candidates}
     key = tuple(int(min(key_costs, key=lambda m: (key_costs[m][a], m))) for a in range(3))
     if x.shape[1] == 1:
         return GroupChoice(key, (0, 0, 0), (0, 0, 0))
     # Score on a few evenly spaced motion frames.
     n = x.shape[1] - 1
-    picks = np.unique(np.linspace(1, n, min(n, SCORE_FRAMES)).round().astype(int))
+    picks = np.unique(np.linspace(1, n, min(n, SCORE_FRAMES)).round().astype(int)) - 1
     options = {}
     for k in k_candidates:
-        y = predict.temporal_forward(x, (k,) * 3)[:, picks - 1]
-        for mode, cost in best(y, s_candidates).items():
-            options[(k, mode)] = cost
-    chosen = [min(options, key=lambda km: (options[km][a], km)) for a in range(3)]
+        y = predict.temporal_forward(x, (k,) * 3)[:, picks]
+        for mode in linear:
+            options[(k, mode)] = entropy.estimated_bits(tables.residuals(y, (mode,) * 3))
+    chosen, total = None, np.inf
+    if options:
+        chosen = [min(options, key=lambda km: (options[km][a], km)) for a in range(3)]
+        total = sum(options[km][a] for a, km in enumerate(chosen))
+    if use_rigid:
+        err = x - predict.RigidMotion(tables, x[:, 0]).predict_all(x)
+        rigid = {k: entropy.estimated_bits(predict.temporal_forward(err, (k,) * 3)[:, picks]) for k in k_candidates}
+        best = [min(rigid, key=lambda k: (rigid[k][a], k)) for a in range(3)]
+        if sum(rigid[k][a] for a, k in enumerate(best)) < total:
+            chosen = [(k, predict.SPATIAL_RIGID) for k in best]
     return GroupChoice(key, tuple(int(k) for k, _ in chosen), tuple(int(s) for _, s in chosen))
 
 
@@ -98,6 +104,9 @@ def group_residuals(x, tables, choice):
     key = tables.residuals(x[:, :1], choice.key)
     if x.shape[1] == 1:
         return key
+    if choice.spatial[0] == predict.SPATIAL_RIGID:
+        err = x - predict.RigidMotion(tables, x[:, 0]).predict_all(x)
+        return np.concatenate([key, predict.temporal_forward(err, choice.orders)], axis=1)
     y = predict.temporal_forward(x, choice.orders)
     return np.concatenate([key, tables.residuals(y, choice.spatial)], axis=1)
 
@@ -187,7 +196,9 @@ def decode_group(payload, header, tables, expected_first, expected_count):
     if any(m not in predict.SPATIAL_MODES for m in key):
         raise FormatError(f"{what}: unknown keyframe predictor {key}")
     orders, spatial = zip(*(split_motion_code(c) for c in motion))
-    if any(k not in predict.TEMPORAL_ORDERS for k in orders) or any(s not in predict.SPATIAL_MODES for s in spatial):
+    if any(k not in predict.TEMPORAL_ORDERS for k in orders) or any(
+            s not in predict.MOTION_SPATIAL_MODES for s in spatial) or (
+            predict.SPATIAL_RIGID in spatial and set(spatial) != {predict.SPATIAL_RIGID}):
         raise FormatError(f"{what}: unknown motion predictor codes {motion}")
     if n == 1 and any(motion):
         raise FormatError(f"{what}: a one-frame group must have motion predictor codes 0")
@@ -201,7 +212,10 @@ def decode_group(payload, header, tables, expected_first, expected_count):
     raw = entropy.decompress(stream, 3 * planes * n * v, f"{what} positions")
     residuals = stream_residuals(entropy.from_planes(raw, planes, (n * v, 3)), n, v)
     choice = GroupChoice(key, tuple(orders), tuple(spatial))
-    if n > 1 and choice.key == choice.spatial:
+    if n > 1 and choice.spatial[0] == predict.SPATIAL_RIGID:
+        z0 = tables.reconstruct(residuals[:, :1], choice.key)
+        x = predict.RigidMotion(tables, z0[:, 0]).reconstruct(residuals[:, 1:], choice.orders)
+    elif n > 1 and choice.key == choice.spatial:
         # Same spatial predictor for keyframe and motion: one level-by-level pass for both.
         z = tables.reconstruct(residuals, choice.key)
         z[:, 1:] = predict.temporal_inverse(z[:, 0], z[:, 1:], choice.orders)

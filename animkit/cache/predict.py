@@ -176,3 +176,98 @@ def temporal_inverse(first, y, orders):
         else:
             out[..., axis] = first[:, None, axis] + np.cumsum(np.cumsum(ya, axis=1), axis=1)
     return out
+
+
+# Motion spatial mode 3: rigid motion of the adjacent triangle, relative to the keyframe.
+SPATIAL_RIGID = 3
+SPATIAL_NAMES[SPATIAL_RIGID] = "rigid"
+MOTION_SPATIAL_MODES = SPATIAL_MODES + (SPATIAL_RIGID,)
+#: Rigid predictions are clamped to ±2^24 before conversion so a near-degenerate keyframe
+#: triangle (huge coefficients) can neither overflow nor produce non-integers.
+RIGID_CLAMP = float(1 << 24)
+
+
+def _cross(u, v):
+    # Written out so the operation order (and so every rounding) is the spec's, on any platform.
+    return np.stack([u[..., 1] * v[..., 2] - u[..., 2] * v[..., 1],
+                     u[..., 2] * v[..., 0] - u[..., 0] * v[..., 2],
+                     u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]], axis=-1)
+
+
+def _dot(u, v):
+    return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
+
+
+def _triangle_frame(pa, pb, pc):
+    """Edges e1 = b - a, e2 = c - a and the normal scaled to length sqrt|e1 x e2| (0 if degenerate)."""
+    e1, e2 = pb - pa, pc - pa
+    m = _cross(e1, e2)
+    length = np.sqrt(np.sqrt(_dot(m, m)))
+    e3 = m / np.where(length > 0, length, 1.0)[..., None]
+    return e1, e2, e3, length
+
+
+class RigidMotion:
+    """Mode 3: predict v in frame t by carrying its keyframe position along with each adjacent
+    decoded triangle (a, b, c) of its parallelograms, in that triangle's local frame.
+
+    Exact (up to rounding) when the patch moves rigidly or scales uniformly, whatever the
+    rotation, which the parallelogram of the motion is not: it leaves (R - I) times the local
+    curvature. Coefficients come from the keyframe only, so every frame of a level is predicted
+    at once. Formulas: data_formats/akc.md §Rigid motion.
+    """
+
+    def __init__(self, tables, keyframe):
+        t = tables.t
+        self.tables = tables
+        x0 = keyframe.astype(np.float64)  # (V, 3)
+        e1, e2, e3, length = _triangle_frame(x0[t.par_a], x0[t.par_b], x0[t.par_c])
+        d = x0[t.par_rank] - x0[t.par_a]
+        valid = length > 0
+        det = np.where(valid, _dot(e1, _cross(e2, e3)), 1.0)
+        self.coef = np.stack([_dot(d, _cross(e2, e3)) / det, _dot(e1, _cross(d, e3)) / det,
+                              _dot(e1, _cross(e2, d)) / det], axis=-1)  # (E, 3)
+        self.valid = valid
+        self.count = np.bincount(t.par_rank[valid], minlength=t.vertex_count)
+        self.keyframe = keyframe
+
+    def _entries(self, x, a, b):
+        t = self.tables.t
+        e1, e2, e3, _ = _triangle_frame(x[t.par_a[a:b]], x[t.par_b[a:b]], x[t.par_c[a:b]])
+        c = self.coef[a:b, None, :]
+        p = x[t.par_a[a:b]] + c[..., :1] * e1 + c[..., 1:2] * e2 + c[..., 2:] * e3
+        q = np.clip(np.rint(p), -RIGID_CLAMP, RIGID_CLAMP).astype(np.int64)
+        return q * self.valid[a:b, None, None]
+
+    def _predict(self, x, s, e, par, nbr):
+        """Predictions of ranks s:e in every frame of ``x`` (V, n, 3) from earlier levels."""
+        t = self.tables.t
+        total = _segment_sums(self._entries(x, *par), t.par_rank[par[0]:par[1]], e - s, s)
+        count = self.count[s:e]
+        rigid = rounded_mean(total, np.maximum(count, 1)[:, None, None])
+        # No usable triangle: keyframe position plus the neighbours' mean motion since the keyframe.
+        motion = x[t.nbr_other[nbr[0]:nbr[1]]] - self.keyframe[t.nbr_other[nbr[0]:nbr[1]], None, :]
+        ncount = self.tables.average.count[s:e]
+        moved = rounded_mean(_segment_sums(motion, t.nbr_rank[nbr[0]:nbr[1]], e - s, s),
+                             np.maximum(ncount, 1)[:, None, None])
+        fallback = self.keyframe[s:e, None, :] + np.where(ncount[:, None, None] > 0, moved, 0)
+        return np.where(count[:, None, None] > 0, rigid, fallback)
+
+    def predict_all(self, x):
+        v = x.shape[0]
+        return self._predict(x, 0, v, (0, self.tables.t.par_rank.size), (0, self.tables.t.nbr_rank.size))
+
+    def reconstruct(self, y, orders):
+        """Decoder: frames (V, n, 3) from the keyframe and the temporal residuals ``y`` (V, n-1, 3)."""
+        t, tables = self.tables.t, self.tables
+        x = np.empty((y.shape[0], y.shape[1] + 1, 3), dtype=np.int64)
+        x[:, 0] = self.keyframe
+        for level in range(t.level_count):
+            s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
+            par = (tables.parallelogram.level[level], tables.parallelogram.level[level + 1])
+            nbr = (tables.average.level[level], tables.average.level[level + 1])
+            pred = self._predict(x, s, e, par, nbr)
+            # Only frames 1.. are unknown; frame 0's prediction error e_0 anchors the sums.
+            e0 = self.keyframe[s:e] - pred[:, 0]
+            x[s:e, 1:] = pred[:, 1:] + temporal_inverse(e0, y[s:e], orders)
+        return x

@@ -6,6 +6,7 @@ the two checks the fast decoder against the spec rather than against itself. Use
 files only (it is thousands of times slower).
 """
 
+import math
 import struct
 import zlib
 
@@ -128,6 +129,87 @@ def _spatial(residuals, mode, order, lower, pars):
     return values
 
 
+def _cross(u, v):
+    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+
+
+def _dot(u, v):
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+def _sub(u, v):
+    return (u[0] - v[0], u[1] - v[1], u[2] - v[2])
+
+
+def _frame(pa, pb, pc):
+    pa, pb, pc = (tuple(float(c) for c in p) for p in (pa, pb, pc))  # binary64, as the spec says
+    e1, e2 = _sub(pb, pa), _sub(pc, pa)
+    m = _cross(e1, e2)
+    length = math.sqrt(math.sqrt(_dot(m, m)))
+    e3 = (m[0] / length, m[1] / length, m[2] / length) if length > 0 else (0.0, 0.0, 0.0)
+    return e1, e2, e3, length
+
+
+def _rigid_coefficients(key, v, pars):
+    """(a, b, c, alpha, beta, gamma) of every usable triangle of v, from the keyframe."""
+    out = []
+    for a, b, c in pars[v]:
+        e1, e2, e3, length = _frame(key[a], key[b], key[c])
+        if length == 0:
+            continue
+        det = _dot(e1, _cross(e2, e3))
+        d = _sub(tuple(map(float, key[v])), tuple(map(float, key[a])))
+        out.append((a, b, c, _dot(d, _cross(e2, e3)) / det, _dot(e1, _cross(d, e3)) / det,
+                    _dot(e1, _cross(e2, d)) / det))
+    return out
+
+
+def _rigid_predict(frame, key, v, coefficients, lower):
+    """Prediction (3 integers) of v in a frame whose earlier levels are decoded."""
+    if coefficients:
+        total = [0, 0, 0]
+        for a, b, c, al, be, ga in coefficients:
+            e1, e2, e3, _ = _frame(frame[a], frame[b], frame[c])
+            for i in range(3):
+                p = float(frame[a][i]) + al * e1[i] + be * e2[i] + ga * e3[i]
+                total[i] += int(min(max(round(p), -2.0**24), 2.0**24))
+        return [_mean(t, len(coefficients)) for t in total]
+    if lower[v]:
+        return [key[v][i] + _mean(sum(frame[u][i] - key[u][i] for u in lower[v]), len(lower[v])) for i in range(3)]
+    return list(key[v])
+
+
+def _decode_rigid(group, stream, key_modes, motion, order, lower, pars, n, v):
+    """Motion mode 3 (§Rigid motion): keyframe spatially, then every frame vertex by vertex."""
+    for axis in range(3):
+        key_res = {order[r]: stream[axis][r] for r in range(v)}
+        x0 = _spatial(key_res, key_modes[axis], order, lower, pars)
+        for vert in range(v):
+            group[0][vert][axis] = x0[vert]
+    keyi = [tuple(group[0][vert]) for vert in range(v)]
+    coefficients = {vert: _rigid_coefficients(keyi, vert, pars) for vert in range(v)}
+    orders = [m // 16 for m in motion]
+    for r, vert in enumerate(order):
+        prev_e, vel = [0, 0, 0], [0, 0, 0]
+        for f in range(n):
+            pred = _rigid_predict(group[f], keyi, vert, coefficients[vert], lower)
+            if f == 0:
+                pred0 = pred
+                prev_e = [keyi[vert][i] - pred0[i] for i in range(3)]
+                continue
+            for i in range(3):
+                y = stream[i][v + r * (n - 1) + (f - 1)]
+                if orders[i] == 0:
+                    e = y
+                elif orders[i] == 1:
+                    e = prev_e[i] + y
+                else:
+                    vel[i] += y
+                    e = prev_e[i] + vel[i]
+                prev_e[i] = e
+                group[f][vert][i] = pred[i] + e
+
+
 def decode(path):
     """Every frame of an .akc file as float32 (F, V, 3), the slow way."""
     data = open(path, "rb").read()
@@ -158,6 +240,10 @@ def decode(path):
         (length,) = struct.unpack_from("<Q", payload, 16)
         stream = _values(_unzstd(payload[24:24 + length], 3 * planes * n * v), n * v, planes, 3)
         group = [[[0] * 3 for _ in range(v)] for _ in range(n)]
+        if n > 1 and motion[0] % 16 == 3:
+            _decode_rigid(group, stream, key, motion, order, lower, pars, n, v)
+            frames.extend(group)
+            continue
         for axis in range(3):
             column = stream[axis]
             # Stream order: keyframe residuals by rank, then motion residuals vertex-major by rank.
@@ -182,4 +268,6 @@ def decode(path):
                     previous[vert] = value
         frames.extend(group)
     q = np.array(frames, dtype=np.float64).reshape(frame_count, v, 3)
+    if ((q < 0) | (q > 2**bits - 1)).any():
+        raise FormatError("reference: grid index out of range")
     return (np.array(lo) + q * step).astype(np.float32)
