@@ -269,9 +269,10 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
     # Depth (or 1/w for log depth) as a plane over window pixels, from the same edge functions.
     inv_area = 1.0 / area.astype(np.float64)
     vals = np.stack(value)
-    v0 = (e_exact * vals).sum(0) * inv_area
-    vx = (step_x * vals).sum(0) * inv_area
-    vy = (step_y * vals).sum(0) * inv_area
+    e_exact_f, step_x_f, step_y_f = (a.astype(np.float64) for a in (e_exact, step_x, step_y))
+    v0 = (e_exact_f * vals).sum(0) * inv_area
+    vx = (step_x_f * vals).sum(0) * inv_area
+    vy = (step_y_f * vals).sum(0) * inv_area
     base = (height - 1 - j0) * width + i0  # image index of the window's first pixel
 
     # Per-pixel pass, one NumPy expression per window shape. Arrays are laid out (edge, window
@@ -355,7 +356,8 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
     row = (height - 1 - pixels // width) - j0[r]
     persp = np.empty((3, pixels.size))
     for k in range(3):
-        e = e_exact[k][r] + col * step_x[k][r] + row * step_y[k][r]
+        # Exact in float64: |E| < 2⁵³ for every triangle inside the guard band.
+        e = e_exact_f[k][r] + col * step_x_f[k][r] + row * step_y_f[k][r]
         persp[k] = e * inv_w[k][r]
     persp /= persp.sum(0)
     persp = persp.T
