@@ -18,18 +18,20 @@ import numpy as np
 
 from animkit import cache
 from animkit.anim.blendshapes import apply_blend_shapes
+from animkit.anim.cor import centers_of_rotation
 from animkit.atomic import atomic_write
 from animkit.bench import Table, median_time
 from animkit.demo import picture
 from animkit.anim.synthetic import closed_mesh_volume
 from animkit.demo.rig import BEND_DEG, TWIST_DEG, demo_scene, twist_angles
 from animkit.errors import InputError
+from animkit.math.mesh import bounding_box
 from animkit.scene import evaluate
 
 METHODS = ("LBS", "DQS", "CoR")
 #: Every GIF_EVERY-th frame goes into the GIF (the PNG always shows the most twisted frame).
 GIF_EVERY = 2
-SKIN_REPEATS = 3
+SKIN_REPEATS = 2
 
 COLUMNS = [
     "method", "skin ms", "volume change at twist %", "cache ratio",
@@ -93,16 +95,18 @@ def run_demo(out_dir, *, progress=None, scene=None):
     )[0]
     unskinned_volume = closed_mesh_volume(unskinned, mesh.faces)
 
+    # CoR's precomputation, timed on its own; scene.evaluate then finds it memoized.
+    t0 = time.perf_counter()
+    centers_of_rotation(mesh.points, mesh.faces, mesh.skin.influences.indices, mesh.skin.influences.weights)
+    cor_precompute = time.perf_counter() - t0
+
     results, decoded = [], {}
     raw_bytes = frames * mesh.vertex_count * 3 * 4
     for method in METHODS:
         def evaluate_all(method=method):
             return evaluate(scene, mesh, times, method=method.lower())
 
-        # The first call pays for what is computed once per rig (CoR's centers of rotation).
-        t0 = time.perf_counter()
         positions = evaluate_all()
-        first_seconds = time.perf_counter() - t0
         seconds = median_time(evaluate_all, repeat=SKIN_REPEATS, warmup=0)
         tick(1)
         volume = closed_mesh_volume(positions[twist_frame], mesh.faces)
@@ -110,13 +114,16 @@ def run_demo(out_dir, *, progress=None, scene=None):
         path = out / f"{method.lower()}.akc"
         stats = cache.encode(path, positions, mesh.faces)
         tick(1)
-        decode_seconds = median_time(lambda: cache.decode(path), repeat=3, warmup=0)
+        # Throughput: the faster of two decodes (the first one's result is the one measured).
+        t0 = time.perf_counter()
         back = cache.decode(path)
+        decode_seconds = time.perf_counter() - t0
+        decode_seconds = min(decode_seconds, median_time(lambda: cache.decode(path), repeat=1, warmup=0))
         tick(1)
         results.append(MethodResult(
             method=method,
             skin_seconds=seconds,
-            precompute_seconds=max(0.0, first_seconds - seconds),
+            precompute_seconds=cor_precompute if method == "CoR" else 0.0,
             volume_change=float((volume - unskinned_volume) / unskinned_volume),
             cache_path=path,
             cache_ratio=stats.ratio,
@@ -135,7 +142,9 @@ def run_demo(out_dir, *, progress=None, scene=None):
                " volume change against the same frame unskinned"),
         progress=tick,
     ))
-    table = summary_table(results, twist_frame=twist_frame, frames=frames, vertices=mesh.vertex_count)
+    lo, hi = bounding_box(decoded[METHODS[0]])
+    table = summary_table(results, twist_frame=twist_frame, frames=frames, vertices=mesh.vertex_count,
+                          diagonal=float(np.linalg.norm(hi - lo)))
     for name, text in (("summary.md", table.markdown()), ("summary.csv", table.csv())):
         with atomic_write(out / name, "w") as handle:
             handle.write(text)
@@ -146,7 +155,7 @@ def run_demo(out_dir, *, progress=None, scene=None):
     )
 
 
-def summary_table(results, *, twist_frame, frames, vertices):
+def summary_table(results, *, twist_frame, frames, vertices, diagonal):
     table = Table(f"animkit demo: {vertices} vertices x {frames} frames, three skinning methods", COLUMNS)
     for r in results:
         table.add(
@@ -156,12 +165,13 @@ def summary_table(results, *, twist_frame, frames, vertices):
     cor_pre = next((r.precompute_seconds for r in results if r.method == "CoR"), 0.0)
     table.notes += [
         f"skin ms: evaluating all {frames} frames (blend shape, then skinning; median of "
-        f"{SKIN_REPEATS}); CoR's centers of rotation took {1e3 * cor_pre:.0f} ms more on the "
-        "first call (computed once per rig, then cached)",
+        f"{SKIN_REPEATS}); CoR's centers of rotation took {1e3 * cor_pre:.0f} ms once before "
+        "(precomputed per rig, then memoized)",
         f"volume change: enclosed volume at frame {twist_frame} (the most twisted) against the "
         "same frame before skinning (blend shape applied), divergence theorem",
         "cache ratio: raw float32 bytes / .akc bytes (16-bit grid, default settings); errors: "
-        "largest per-coordinate difference, in the rig's units (arm length about 4.1)",
+        f"largest per-coordinate difference, in the rig's units (the clip's bounding-box diagonal "
+        f"is {diagonal:.2f})",
         "encode/decode MB/s: of raw float32 positions",
     ]
     return table

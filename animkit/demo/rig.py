@@ -7,7 +7,7 @@ twists by ``TWIST_DEG`` about the forearm. A 180° twist is the case where linea
 collapses the wrist to a line ("candy wrapper"): halfway between a rotation by 0 and one by 180°
 the average of the two matrices maps every point onto the axis.
 
-Units: 1 = 10 cm (``meters_per_unit`` 0.1), so the arm is about 41 cm long.
+Units: 1 = 10 cm (``meters_per_unit`` 0.1), so the arm is about 44 cm long.
 """
 
 import numpy as np
