@@ -61,9 +61,15 @@ def test_npz_sequence_renders_the_frames_asked_for(tmp_path):
 
 def test_akc_cache_decodes_only_the_frames_asked_for(tmp_path, monkeypatch):
     cache = pytest.importorskip("animkit.cache")
-    seq = np.load(shared_file("caches", "horse_gallop.npz"))
-    positions, faces = seq["positions"][:16], seq["faces"]
-    path = tmp_path / "horse.akc"
+    # A small waving grid, 16 frames, 4 per group: frames 10:13 live in groups 2 and 3 only.
+    u, v = np.meshgrid(np.linspace(-1, 1, 12), np.linspace(-1, 1, 12))
+    t = np.arange(16)[:, None, None] / 16
+    positions = np.stack([np.broadcast_to(u, (16, 12, 12)), np.broadcast_to(v, (16, 12, 12)),
+                          0.2 * np.sin(3 * u + 6 * t)], -1).reshape(16, -1, 3).astype(np.float32)
+    idx = np.arange(144).reshape(12, 12)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]).astype(np.int32)
+    path = tmp_path / "wave.akc"
     cache.encode(path, positions, faces, keyframe_interval=4)
     asked = []
     original = cache.CacheReader.__getitem__
@@ -73,7 +79,7 @@ def test_akc_cache_decodes_only_the_frames_asked_for(tmp_path, monkeypatch):
         return original(self, key)
 
     monkeypatch.setattr(cache.CacheReader, "__getitem__", spy)
-    out = tmp_path / "horse.gif"
+    out = tmp_path / "wave.gif"
     res = _run(path, "-o", out, "--frames", "10:13", "--size", "40x40", "--quiet")
     assert res.exit_code == 0, res.output
     assert Image.open(out).n_frames == 3
