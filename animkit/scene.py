@@ -37,8 +37,9 @@ class TransformTrack:
     """A transform over time: ``times (K,)`` seconds (strictly increasing, K ≥ 1) and
     ``matrices (K, 4, 4)`` float64 column-vector affine transforms.
 
-    Between keys the matrices are interpolated entry by entry (exact at the keys; importers key
-    every authored sample, so a bake at the authored time codes is exact). Held at the ends.
+    Between keys the matrices are interpolated entry by entry (exact at the keys; the USD
+    importer keys every authored sample and every whole time code between them, so a bake at
+    time codes is exact). Held at the ends.
     """
 
     times: np.ndarray

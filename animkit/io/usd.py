@@ -161,8 +161,8 @@ def _times_of(attrs):
 
 
 def _world_track(prim, tcps, up):
-    """``prim``'s local-to-world transform keyed at every time sample of its and its ancestors'
-    transform ops (constant when none is animated)."""
+    """``prim``'s local-to-world transform over time (constant when no transform op of it or
+    its ancestors is animated)."""
     times = set()
     p = prim
     while p and not p.IsPseudoRoot():
@@ -170,6 +170,11 @@ def _world_track(prim, tcps, up):
             times.update(UsdGeom.Xformable(p).GetTimeSamples())
         p = p.GetParent()
     xf = UsdGeom.Xformable(prim)
+    if times:
+        # Keyed at every authored sample and every whole time code between them, so that a bake
+        # at time codes is exact (USD interpolates the ops, not the matrices).
+        lo, hi = min(times), max(times)
+        times.update(np.arange(np.ceil(lo), np.floor(hi) + 1).tolist())
     codes = sorted(times) or [Usd.TimeCode.Default()]
     mats = np.stack([np.asarray(xf.ComputeLocalToWorldTransform(t), dtype=np.float64).T for t in codes])
     seconds = np.array([0.0]) if not times else np.array(codes) / tcps

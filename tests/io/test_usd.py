@@ -194,6 +194,25 @@ def test_write_point_cache_round_trips_points_normals_and_times(tmp_path, suffix
     np.testing.assert_array_equal(baked["/Root/plain_name"], positions[:, ::-1])
 
 
+def test_point_cache_under_an_animated_transform_is_placed_in_world_space(tmp_path):
+    positions = np.random.default_rng(3).normal(size=(5, 4, 3)).astype(np.float32)
+    codes = np.arange(1.0, 6.0)
+    usd.write_point_cache(tmp_path / "pc.usda", {"/Shot/Group/quad": positions}, codes / 24,
+                          faces=np.array([[0, 1, 2], [0, 2, 3]]))
+    stage = Usd.Stage.Open(str(tmp_path / "pc.usda"))
+    group = UsdGeom.Xformable(stage.GetPrimAtPath("/Shot/Group"))
+    spin = group.AddRotateYOp()
+    move = UsdGeom.Xformable(stage.GetPrimAtPath("/Shot")).AddTranslateOp()
+    for c in (1.0, 3.0, 5.0):  # keys on some frames only: in between, USD interpolates the ops
+        spin.Set(30.0 * c, c)
+    move.Set(Gf.Vec3d(0, 1, 0), 1.0)
+    move.Set(Gf.Vec3d(4, 1, 0), 5.0)
+    stage.GetRootLayer().Save()
+    reference, _, _ = usd.usdskel_bake(tmp_path / "pc.usda", codes)["/Shot/Group/quad"]
+    ours = usd.bake(tmp_path / "pc.usda", codes)["/Shot/Group/quad"]
+    np.testing.assert_allclose(ours, reference, atol=POINT_TOL * diagonal(reference))
+
+
 def test_written_point_cache_passes_usds_own_validators(tmp_path):
     # What usdview, Houdini and Blender rely on: a stage USD's validation framework accepts.
     validation = pytest.importorskip("pxr.UsdValidation")
