@@ -47,13 +47,18 @@ def _projection_kind(p, depth, zero_to_one):
     The depth range is ambiguous from the matrix alone for the standard mapping (a [−1, 1]
     matrix is also a valid [0, 1] one with another near plane), so unless ``zero_to_one`` is
     given it follows the handedness (right: OpenGL [−1, 1]; left: DirectX [0, 1]); reversed
-    matrices tell it exactly (A → 0 for [0, 1], A < −1 for [−1, 1]). Orthographic: [−1, 1]
-    unless told.
+    matrices tell it exactly (A → 0 for [0, 1], A < −1 for [−1, 1]). Orthographic matrices
+    follow their handedness too.
     """
     perspective = p[3, 3] == 0 and p[3, 2] != 0 and p[3, 0] == 0 and p[3, 1] == 0
     if not perspective:
         if depth == "log":
             raise InputError("depth: 'log' (eq. 4.79) needs a perspective projection; this one is orthographic")
+        if zero_to_one is None:
+            # P22 = s (z_far − z_near) / (f − n): its sign and the depth mode give the handedness
+            # s, and left-handed means DirectX's [0, 1] as for perspective matrices.
+            left = p[2, 2] > 0 if depth != "reversed" else p[2, 2] < 0
+            zero_to_one = bool(left)
         return bool(zero_to_one), None
     a, b = p[2, 2] / p[3, 2], p[2, 3]
     reversed_z = b > 0

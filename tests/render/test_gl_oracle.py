@@ -118,10 +118,14 @@ def test_log_depth_matches_gl(gl, spot):
     assert (ours.depth[ours.mask] < 1).all()
 
 
-def test_orthographic_camera_matches_gl(gl, spot):
-    view, _ = _camera()
-    proj = pr.orthographic(-1.6, 1.6, -1.2, 1.2, 0.5, 10.0)
-    _compare(gl, spot, lights=[KEY], view=view, projection=proj)
+@pytest.mark.parametrize("convention", ["gl", "dx"])
+def test_orthographic_camera_matches_gl(gl, spot, convention):
+    view, _ = _camera(handedness="right" if convention == "gl" else "left")
+    # Near 3.5 of a box centred 3.7 away: the orthographic near plane cuts the mesh too.
+    proj = pr.orthographic(-1.6, 1.6, -1.2, 1.2, 3.5, 10.0, convention=convention)
+    ours, _ = _compare(gl, spot, lights=[KEY], view=view, projection=proj, zero_to_one=convention == "dx")
+    # Window depth is linear in distance: eye-to-surface distance d maps to (d − 3.5) / 6.5.
+    assert 0 <= ours.depth[ours.mask].min() and ours.depth[ours.mask].max() < 0.3
 
 
 @pytest.mark.parametrize("cull", [False, True])
