@@ -219,17 +219,23 @@ def _compute(p, faces, idx, w, sigma, epsilon, progress):
     sets, group_of = np.unique(vid[multi], axis=0, return_inverse=True)
     group_of = group_of.reshape(-1)
     inv_s2 = 1.0 / (sigma * sigma)
+    order = np.argsort(group_of, kind="stable")
+    bounds = np.searchsorted(group_of[order], np.arange(len(sets) + 1))
+    mark = np.zeros(mean_tri.shape[0], dtype=bool)
     for g, joint_set in enumerate(sets):
-        members = multi[group_of == g]
+        members = multi[order[bounds[g]:bounds[g + 1]]]
         js = joint_set[joint_set != np.iinfo(np.int64).max]
-        # Triangles that weight at least one pair of this set's joints.
-        pair_keys = [js[a] * joints + js[b] for a in range(js.size) for b in range(a + 1, js.size)]
-        spans = [key_tris[np.searchsorted(keys, q):np.searchsorted(keys, q, side="right")] for q in pair_keys]
-        tris = np.unique(np.concatenate(spans)) if spans else np.zeros(0, np.int64)
+        # Triangles that weight at least one pair of this set's joints (marked, not sorted).
+        mark[:] = False
+        for a in range(js.size):
+            for b in range(a + 1, js.size):
+                q = js[a] * joints + js[b]
+                mark[key_tris[np.searchsorted(keys, q):np.searchsorted(keys, q, side="right")]] = True
+        tris = np.flatnonzero(mark)
         if tris.size:
             # Triangle weights on the set's joints (T_g, |S|).
-            match = tri_ids[tris][:, :, None] == js[None, None, :]
-            tw = np.einsum("tm,tms->ts", mean_tri[tris], match)
+            ids_g, w_g = tri_ids[tris], mean_tri[tris]
+            tw = np.stack([np.where(ids_g == j, w_g, 0.0).sum(axis=1) for j in js], axis=1)
             uniq, back = np.unique(vw[members][:, :js.size], axis=0, return_inverse=True)
             centers[members] = _kernel(uniq, tw, area[tris], centroid[tris], inv_s2)[back.reshape(-1)]
         if progress is not None:
@@ -238,20 +244,34 @@ def _compute(p, faces, idx, w, sigma, epsilon, progress):
 
 
 def _kernel(vw, tw, area, centroid, inv_s2):
-    """p* of vertices with weights ``vw`` (U, S) against triangles ``tw`` (T, S)."""
-    u, s = vw.shape
-    t = tw.shape[0]
+    """p* of vertices with weights ``vw`` (U, S) against triangles ``tw`` (T, S).
+
+    Per joint pair (j, k) only the triangles weighting both enter, and the similarity's
+    separable factors are folded into the products: with u = w_pj w_pk per vertex and
+    v = w̄_tj w̄_tk per triangle, Σ_t s a_t [c_t, 1] = Σ_pairs u ⊙ (E @ (v ⊙ a [c, 1])), where
+    E = exp(−(w_pj w̄_tk − w_pk w̄_tj)²/σ²) is the only (U × T) array formed (the difference
+    itself is one rank-2 product). E is evaluated in float32 (relative error ~1e-7, far below
+    what skinning can show); sums are float64.
+    """
+    u_count, s = vw.shape
     rhs = np.concatenate([area[:, None] * centroid, area[:, None]], 1)  # (T, 4)
-    out = np.empty((u, 3))
-    step = max(1, _BLOCK // max(t, 1))
-    for start in range(0, u, step):
-        a = vw[start:start + step]
-        sim = np.zeros((a.shape[0], t))
-        for j in range(s):
-            for k in range(j + 1, s):
-                cross = a[:, j, None] * tw[None, :, k] - a[:, k, None] * tw[None, :, j]
-                sim += (a[:, j] * a[:, k])[:, None] * (tw[:, j] * tw[:, k])[None, :] * np.exp(-inv_s2 * cross * cross)
-        acc = sim @ rhs
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out[start:start + step] = np.where(acc[:, 3:] > 0, acc[:, :3] / acc[:, 3:], np.nan)
-    return out
+    acc = np.zeros((u_count, 4))
+    for j in range(s):
+        for k in range(j + 1, s):
+            sub = np.flatnonzero((tw[:, j] != 0) & (tw[:, k] != 0))
+            if sub.size == 0:
+                continue
+            pair_rhs = ((tw[sub, j] * tw[sub, k])[:, None] * rhs[sub]).astype(np.float32)
+            left = np.stack([vw[:, j], -vw[:, k]], 1).astype(np.float32)
+            right = np.stack([tw[sub, k], tw[sub, j]]).astype(np.float32)
+            scale = (vw[:, j] * vw[:, k])[:, None]
+            step = max(1, _BLOCK // sub.size)
+            for start in range(0, u_count, step):
+                rows = slice(start, start + step)
+                e = left[rows] @ right  # w_pj w̄_tk − w_pk w̄_tj
+                np.square(e, out=e)
+                e *= np.float32(-inv_s2)
+                np.exp(e, out=e)
+                acc[rows] += scale[rows] * (e @ pair_rhs)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(acc[:, 3:] > 0, acc[:, :3] / acc[:, 3:], np.nan)

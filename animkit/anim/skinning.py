@@ -13,16 +13,25 @@ Shared contract of ``lbs``, ``dqs`` and ``cor``:
 - Bad input raises InputError naming the offending vertex (indices out of range, NaN weights,
   shape mismatches).
 
-How the work is organised (the same for the three methods): a *plan* of the influences is built
-once and memoized (keyed by a digest of indices, weights and joint count): joints that no
-vertex uses are dropped, zero-weight slots vanish, vertices with a single non-zero influence are
-grouped by joint and take a rigid path (one small product per joint), and the others become a
-dense ``(V_multi, J_used)`` weight matrix. Per call, every frame's blend is then one matrix
-product: for LBS of the points' features ``[w·p, w]`` with the joints' 3×4 matrices (so the
-blended matrices are never formed), for DQS/CoR of the weights with the joints' (dual)
-quaternions, one product per group of vertices sharing a largest-weight joint so the antipodal
-sign flips against that joint are part of the matrix. ``animkit bench skin`` measures this
-against gathering the k influences per vertex (see the benchmark's "blend strategy" table).
+How the work is organised: a *plan* of the influences is built once and memoized (keyed by a
+digest of indices, weights and joint count). Joints that no vertex uses are dropped (their
+transforms are never read), zero-weight slots vanish, and the vertices are ordered into
+contiguous blocks: single-influence vertices by joint (they take a rigid path: one small
+product per joint, no blending), then the others grouped by their largest-weight ("pivot")
+joint, each group with the few joints its vertices use. Every frame's blend is then matrix
+products over all frames at once:
+
+- LBS multiplies the points' weighted homogeneous features ``[w·p, w]`` with the joints' 3×4
+  matrices, so blended matrices are never formed. With few joints (``DENSE_JOINTS``) that is one
+  dense product ``(V, 4·J) @ (4·J, 3·F)`` over all vertices (a single-influence vertex is then
+  one sparse row; a separate path would cost more than the row); with many, one product per
+  block, which skips the zeros.
+- DQS and CoR multiply each pivot group's weights with its joints' (dual) quaternions, flipped
+  into the pivot joint's hemisphere, into structure-of-arrays buffers, then normalize and
+  transform with ``animkit.math.dualquat`` / ``animkit.math.quat``.
+
+``animkit bench skin`` times these strategies against gathering the k influences per vertex
+(its "blend strategy" table).
 """
 
 from __future__ import annotations
@@ -41,8 +50,12 @@ from animkit.math import dualquat, quat, xform
 #: skips the scale/shear blend; float32 round-off of composed TRS matrices is ~1e-7.
 RIGID_TOLERANCE = 1e-6
 
+#: LBS uses one dense product over all vertices up to this many used joints, blocks beyond
+#: (``animkit bench skin``, "blend strategy": dense wins at 20 joints, blocks at 120).
+DENSE_JOINTS = 48
+
 #: Temporary arrays of one frame chunk hold about this many floats (bounds memory for long F).
-_CHUNK_FLOATS = 1 << 22
+_CHUNK_FLOATS = 1 << 23
 
 
 # ---------------------------------------------------------------------------------------------
@@ -82,21 +95,39 @@ def _normals(normals, count, dtype):
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class SkinPlan:
-    """Sparse structure of a set of influences (see the module docstring)."""
+    """Sparse structure of a set of influences (see the module docstring). Positions are in
+    the permuted order ``perm`` (position i holds vertex ``perm[i]``)."""
 
+    key: bytes
     vertex_count: int
     joints: np.ndarray          # (Ju,) joints used by some vertex with a non-zero weight
-    single: np.ndarray          # (Vs,) vertices with one non-zero influence, sorted by joint
-    single_weight: np.ndarray   # (Vs,) that weight
-    single_bounds: np.ndarray   # (Ju + 1,) single[single_bounds[j]:single_bounds[j+1]] use joints[j]
-    multi: np.ndarray           # (Vm,) the other vertices (≥ 2 non-zero influences)
-    multi_weights: np.ndarray   # (Vm, Ju) float64 dense weights (summed over repeated slots)
-    pivot: np.ndarray           # (Vm,) compact joint of each multi vertex's largest |weight|
-    pivot_groups: tuple         # ((compact joint, row indices into multi), ...)
+    dense: np.ndarray           # (V, Ju) float64 weights, original vertex order
+    perm: np.ndarray            # (V,) singles by joint, then multi by pivot, then weightless
+    single_bounds: np.ndarray   # (Ju + 1,) positions of joint j's single-influence vertices
+    single_weight: np.ndarray   # (Vs,) their weight
+    multi: slice                # positions of the multi-influence vertices
+    groups: tuple               # (start, stop, pivot, cols) relative to ``multi``, compact joints
+    group_weights: tuple        # (Vg, Jg) float64 weights of each group on its cols
+    weightless: np.ndarray      # vertices without any non-zero weight (original indices)
+
+    @property
+    def multi_vertices(self) -> np.ndarray:
+        return self.perm[self.multi]
+
+    def single_vertices(self, j) -> np.ndarray:
+        return self.perm[self.single_bounds[j]:self.single_bounds[j + 1]]
 
 
 _PLANS: "collections.OrderedDict[bytes, SkinPlan]" = collections.OrderedDict()
-_PLAN_CACHE_SIZE = 16
+_FEATURES: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
+_CACHE_SIZE = 16
+
+
+def _remember(cache, key, value):
+    cache[key] = value
+    if len(cache) > _CACHE_SIZE:
+        cache.popitem(last=False)
+    return value
 
 
 def digest(*arrays) -> bytes:
@@ -120,35 +151,36 @@ def skin_plan(indices, weights, joint_count, *, normalize_weights=False, vertex_
     w = w.astype(np.float64)
     if normalize_weights:
         w = _normalize(w)
-    v = idx.shape[0]
+    v, k = idx.shape
     nonzero = w != 0
     joints = np.unique(idx[nonzero])
     compact = np.zeros(max(joint_count, 1), dtype=np.int64)
     compact[joints] = np.arange(joints.size)
-    count = nonzero.sum(axis=1)
-    # A vertex listing one joint in several slots is still single-influence: count distinct.
-    first = np.where(nonzero, idx, -1).max(axis=1)
-    same = np.where(nonzero, idx == first[:, None], True).all(axis=1)
-    is_single = (count >= 1) & same
-    single = np.flatnonzero(is_single)
-    single_joint = compact[first[single]]
-    order = np.argsort(single_joint, kind="stable")
-    single, single_joint = single[order], single_joint[order]
-    single_weight = w[single].sum(axis=1)
-    bounds = np.searchsorted(single_joint, np.arange(joints.size + 1))
-    multi = np.flatnonzero(~is_single & (count > 0))
-    dense = np.zeros((multi.size, joints.size))
-    rows = np.repeat(np.arange(multi.size), idx.shape[1])
-    np.add.at(dense, (rows, compact[idx[multi]].reshape(-1)), w[multi].reshape(-1))
-    pivot = np.argmax(np.abs(dense), axis=1) if multi.size else np.zeros(0, dtype=np.int64)
-    groups = tuple((int(j), np.flatnonzero(pivot == j)) for j in np.unique(pivot))
-    plan = SkinPlan(v, joints, single, single_weight, bounds, multi, dense, pivot, groups)
-    for a in (joints, single, single_weight, bounds, multi, dense, pivot):
+    dense = np.zeros((v, joints.size))
+    np.add.at(dense, (np.repeat(np.arange(v), k), compact[idx].reshape(-1)), np.where(nonzero, w, 0).reshape(-1))
+    used = dense != 0  # repeated slots of one joint are summed (and may cancel)
+    count = used.sum(axis=1)
+    pivot = np.argmax(np.abs(dense), axis=1)
+    single = np.flatnonzero(count == 1)
+    multi = np.flatnonzero(count >= 2)
+    single = single[np.argsort(pivot[single], kind="stable")]
+    multi = multi[np.argsort(pivot[multi], kind="stable")]
+    weightless = np.flatnonzero(count == 0)
+    perm = np.concatenate([single, multi, weightless])
+    bounds = np.searchsorted(pivot[single], np.arange(joints.size + 1))
+    groups, group_weights = [], []
+    multi_pivot = pivot[multi]
+    for j in np.unique(multi_pivot):
+        start, stop = np.searchsorted(multi_pivot, [j, j + 1])
+        rows = multi[start:stop]
+        cols = np.flatnonzero(used[rows].any(axis=0))
+        groups.append((int(start), int(stop), int(np.searchsorted(cols, j)), cols))
+        group_weights.append(dense[rows][:, cols])
+    plan = SkinPlan(key, v, joints, dense, perm, bounds, dense[single, pivot[single]],
+                    slice(single.size, single.size + multi.size), tuple(groups), tuple(group_weights), weightless)
+    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, *group_weights):
         a.flags.writeable = False
-    _PLANS[key] = plan
-    if len(_PLANS) > _PLAN_CACHE_SIZE:
-        _PLANS.popitem(last=False)
-    return plan
+    return _remember(_PLANS, key, plan)
 
 
 def _prepare(points, indices, weights, skin_xforms, normals, normalize_weights):
@@ -177,35 +209,63 @@ def _finish(out, out_n, single_frame):
 
 
 # ---------------------------------------------------------------------------------------------
-# linear blend skinning
+# linear blends of per-joint matrices (LBS, its normals, DQS's stretch)
 
 
-def _lbs_multi(p, plan, mats, dtype):
-    """Σ_j w_vj (A_j p_v + t_j) for the multi-influence vertices: one product (Vm, 4Ju) @
-    (4Ju, 3F) of the points' weighted homogeneous features with the joints' 3×4 matrices.
-    ``mats`` (F, Ju, 3, 4) (or (F, Ju, 3, 3) with p the normals)."""
+def _features(plan, p, homogeneous, dense):
+    """Weighted point features: dense ``(V, Ju·c)`` in vertex order, or per single-joint block
+    ``(Vs_j, c)`` and per group ``(Vg, Jg·c)`` in plan order (c = 4 homogeneous, else 3).
+    Memoized per plan and points."""
+    key = (plan.key, digest(p), homogeneous, dense)
+    cached = _FEATURES.get(key)
+    if cached is not None:
+        _FEATURES.move_to_end(key)
+        return cached
+    hp = np.concatenate([p, np.ones((p.shape[0], 1), p.dtype)], 1) if homogeneous else p
+    if dense:
+        feats = (plan.dense[:, :, None] * hp[:, None, :]).reshape(p.shape[0], -1).astype(p.dtype)
+    else:
+        singles = [(hp[plan.single_vertices(j)] * plan.single_weight[plan.single_bounds[j]:plan.single_bounds[j + 1], None])
+                   .astype(p.dtype) for j in range(plan.joints.size)]
+        rows = plan.multi_vertices
+        blocks = [(w[:, :, None] * hp[rows[a:b]][:, None, :]).reshape(b - a, -1).astype(p.dtype)
+                  for (a, b, _, _), w in zip(plan.groups, plan.group_weights)]
+        feats = (singles, blocks)
+    return _remember(_FEATURES, key, feats)
+
+
+def _frames_first(u, vertices, frames):
+    """(V, F·3) → contiguous (F, V, 3): a 2-D transpose of 3-float records (viewed as one
+    opaque item each, which NumPy copies about twice as fast as strided floats)."""
+    item = np.dtype((np.void, 3 * u.dtype.itemsize))
+    records = np.ascontiguousarray(u).view(item).reshape(vertices, frames)
+    return np.ascontiguousarray(records.T).view(u.dtype).reshape(frames, vertices, 3)
+
+
+def _linear(plan, p, mats):
+    """Σ_j w_vj (A_j p_v [+ t_j]) for every vertex and frame, ``(F, V, 3)`` in p's dtype;
+    ``mats`` (F, Ju, 3, 4) with translations or (F, Ju, 3, 3) without."""
     frames, joints, _, width = mats.shape
-    feats = (plan.multi_weights[:, :, None] * (p[plan.multi] if width == 3 else
-             np.concatenate([p[plan.multi], np.ones((plan.multi.size, 1), p.dtype)], 1))[:, None, :])
-    feats = feats.reshape(plan.multi.size, joints * width).astype(dtype)
-    x = mats.transpose(1, 3, 0, 2).reshape(joints * width, frames * 3).astype(dtype)
-    return (feats @ x).reshape(plan.multi.size, frames, 3).transpose(1, 0, 2)
-
-
-def _rigid_single(out, p, plan, mats, dtype, *, homogeneous):
-    """Single-influence vertices: w (A_j p + t_j), one (Vs_j, 4) @ (4, 3F) product per joint."""
-    frames = mats.shape[0]
-    for j in range(plan.joints.size):
-        rows = plan.single[plan.single_bounds[j]:plan.single_bounds[j + 1]]
-        if rows.size == 0:
+    dtype = p.dtype
+    dense = joints <= DENSE_JOINTS
+    feats = _features(plan, p, width == 4, dense)
+    out = np.empty((frames, plan.vertex_count, 3), dtype)
+    for chunk in _chunks(frames, plan.vertex_count * 6):
+        x = mats[chunk].transpose(1, 3, 0, 2).reshape(joints, width, -1).astype(dtype)  # (Ju, c, 3F)
+        nf = x.shape[-1] // 3
+        if dense:
+            out[chunk] = _frames_first(feats @ x.reshape(joints * width, -1), plan.vertex_count, nf)
             continue
-        w = plan.single_weight[plan.single_bounds[j]:plan.single_bounds[j + 1], None]
-        x = mats[:, j, :3, :3].transpose(2, 0, 1).reshape(3, frames * 3)
-        r = (p[rows] * w.astype(p.dtype)).astype(dtype) @ x.astype(dtype)
-        r = r.reshape(rows.size, frames, 3)
-        if homogeneous:
-            r = r + w[:, :, None] * mats[None, :, j, :3, 3]
-        out[:, rows] = r.transpose(1, 0, 2)
+        singles, blocks = feats
+        u = np.zeros((plan.vertex_count, x.shape[-1]), dtype)
+        for j, f in enumerate(singles):
+            if f.shape[0]:
+                u[plan.single_bounds[j]:plan.single_bounds[j + 1]] = f @ x[j]
+        base = plan.multi.start
+        for (a, b, _, cols), f in zip(plan.groups, blocks):
+            u[base + a:base + b] = f @ x[cols].reshape(cols.size * width, -1)
+        out[chunk][:, plan.perm] = _frames_first(u, plan.vertex_count, nf)
+    return out
 
 
 def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False):
@@ -213,20 +273,8 @@ def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
     shared contract). Normals are blended with each joint's inverse-transpose 3×3 (equal to the
     rotation for rigid joints, correct for scaled or sheared ones, §4.1.7) and renormalized."""
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
-    dtype = p.dtype
-    frames = m.shape[0]
-    out = np.zeros((frames, plan.vertex_count, 3), dtype)
-    out_n = None if n is None else np.zeros((frames, plan.vertex_count, 3), dtype)
-    for chunk in _chunks(frames, plan.vertex_count * 6 + plan.joints.size * 24):
-        mc = m[chunk]
-        _rigid_single(out[chunk], p, plan, mc, dtype, homogeneous=True)
-        if plan.multi.size:
-            out[chunk, plan.multi] = _lbs_multi(p, plan, mc[..., :3, :], dtype)
-        if n is not None:
-            nm = xform.normal_matrix(mc)
-            _rigid_single(out_n[chunk], n, plan, nm, dtype, homogeneous=False)
-            if plan.multi.size:
-                out_n[chunk, plan.multi] = _lbs_multi(n, plan, nm, dtype)
+    out = _linear(plan, p, m[..., :3, :])
+    out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m))
     return _finish(out, out_n, single_frame)
 
 
@@ -234,68 +282,99 @@ def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
 # rotations of the joints and their per-vertex blend
 
 
-def _polar(a):
-    """A = R S with R a rotation and S symmetric positive definite (``a`` (..., 3, 3))."""
-    u, sigma, vt = np.linalg.svd(a)
-    r = u @ vt
-    s = np.swapaxes(vt, -1, -2) @ (sigma[..., None] * vt)
-    return r, s
-
-
 def _joint_rotations(m):
     """Each joint's rotation R (F, Ju, 3, 3) and, when any joint scales or shears, the
-    symmetric stretch S with A = R S (USD's DQS factorization), else None."""
+    symmetric stretch S with A = R S (USD's DQS factorization, by polar decomposition), else
+    None."""
     a = m[..., :3, :3]
     gram = np.swapaxes(a, -1, -2) @ a
-    rigid = np.abs(gram - np.eye(3)).max() <= RIGID_TOLERANCE
-    if rigid:
+    if np.abs(gram - np.eye(3)).max() <= RIGID_TOLERANCE:
         return a, None
-    r, s = _polar(a)
-    return r, s
+    u, sigma, vt = np.linalg.svd(a)
+    return u @ vt, np.swapaxes(vt, -1, -2) @ (sigma[..., None] * vt)
 
 
 def _blend_by_pivot(plan, values):
-    """Per multi vertex Σ_j w_vj s_j values_j, values (F, Ju, C), with s_j = ±1 so that each
-    joint's quaternion lies in the hemisphere of the vertex's largest-weight joint (the
-    antipodality rule of Kavan et al.). One (Vg, Ju) @ (Ju, F·C) product per pivot group.
-    ``values[..., :4]`` must be the (real) quaternion. Returns (F, Vm, C)."""
-    frames, joints, comps = values.shape
-    out = np.empty((frames, plan.multi.size, comps), values.dtype)
-    for j, rows in plan.pivot_groups:
-        sign = np.where(np.einsum("fjc,fc->fj", values[..., :4], values[:, j, :4]) < 0, -1.0, 1.0)
-        flipped = (values * sign[..., None].astype(values.dtype)).transpose(1, 0, 2).reshape(joints, frames * comps)
-        blended = plan.multi_weights[rows].astype(values.dtype) @ flipped
-        out[:, rows] = blended.reshape(rows.size, frames, comps).transpose(1, 0, 2)
+    """Per multi-influence vertex Σ_j w_vj s_j values_j (values (F, Ju, C), C = 4 or 8, the
+    first 4 a quaternion), with s_j = ±1 putting each joint's quaternion in the hemisphere of
+    the vertex's pivot joint (the antipodality rule of Kavan et al.). One (C·F, Jg) @ (Jg, Vg)
+    product per pivot group; returns the structure-of-arrays buffer (C, F, Vm) in plan order
+    (each component contiguous, which the elementwise math downstream wants)."""
+    frames, _, comps = values.shape
+    vm = plan.multi.stop - plan.multi.start
+    buf = np.empty((comps, frames, vm), values.dtype)
+    for (a, b, pivot, cols), w in zip(plan.groups, plan.group_weights):
+        v = values[:, cols]
+        flip = np.einsum("fjc,fc->fj", v[..., :4], v[:, pivot, :4]) < 0
+        v = np.where(flip[..., None], -v, v)
+        buf[:, :, a:b] = (v.transpose(2, 0, 1).reshape(comps * frames, cols.size) @ w.T.astype(values.dtype)
+                          ).reshape(comps, frames, b - a)
+    return buf
+
+
+def _rotate_components(q, v):
+    """Rotate component arrays ``v`` (3, ...) by quaternion components ``q`` (4, ...): the
+    formula of ``animkit.math.quat.rotate`` (v + 2/n² (w (q_v × v) + q_v × (q_v × v)), exact for
+    any non-zero norm n) on a structure-of-arrays layout. Private on purpose: on (F, V) batches
+    it runs 4-5x faster than the interleaved (..., 4) API (measured in ``animkit bench skin``),
+    which is what the DQS/CoR throughput needs. A zero q leaves v unchanged."""
+    x, y, z, w = q
+    vx, vy, vz = v
+    n2 = x * x + y * y + z * z + w * w
+    s = 2 / np.where(n2 > 0, n2, np.inf).astype(n2.dtype)
+    cx, cy, cz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
+    return (vx + s * (w * cx + y * cz - z * cy), vy + s * (w * cy + z * cx - x * cz),
+            vz + s * (w * cz + x * cy - y * cx)), s
+
+
+def _dual_quaternion_components(b, p):
+    """Rigid motion of blended dual quaternion components ``b`` (8, ...) applied to points
+    ``p`` (3, ...): R(q) p + t with t the vector part of 2 d q* / |q|² — the formula of
+    ``animkit.math.dualquat.transform_points`` (which normalizes first; the normalization's
+    correction of d along q drops out of t) in the same layout as ``_rotate_components``.
+    Returns (F, V, 3)-ordered stacked components."""
+    x, y, z, w, dx, dy, dz, dw = b
+    (rx, ry, rz), s = _rotate_components(b[:4], p)
+    out = np.empty(rx.shape + (3,), rx.dtype)
+    out[..., 0] = rx + s * (w * dx - dw * x + y * dz - z * dy)
+    out[..., 1] = ry + s * (w * dy - dw * y + z * dx - x * dz)
+    out[..., 2] = rz + s * (w * dz - dw * z + x * dy - y * dx)
     return out
 
 
-def _stretch_blend(p, plan, stretch, dtype):
-    """Σ_j w_vj S_j p_v (USD: scale/shear blended linearly, applied before the rigid part), for
-    single (rows) and multi vertices: reuses the LBS product with zero translations."""
-    out = np.zeros((stretch.shape[0], plan.vertex_count, 3), dtype)
-    _rigid_single(out, p, plan, stretch, dtype, homogeneous=False)
-    if plan.multi.size:
-        out[:, plan.multi] = _lbs_multi(p, plan, stretch, dtype)
+def _stacked(components):
+    out = np.empty(components[0].shape + (3,), components[0].dtype)
+    for i, c in enumerate(components):
+        out[..., i] = c
     return out
 
 
-def _stretch_normals(n, plan, stretch, dtype):
+def _stretched(plan, p, stretch):
+    """Σ_j w_vj S_j p_v (F, V, 3): USD blends scale/shear linearly and applies it first."""
+    return _linear(plan, p, stretch)
+
+
+def _stretch_normals(plan, n, stretch):
     """Normals through the blended stretch: S_v⁻¹ n (S symmetric: its own inverse transpose)."""
-    inv = xform.normal_matrix(_stretch_blend_matrices(plan, stretch))  # (F, V, 3, 3)
-    return np.einsum("fvik,vk->fvi", inv, n).astype(dtype)
+    s = np.einsum("vj,fjc->fvc", plan.dense, stretch.reshape(stretch.shape[:2] + (9,)))
+    return np.einsum("fvik,vk->fvi", xform.normal_matrix(s.reshape(s.shape[:2] + (3, 3))), n).astype(n.dtype)
 
 
-def _stretch_blend_matrices(plan, stretch):
-    frames = stretch.shape[0]
-    flat = stretch.reshape(frames, -1, 9)
-    out = np.zeros((frames, plan.vertex_count, 9))
+def _components(a, rows):
+    """Rows of ``a`` ((V, 3) or (F, V, 3)) as component arrays (3, 1 or F, len(rows))."""
+    sub = a[rows] if a.ndim == 2 else a[:, rows]
+    return np.moveaxis(sub[None] if a.ndim == 2 else sub, -1, 0)
+
+
+def _rigid_singles(out, plan, rot, translation, src):
+    """Single-influence vertices: the joint's own rotation (and translation) of ``src``
+    ((V, 3) or (F, V, 3), original order), per joint."""
     for j in range(plan.joints.size):
-        rows = plan.single[plan.single_bounds[j]:plan.single_bounds[j + 1]]
-        w = plan.single_weight[plan.single_bounds[j]:plan.single_bounds[j + 1]]
-        out[:, rows] = w[None, :, None] * flat[:, j, None, :]
-    if plan.multi.size:
-        out[:, plan.multi] = np.einsum("vj,fjc->fvc", plan.multi_weights, flat)
-    return out.reshape(frames, plan.vertex_count, 3, 3)
+        rows = plan.single_vertices(j)
+        if rows.size:
+            r = np.einsum("fik,fvk->fvi" if src.ndim == 3 else "fik,vk->fvi", rot[:, j],
+                          src[:, rows] if src.ndim == 3 else src[rows])
+            out[:, rows] = r if translation is None else r + translation[:, None, j]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -307,40 +386,33 @@ def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
     3×3 is factored A = R S; the stretches S are blended linearly and applied first, then the
     normalized blend of the joints' rigid dual quaternions (R, t), each flipped into the
     hemisphere of the vertex's largest-weight joint. Normals: S⁻¹ first, then the rotation.
-    See the module docstring for the shared contract."""
+    A vertex without any non-zero weight stays where it is (as in UsdSkel). See the module
+    docstring for the shared contract."""
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     dtype = p.dtype
     frames = m.shape[0]
-    out = np.zeros((frames, plan.vertex_count, 3), dtype)
-    out_n = None if n is None else np.zeros((frames, plan.vertex_count, 3), dtype)
-    for chunk in _chunks(frames, plan.vertex_count * 24 + plan.joints.size * 24):
+    out = np.empty((frames, plan.vertex_count, 3), dtype)
+    out_n = None if n is None else np.empty((frames, plan.vertex_count, 3), dtype)
+    rows = plan.multi_vertices
+    for chunk in _chunks(frames, plan.vertex_count * 40):
         mc = m[chunk]
         rot, stretch = _joint_rotations(mc)
-        if stretch is None:
-            src = np.broadcast_to(p, (mc.shape[0],) + p.shape)
-        else:
-            src = _stretch_blend(p, plan, stretch, np.float64)
-        # Single-influence vertices: the joint's own rigid transform (normalizing a blend of one
-        # dual quaternion gives it back), applied to the already stretched points.
-        for j in range(plan.joints.size):
-            rows = plan.single[plan.single_bounds[j]:plan.single_bounds[j + 1]]
-            if rows.size:
-                out[chunk, rows] = np.einsum("fik,fvk->fvi", rot[:, j], src[:, rows]) + mc[:, None, j, :3, 3]
-        if plan.multi.size:
-            dq = dualquat.from_rigid(quat.from_matrix(rot), mc[..., :3, 3])  # (F, Ju, 8)
-            blended = _blend_by_pivot(plan, dq)  # transform_points normalizes it
-            out[chunk, plan.multi] = dualquat.transform_points(blended, src[:, plan.multi])
+        src = p if stretch is None else _stretched(plan, p, stretch)
+        translation = mc[..., :3, 3]
+        _rigid_singles(out[chunk], plan, rot, translation, src)
+        out[chunk, plan.weightless] = p[plan.weightless]
+        blended = None
+        if rows.size:
+            dq = dualquat.from_rigid(quat.from_matrix(rot), translation).astype(dtype)  # (F, Ju, 8)
+            blended = _blend_by_pivot(plan, dq)  # (8, F, Vm)
+            out[chunk][:, rows] = _dual_quaternion_components(blended, _components(src, rows))
         if n is not None:
-            nsrc = (np.broadcast_to(n, (mc.shape[0],) + n.shape) if stretch is None
-                    else _stretch_normals(n, plan, stretch, np.float64))
-            for j in range(plan.joints.size):
-                rows = plan.single[plan.single_bounds[j]:plan.single_bounds[j + 1]]
-                if rows.size:
-                    out_n[chunk, rows] = np.einsum("fik,fvk->fvi", rot[:, j], nsrc[:, rows])
-            if plan.multi.size:
-                out_n[chunk, plan.multi] = quat.rotate(blended[..., :4], nsrc[:, plan.multi])
+            nsrc = n if stretch is None else _stretch_normals(plan, n, stretch)
+            _rigid_singles(out_n[chunk], plan, rot, None, nsrc)
+            out_n[chunk, plan.weightless] = n[plan.weightless]
+            if blended is not None:
+                out_n[chunk][:, rows] = _stacked(_rotate_components(blended[:4], _components(nsrc, rows))[0])
     return _finish(out, out_n, single_frame)
-
 
 
 # ---------------------------------------------------------------------------------------------
@@ -368,37 +440,21 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     c = _check_centers(centers, p.shape[0])
     dtype = p.dtype
-    use = np.zeros(p.shape[0], dtype=bool)
-    use[plan.multi] = np.isfinite(c[plan.multi]).all(axis=1)
-    in_multi = use[plan.multi]
-    rows = plan.multi[in_multi]
-    # LBS(p*) for CoR vertices and LBS(v) for the rest is one LBS over the substituted points.
+    rows = plan.multi_vertices
+    has_center = np.isfinite(c[rows]).all(axis=1)
+    cor_rows = rows[has_center]
+    # LBS(p*) for CoR vertices and LBS(v) for the others is one LBS of the substituted points.
     q_points = p.copy()
-    q_points[rows] = c[rows]
-    offsets = (p[rows] - c[rows]).astype(dtype)
-    frames = m.shape[0]
-    out = np.zeros((frames, plan.vertex_count, 3), dtype)
-    out_n = None if n is None else np.zeros((frames, plan.vertex_count, 3), dtype)
-    for chunk in _chunks(frames, plan.vertex_count * 12 + plan.joints.size * 24):
-        mc = m[chunk]
-        _rigid_single(out[chunk], q_points, plan, mc, dtype, homogeneous=True)
-        if n is not None:
-            _rigid_single(out_n[chunk], n, plan, xform.normal_matrix(mc), dtype, homogeneous=False)
-        if not plan.multi.size:
-            continue
-        out[chunk, plan.multi] = _lbs_multi(q_points, plan, mc[..., :3, :], dtype)
-        if n is not None:
-            out_n[chunk, plan.multi] = _lbs_multi(n, plan, xform.normal_matrix(mc), dtype)
-        if not rows.size:
-            continue
-        rot, _ = _joint_rotations(mc)
-        q = _blend_by_pivot(plan, quat.from_matrix(rot).astype(dtype))[:, in_multi]
-        # Weights that cancel leave no rotation: those vertices keep their LBS position.
-        ok = np.einsum("fvc,fvc->fv", q, q) > 0
-        if not ok.all():
-            q = np.where(ok[..., None], q, np.array([0, 0, 0, 1], dtype))
-        rotated = quat.rotate(q, offsets)
-        out[chunk, rows] += np.where(ok[..., None], rotated, 0)
-        if n is not None:
-            out_n[chunk, rows] = np.where(ok[..., None], quat.rotate(q, n[rows]), out_n[chunk, rows])
+    q_points[cor_rows] = c[cor_rows]
+    offsets = (p[cor_rows] - c[cor_rows]).astype(dtype)
+    out = _linear(plan, q_points, m[..., :3, :])
+    out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m))
+    if cor_rows.size:
+        for chunk in _chunks(m.shape[0], plan.vertex_count * 16):
+            rot, _ = _joint_rotations(m[chunk])
+            q = _blend_by_pivot(plan, quat.from_matrix(rot).astype(dtype))[:, :, has_center]  # (4, F, Vc)
+            # Weights that cancel (q = 0) leave the offset unrotated: see _rotate_components.
+            out[chunk][:, cor_rows] += _stacked(_rotate_components(q, offsets.T[:, None, :])[0])
+            if n is not None:
+                out_n[chunk][:, cor_rows] = _stacked(_rotate_components(q, n[cor_rows].T[:, None, :])[0])
     return _finish(out, out_n, single_frame)

@@ -72,8 +72,9 @@ def test_centers_match_the_brute_force_formula(epsilon):
     ours = centers_of_rotation(points, faces, indices, weights, sigma=0.1, epsilon=epsilon)
     expected = _brute_force(points, faces, dense, 0.1, epsilon)
     np.testing.assert_array_equal(np.isnan(ours), np.isnan(expected))
-    # Same sums in a different order: float64 round-off only.
-    np.testing.assert_allclose(ours, expected, rtol=1e-9, atol=1e-12)
+    # The kernel's exponential is evaluated in float32 (see cor._kernel): relative error ~1e-7
+    # per term, so centers (coordinates of size ~1) agree to ~1e-6 of the mesh size.
+    np.testing.assert_allclose(ours, expected, atol=1e-6 * np.ptp(points))
 
 
 def test_single_joint_vertices_have_no_center():
@@ -85,12 +86,13 @@ def test_single_joint_vertices_have_no_center():
 
 def test_cylinder_centers_lie_on_its_axis_inside_the_blend_region():
     # The tube and its weights are symmetric about the x-axis: every center is on it (up to
-    # round-off of the symmetric sums), between the ends of the blend region.
+    # float32 round-off of the kernel's symmetric sums, ~1e-7 of the radius 0.25), between the
+    # ends of the blend region.
     rig = two_bone_cylinder(rings=41, segments=24, blend=0.5)
     centers = centers_of_rotation(rig.points, rig.faces, rig.indices, rig.weights)
     has = np.isfinite(centers).all(1)
     assert has.any()
-    np.testing.assert_allclose(centers[has, 1:], 0, atol=1e-12)
+    np.testing.assert_allclose(centers[has, 1:], 0, atol=1e-6)
     assert (centers[has, 0] > 0.75 - 1e-9).all() and (centers[has, 0] < 1.25 + 1e-9).all()
 
 
@@ -121,7 +123,8 @@ def test_results_are_cached_in_memory_and_on_disk(tmp_path, monkeypatch):
     # Different inputs are a different key.
     monkeypatch.undo()
     other = centers_of_rotation(points + 1, faces, indices, weights, cache_dir=tmp_path)
-    np.testing.assert_allclose(other[np.isfinite(other)], (first + 1)[np.isfinite(first)], atol=1e-12)
+    # Translating the mesh translates the centers (float32 kernel: ~1e-6).
+    np.testing.assert_allclose(other[np.isfinite(other)], (first + 1)[np.isfinite(first)], atol=1e-5)
     assert len(list(tmp_path.glob("cor-*.npy"))) == 2
 
 
