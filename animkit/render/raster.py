@@ -44,8 +44,7 @@ class Coverage:
     ``pixels``: linear indices ``row * width + column`` of the covered pixels; ``triangle``: the
     index (row of ``faces``) of the visible triangle there; ``weights``: ``(n, 3)`` float64
     perspective-correct barycentric weights of that triangle's three corners at the pixel
-    centre; ``screen_weights``: the same without perspective correction (for depth-like values);
-    ``depth``: ``(H, W)`` float32 window depth, the clear value where nothing was drawn.
+    centre; ``depth``: ``(H, W)`` float32 window depth, the clear value where nothing was drawn.
     """
 
     pixels: np.ndarray
@@ -155,6 +154,60 @@ _BIN_OF = np.minimum(np.searchsorted(np.asarray(_WINDOWS), np.arange(TILE + 1)),
 def _window_bins(n):
     """Index into _WINDOWS of the smallest window covering n pixels (the last one tiles)."""
     return _BIN_OF[np.clip(n, 0, TILE)]
+
+
+def _covered_centres(counts, needs_box, nx, ny, edges64, edges32):
+    """(triangle, column offset, row offset) of every pixel centre each triangle covers.
+
+    Triangles come sorted by window shape (``counts`` per shape key); ``edges64`` are the
+    (3, R) int64 biased edge functions at each box's first centre and their x and y steps,
+    ``edges32`` the same in int32 (exact for untiled boxes).
+    """
+    e_start, step_x, step_y = edges64
+    n_bins = len(_WINDOWS)
+    # Per-pixel pass, one NumPy expression per window shape. Arrays are laid out (edge, window
+    # row, window column, triangle): the triangle axis is innermost and long, which keeps
+    # NumPy's broadcasting loops fast (a short innermost axis costs ~20× more per element).
+    frag_tri, frag_x, frag_y = [], [], []
+    ends = np.cumsum(counts)
+    for key in np.flatnonzero(counts):
+        lo, hi = int(ends[key] - counts[key]), int(ends[key])
+        wx, wy = _WINDOWS[key // n_bins], _WINDOWS[key % n_bins]
+        t = np.arange(lo, hi)
+        cx = np.arange(wx, dtype=np.int32)[None, :, None]  # (1, wx, 1) offsets from the box corner
+        cy = np.arange(wy, dtype=np.int32)[:, None, None]  # (wy, 1, 1)
+        tiled = wx == TILE or wy == TILE
+        if tiled:
+            # Split bounding boxes larger than a window into tiles of the window's size (int64).
+            tx = (nx[t] + wx - 1) // wx
+            tiles = tx * ((ny[t] + wy - 1) // wy)
+            t = np.repeat(t, tiles)
+            k = np.arange(t.size) - np.repeat(np.cumsum(tiles) - tiles, tiles)
+            tx_rep = np.repeat(tx, tiles)
+            ox, oy = (k % tx_rep) * wx, (k // tx_rep) * wy
+            cx = cx + ox  # (1, wx, m)
+            cy = cy + oy  # (wy, 1, m)
+            e0, sx, sy = e_start[:, t], step_x[:, t], step_y[:, t]
+        else:
+            # No tiling: the group is a contiguous slice (no gather) in int32.
+            e0, sx, sy = (a[:, lo:hi] for a in edges32)
+        m = t.size
+        # Edge functions (3, wy, wx, m); inside where all three (and the box limits where the
+        # screen border clamped the box) are ≥ 0: one sign test on their OR (negative iff one is).
+        term = (e0[:, None, None, :] + sx[:, None, None, :] * cx) + sy[:, None, None, :] * cy
+        acc = term[0] | term[1] | term[2]
+        if needs_box[key] or tiled:
+            acc |= (nx[t] - 1 - cx) | (ny[t] - 1 - cy)
+        flat = np.flatnonzero(acc >= 0)
+        rest, m_idx = np.divmod(flat, m)
+        yy, xx = np.divmod(rest, wx)
+        if tiled:  # add the tile's origin
+            xx = xx + ox[m_idx]
+            yy = yy + oy[m_idx]
+        frag_x.append(xx)
+        frag_y.append(yy)
+        frag_tri.append(t[m_idx])
+    return frag_tri, frag_x, frag_y
 
 
 def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard", far=None,
@@ -275,48 +328,7 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
     vy = (step_y_f * vals).sum(0) * inv_area
     base = (height - 1 - j0) * width + i0  # image index of the window's first pixel
 
-    # Per-pixel pass, one NumPy expression per window shape. Arrays are laid out (edge, window
-    # row, window column, triangle): the triangle axis is innermost and long, which keeps
-    # NumPy's broadcasting loops fast (a short innermost axis costs ~20× more per element).
-    frag_tri, frag_x, frag_y = [], [], []
-    ends = np.cumsum(counts)
-    for key in np.flatnonzero(counts):
-        lo, hi = int(ends[key] - counts[key]), int(ends[key])
-        wx, wy = _WINDOWS[key // n_bins], _WINDOWS[key % n_bins]
-        t = np.arange(lo, hi)
-        cx = np.arange(wx, dtype=np.int32)[None, :, None]  # (1, wx, 1) offsets from the box corner
-        cy = np.arange(wy, dtype=np.int32)[:, None, None]  # (wy, 1, 1)
-        tiled = wx == TILE or wy == TILE
-        if tiled:
-            # Split bounding boxes larger than a window into tiles of the window's size (int64).
-            tx = (nx[t] + wx - 1) // wx
-            tiles = tx * ((ny[t] + wy - 1) // wy)
-            t = np.repeat(t, tiles)
-            k = np.arange(t.size) - np.repeat(np.cumsum(tiles) - tiles, tiles)
-            tx_rep = np.repeat(tx, tiles)
-            ox, oy = (k % tx_rep) * wx, (k // tx_rep) * wy
-            cx = cx + ox  # (1, wx, m)
-            cy = cy + oy  # (wy, 1, m)
-            e0, sx, sy = e_start[:, t], step_x[:, t], step_y[:, t]
-        else:
-            # No tiling: the group is a contiguous slice (no gather) in int32.
-            e0, sx, sy = (a[:, lo:hi] for a in small32)
-        m = t.size
-        # Edge functions (3, wy, wx, m); inside where all three (and the box limits where the
-        # screen border clamped the box) are ≥ 0: one sign test on their OR (negative iff one is).
-        term = (e0[:, None, None, :] + sx[:, None, None, :] * cx) + sy[:, None, None, :] * cy
-        acc = term[0] | term[1] | term[2]
-        if needs_box[key] or tiled:
-            acc |= (nx[t] - 1 - cx) | (ny[t] - 1 - cy)
-        flat = np.flatnonzero(acc >= 0)
-        rest, m_idx = np.divmod(flat, m)
-        yy, xx = np.divmod(rest, wx)
-        if tiled:  # add the tile's origin
-            xx = xx + ox[m_idx]
-            yy = yy + oy[m_idx]
-        frag_x.append(xx)
-        frag_y.append(yy)
-        frag_tri.append(t[m_idx])
+    frag_tri, frag_x, frag_y = _covered_centres(counts, needs_box, nx, ny, (e_start, step_x, step_y), small32)
     tri = np.concatenate(frag_tri)
     if tri.size == 0:
         return empty
