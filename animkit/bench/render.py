@@ -132,6 +132,9 @@ def _light_culling(report, meshes, common, repeat):
         "+ 100 lights out of range": dict(kw, lights=list(kw["lights"]) + far_lights),
         "Lambert instead of Gooch (no view vector, no highlight)": dict(kw, material=Material("lambert")),
         "back faces culled": dict(kw, cull_backfaces=True),
+        # Off-axis frustum showing the left half of the same view: the other half's triangles
+        # are culled by their outcodes before any per-pixel work.
+        "left half of the view (frustum culling)": dict(kw, projection=_left_half(kw["projection"])),
     }
     base = None
     for case, args in cases.items():
@@ -140,6 +143,12 @@ def _light_culling(report, meshes, common, repeat):
         table.add(f"{name}: {case}", t * 1e3, t / base)
     table.notes.append("claim: 100 out-of-range lights cost < 10% over none (they are culled against the "
                        "mesh's bounding sphere before shading)")
+
+
+def _left_half(projection):
+    """The same camera with the frustum's right half cut away (x_ndc ∈ [−1, 0] stretched)."""
+    stretch = np.array([[2.0, 0, 0, 1.0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    return stretch @ projection
 
 
 def _depth_precision(report):
