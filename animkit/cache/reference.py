@@ -212,7 +212,8 @@ def _decode_rigid(group, stream, key_modes, motion, order, lower, pars, n, v):
 
 def decode(path):
     """Every frame of an .akc file as float32 (F, V, 3), the slow way."""
-    data = open(path, "rb").read()
+    with open(path, "rb") as handle:
+        data = handle.read()
     if data[:8] != b"\x89AKC\r\n\x1a\n":
         raise FormatError("reference: bad signature")
     head, at = _chunk(data, 8, b"HEAD")

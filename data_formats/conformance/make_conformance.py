@@ -1,7 +1,7 @@
-"""Regenerate nothing: this script documents how the version-1.0 conformance files were made.
+"""How the version-1.0 conformance files were made.
 
-Run once (python data_formats/conformance/make_conformance.py) by animkit 0.1.0; the files it
-wrote are committed and must never be rewritten. Each NAME.akc has NAME.expected.npz with the
+Run by animkit 0.1.0 (python data_formats/conformance/make_conformance.py); the files it wrote
+are committed and never rewritten: the script only writes files that do not exist yet. Each NAME.akc has NAME.expected.npz with the
 decoded `positions` (F, V, 3) float32 (computed by the slow reference decoder
 animkit/cache/reference.py, and equal to the encoder's own reconstruction), `faces`, and
 `normals`/`uvs` where the file stores them. Inputs are made here from fixed formulas (no data
@@ -56,6 +56,9 @@ def cases():
     normals = np.broadcast_to(np.float32([0, 0.6, 0.8]), (4,) + rest.shape).copy()
     uvs = rest[:, [0, 2]].astype(np.float32)
     yield "grid_normals_uvs", dict(positions=wave(rest, 4), faces=faces, normals=normals, uvs=uvs)
+    # Added with motion mode 3 (rigid), same version 1.0.
+    yield "grid_wave_rigid", dict(positions=wave(rest, 9), faces=faces, keyframe_interval=5,
+                                  spatial="rigid", temporal="previous")
     yield "one_vertex_one_frame", dict(positions=np.float32([[[1.5, -2.0, 3.25]]]),
                                        faces=np.zeros((0, 3), np.int64))
 
@@ -63,6 +66,8 @@ def cases():
 def main():
     for name, kwargs in cases():
         path = HERE / f"{name}.akc"
+        if path.exists():
+            continue  # committed conformance files are never rewritten
         positions, faces = kwargs.pop("positions"), kwargs.pop("faces")
         cache.encode(path, positions, faces, **kwargs)
         expected = {"positions": reference.decode(path), "faces": np.asarray(faces, np.int32)}

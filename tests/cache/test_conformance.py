@@ -13,7 +13,7 @@ FILES = sorted(FOLDER.glob("*.akc"))
 
 
 def test_conformance_folder_is_populated():
-    assert len(FILES) >= 7
+    assert len(FILES) >= 8
 
 
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])

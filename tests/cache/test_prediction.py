@@ -78,3 +78,24 @@ def test_wavefront_gives_parallelograms_to_almost_every_horse_vertex(shared_data
     t = predict.SpatialTables(traversal.build(faces, int(faces.max()) + 1))
     # The design claim of akc.md §Traversal (a breadth-first order gives about two thirds).
     assert t.has_parallelogram.mean() > 0.99
+
+
+def test_rigid_mode_carries_a_rotating_mesh_to_rounding_error():
+    # A curved sheet turned by up to 90 degrees: the parallelogram of the motion leaves
+    # (R - I) times the local curvature, the rigid predictor only the rounding of the grid.
+    rest, faces, tables = tables_for(9)
+    sheet = rest * 4000.0
+    sheet[:, 1] = 0.0004 * ((sheet[:, 0] - 2000) ** 2 + (sheet[:, 2] - 2000) ** 2)
+    frames = []
+    for angle in np.linspace(0, np.pi / 2, 6):
+        c, s = np.cos(angle), np.sin(angle)
+        rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        frames.append(np.rint(sheet @ rot.T + [30000, 30000, 30000]))
+    x = np.stack(frames).astype(np.int64)[:, tables.t.order].transpose(1, 0, 2)
+    err = x - predict.RigidMotion(tables, x[:, 0]).predict_all(x)
+    par = tables.residuals(predict.temporal_forward(x, (1, 1, 1)), (predict.SPATIAL_PARALLELOGRAM,) * 3)
+    has = tables.has_parallelogram
+    # Each frame's grid rounding (±0.5 per coordinate at a, b, c and v) moves a carried point by
+    # a few units at most for triangles of ~500 units whose coefficients stay below ~2.
+    assert np.abs(err[has]).max() <= 4
+    assert np.abs(par[has]).max() > 20 * np.abs(err[has]).max()

@@ -120,7 +120,8 @@ def test_horse_round_trip_and_reference_on_a_submesh(tmp_path, shared_data):
     cache.encode(path, p, faces, keyframe_interval=4)
     decoded = cache.decode(path)
     np.testing.assert_array_equal(decoded, expected_reconstruction(path, p))
-    assert np.abs(decoded - p).max() <= cache.CacheReader(path).error_bound
+    with cache.CacheReader(path) as reader:
+        assert np.abs(decoded - p).max() <= reader.error_bound
     # The pure-Python reference is slow: check it on the first 1200 triangles.
     sp, sf = submesh(p[:4], faces, 1200)
     check_round_trip(tmp_path / "s.akc", sp, sf, keyframe_interval=3)
@@ -135,4 +136,5 @@ def test_samba_round_trip(tmp_path, shared_data):
     cache.encode(path, p, faces, keyframe_interval=3, level=3)
     decoded = cache.decode(path)
     np.testing.assert_array_equal(decoded, expected_reconstruction(path, p))
-    assert np.abs(decoded - p).max() <= cache.CacheReader(path).error_bound
+    with cache.CacheReader(path) as reader:
+        assert np.abs(decoded - p).max() <= reader.error_bound
