@@ -168,7 +168,8 @@ def _shade_visible(v64, f, normals, model, view, lights, material, shading, cov)
     eye = np.linalg.inv(view)[:3, 3]
     # Light culling against the mesh's world bounding sphere: lights that cannot reach it cost
     # nothing more than this test.
-    lo, hi = world.min(axis=1).astype(np.float64), world.max(axis=1).astype(np.float64)
+    with np.errstate(invalid="ignore"):  # NaN vertices (of skipped triangles) must not void the bounds
+        lo, hi = np.nanmin(world, axis=1).astype(np.float64), np.nanmax(world, axis=1).astype(np.float64)
     center, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2
     lights = [light for light in lights if light.reaches(center, radius)]
 
@@ -200,7 +201,12 @@ def _shade_visible(v64, f, normals, model, view, lights, material, shading, cov)
 
 
 def _vertex_normals(v64, f, normals):
-    """Object-space vertex normals (V, 3): given, or area-weighted (float64)."""
+    """Object-space vertex normals (V, 3): given, or area-weighted (float64) over the triangles
+    that are drawn (a NaN triangle must not spoil the normals of its finite neighbours)."""
     if normals is not None:
         return np.asarray(normals, dtype=np.float64)
+    finite = np.isfinite(v64).all(axis=1)
+    if not finite.all():
+        f = f[finite[f].all(axis=1)]
+        v64 = np.where(finite[:, None], v64, 0.0)
     return mesh.vertex_normals(v64, f)

@@ -148,6 +148,13 @@ def test_zero_area_and_nan_triangles_are_skipped():
     assert set(np.unique(dirty.triangle)) == {-1, 1}
 
 
+def test_a_nan_neighbour_does_not_spoil_the_shared_vertices_normals():
+    good = [(-1, -1, 0), (1, -1, 0), (0, 1, 0.5)]
+    clean = _scene(good, [(0, 1, 2)])
+    dirty = _scene(good + [(np.nan, 0, 0)], [(0, 1, 3), (0, 1, 2)])
+    np.testing.assert_array_equal(dirty.color, clean.color)
+
+
 def test_an_empty_mesh_renders_the_background():
     res = _scene(np.zeros((0, 3)), np.zeros((0, 3), int), background=(0.2, 0.3, 0.4))
     assert not res.mask.any()
