@@ -5,8 +5,8 @@ advice) and four keywords:
 
 - ``handedness``: "right" — the camera looks down −z (OpenGL); "left" — down +z (DirectX).
 - ``zero_to_one``: NDC depth in [0, 1] instead of [−1, 1].
-- ``reversed_z``: near maps to the far end of the range's top (1) and far to its bottom
-  (0, or −1 without ``zero_to_one``), which spreads float depth precision evenly (Fig. 4.22).
+- ``reversed_z``: near maps to 1 and far to the low end of the range (0, or −1 without
+  ``zero_to_one``), which spreads float depth precision evenly (Fig. 4.22).
 - ``dtype``: of the returned matrix (built in float64 either way, then cast).
 
 ``convention="gl"`` is shorthand for right-handed, [−1, 1] (eq. 4.74) and ``convention="dx"``
