@@ -76,6 +76,11 @@ def centers_of_rotation(points, faces, indices, weights, *, sigma=0.1, epsilon=0
     return centers
 
 
+def clear_memory_cache():
+    """Forget the in-memory results (the disk cache, if any, is left alone)."""
+    _MEMORY.clear()
+
+
 def _lookup(key, cache_dir):
     if key in _MEMORY:
         _MEMORY.move_to_end(key)

@@ -1,0 +1,252 @@
+"""`animkit bench skin`: skinning throughput against UsdSkel, the blend strategies behind it, the
+volume error of each method, and the center-of-rotation precomputation.
+
+Rigs: every skinned mesh of ``DATA/usd`` (loaded with ``animkit.io.usd.load``; CesiumMan is the
+one that matters) and a synthetic 35,042-vertex joint chain (``animkit.anim.synthetic``).
+Throughput is million vertex-frames per second over all of a clip's frames in one call (the
+skinning transforms are evaluated once beforehand, as for USD). The anchor is
+``UsdSkel.SkinPoints`` (classicLinear and dualQuaternion) on the *same* arrays — bind-pose points,
+influences, the same skinning transforms — one call per frame (its API), serial (its default)
+and with its own threading, in the same process. Medians of repeated runs; ratios are what to
+read. Speed is measured here, never asserted in tests.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from animkit.anim import cor as cor_module, skinning
+from animkit.anim.skinning import cor, dqs, lbs
+from animkit.anim.synthetic import child_rotation_xforms, closed_mesh_volume, joint_chain, two_bone_cylinder
+from animkit.bench import Table, median_time
+from animkit.math import dualquat, xform
+
+#: Issue 3's goals, printed beside the measurements.
+GOALS = {"lbs": 3.0, "dqs": 2.0}
+GOAL_COR_OVER_LBS = 1.5
+GOAL_COR_PRECOMPUTE_S = 2.0
+
+
+def _real_rigs(data_dir, quick):
+    """(name, points, faces, indices, weights, skin_xforms (F, J, 4, 4)) per skinned mesh."""
+    from animkit.io import usd
+
+    folder = Path(data_dir) / "usd"
+    if not folder.is_dir():
+        return []
+    out = []
+    for path in sorted(folder.iterdir()):
+        if path.suffix not in (".usda", ".usdc", ".usdz", ".usd"):
+            continue
+        scene = usd.load(path)
+        seconds = usd.time_codes(scene) / scene.frames_per_second
+        for mesh in scene.meshes:
+            if mesh.skin is None or mesh.vertex_count < 100:
+                continue
+            rig = scene.rigs[mesh.rig]
+            xforms = rig.skeleton.evaluate(rig.clip, seconds[:8] if quick else seconds)
+            out.append((f"{path.name}:{mesh.path.rsplit('/', 1)[-1]}",
+                        xform.transform_points(mesh.skin.geom_bind, mesh.points), mesh.faces,
+                        mesh.skin.influences.indices, mesh.skin.influences.weights, xforms))
+    return out
+
+
+def _synthetic_rig(quick, joints=20):
+    rig, clip = joint_chain(joints=joints)
+    frames = 8 if quick else 48
+    xforms = rig.skeleton.evaluate(clip, np.linspace(0, clip.duration, frames))
+    return (f"chain {joints} joints", rig.points, rig.faces, rig.indices, rig.weights, xforms)
+
+
+def _usd_anchor():
+    """``UsdSkel.SkinPoints`` as a timed callable, or None without usd-core.
+
+    The one place outside ``animkit/io/usd.py`` that touches pxr: it is the peer being measured
+    (like DracoPy in ``bench codec``), imported only here, never by the library."""
+    try:
+        from pxr import Gf, UsdSkel, Vt
+    except ImportError:
+        return None
+
+    def prepare(method, points, indices, weights, xforms, serial):
+        token = UsdSkel.Tokens.dualQuaternion if method == "dqs" else UsdSkel.Tokens.classicLinear
+        idx = Vt.IntArray.FromNumpy(np.ascontiguousarray(indices, dtype=np.int32).ravel())
+        w = Vt.FloatArray.FromNumpy(np.ascontiguousarray(weights, dtype=np.float32).ravel())
+        frames = [Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(m.transpose(0, 2, 1))) for m in xforms]
+        pts = np.ascontiguousarray(points, dtype=np.float32)
+        identity, k = Gf.Matrix4d(1), indices.shape[1]
+
+        def run():
+            out = []
+            for m in frames:
+                p = Vt.Vec3fArray.FromNumpy(pts)
+                UsdSkel.SkinPoints(token, identity, m, idx, w, k, p, serial)
+                out.append(p)
+            return out
+
+        return run
+
+    return prepare
+
+
+def _gather_lbs(points, indices, weights, xforms):
+    """The alternative to the product: gather each vertex's k matrices, blend, apply."""
+    m = xforms[..., :3, :].reshape(xforms.shape[0], xforms.shape[1], 12).astype(points.dtype)
+    blended = np.einsum("vk,fvkc->fvc", weights, m[:, indices]).reshape(xforms.shape[0], -1, 3, 4)
+    return np.einsum("fvij,vj->fvi", blended[..., :3], points) + blended[..., 3]
+
+
+def run(*, data_dir, quick, report):
+    repeat = 3 if quick else 7
+    rigs = _real_rigs(data_dir, quick) + [_synthetic_rig(quick)]
+    anchor = _usd_anchor()
+    centers = {}
+    throughput = report.add(Table(
+        "Skinning throughput: animkit vs UsdSkel.SkinPoints (same arrays, same run)",
+        ["rig", "points", "frames", "method", "animkit Mvf/s", "USD serial Mvf/s", "USD threaded Mvf/s",
+         "x USD serial", "x USD threaded", "goal"],
+    ))
+    cor_ratio = {}
+    for name, points, faces, indices, weights, xforms in rigs:
+        frames, v = xforms.shape[0], points.shape[0]
+        centers[name] = cor_module.centers_of_rotation(points, faces, indices, weights)
+        ours = {
+            "lbs": median_time(lambda: lbs(points, indices, weights, xforms), repeat=repeat),
+            "dqs": median_time(lambda: dqs(points, indices, weights, xforms), repeat=repeat),
+            "cor": median_time(lambda: cor(points, indices, weights, xforms, centers[name]), repeat=repeat),
+        }
+        cor_ratio[name] = ours["cor"] / ours["lbs"]
+        for method, t in ours.items():
+            mvfs = v * frames / t / 1e6
+            if method == "cor":
+                throughput.add(name, v, frames, method, mvfs, "", "", "", "",
+                               f"time {cor_ratio[name]:.2f}x our LBS (goal <= {GOAL_COR_OVER_LBS})")
+                continue
+            if anchor is None:
+                throughput.add(name, v, frames, method, mvfs, "n/a", "n/a", "", "", "usd-core absent")
+                continue
+            serial = median_time(anchor(method, points, indices, weights, xforms, True), repeat=repeat)
+            threaded = median_time(anchor(method, points, indices, weights, xforms, False), repeat=repeat)
+            throughput.add(name, v, frames, method, mvfs, v * frames / serial / 1e6, v * frames / threaded / 1e6,
+                           serial / t, threaded / t, f">= {GOALS[method]}x")
+    throughput.notes.append("Mvf/s = million vertex-frames per second; animkit skins all frames in one call, "
+                            "UsdSkel.SkinPoints one frame per call (its API), inSerial=True and False.")
+    throughput.notes.append("CoR excludes its one-time precomputation (see the CoR precompute table).")
+
+    _strategy_table(report, rigs, quick, repeat)
+    _kernel_table(report, rigs, repeat)
+    _quality_table(report, rigs, repeat)
+    _precompute_table(report, rigs, quick)
+
+
+def _strategy_table(report, rigs, quick, repeat):
+    table = report.add(Table(
+        "LBS blend strategy: one dense product, per-pivot blocks, or gathering k influences",
+        ["rig", "used joints", "dense ms", "blocks ms", "gather ms", "chosen"],
+    ))
+    many = _synthetic_rig(quick, joints=120)
+    saved = skinning.DENSE_JOINTS
+    try:
+        for name, points, _, indices, weights, xforms in [r for r in rigs if r[1].shape[0] > 1000] + [many]:
+            used = np.unique(indices[weights != 0]).size
+            skinning.DENSE_JOINTS = 10**9
+            dense = median_time(lambda: lbs(points, indices, weights, xforms), repeat=repeat)
+            skinning.DENSE_JOINTS = -1
+            blocks = median_time(lambda: lbs(points, indices, weights, xforms), repeat=repeat)
+            skinning.DENSE_JOINTS = saved
+            gather = median_time(lambda: _gather_lbs(points, indices, weights, xforms), repeat=repeat)
+            table.add(name, used, dense * 1e3, blocks * 1e3, gather * 1e3,
+                      "dense" if used <= saved else "blocks")
+    finally:
+        skinning.DENSE_JOINTS = saved
+    table.notes.append(f"animkit uses the dense product up to DENSE_JOINTS = {saved} used joints, blocks beyond.")
+
+
+def _kernel_table(report, rigs, repeat):
+    """Why DQS/CoR use their own structure-of-arrays kernel (see skinning._rotate_components)."""
+    table = report.add(Table(
+        "DQS per-vertex kernel: math.dualquat.transform_points vs the structure-of-arrays kernel",
+        ["rig", "vertex-frames", "dualquat API ms", "SoA kernel ms", "speed-up"],
+    ))
+    name, points, _, _, _, xforms = rigs[-1]
+    rng = np.random.default_rng(0)
+    frames, v = xforms.shape[0], points.shape[0]
+    q = rng.normal(size=(frames, v, 4))
+    dq = dualquat.from_rigid(q, rng.normal(size=(frames, v, 3))).astype(np.float32)
+    soa = np.ascontiguousarray(np.moveaxis(dq, -1, 0))
+    p_soa = np.ascontiguousarray(points.T)[:, None, :]
+    api = median_time(lambda: dualquat.transform_points(dq, points), repeat=repeat)
+    ours = median_time(lambda: skinning._dual_quaternion_components(soa, p_soa), repeat=repeat)
+    table.add(name, frames * v, api * 1e3, ours * 1e3, api / ours)
+
+
+def _volume_change(rig, out):
+    return 100 * (closed_mesh_volume(out, rig.faces) / closed_mesh_volume(rig.points, rig.faces) - 1)
+
+
+def _bulge(points, angle):
+    """Largest distance of a vertex to the bent two-bone skeleton, relative to the radius."""
+    joint = np.array([1.0, 0, 0])
+    tip = joint + np.array([np.cos(angle), np.sin(angle), 0])
+
+    def segment(a, b):
+        d = b - a
+        t = np.clip((points - a) @ d / (d @ d), 0, 1)
+        return np.linalg.norm(points - (a + t[:, None] * d), axis=1)
+
+    return 100 * (np.minimum(segment(np.zeros(3), joint), segment(joint, tip)).max() / 0.25 - 1)
+
+
+def _quality_table(report, rigs, repeat):
+    """Run time against error: throughput on the real rigs beside the volume error of each
+    method on the two-bone cylinder twisted 180° and bent 120°."""
+    from animkit.bench.plots import scatter_table
+
+    table = report.add(Table(
+        "Run time against error: throughput and volume change on the two-bone cylinder",
+        ["method", "Mvf/s " + rigs[0][0], "Mvf/s " + rigs[-1][0], "twist 180 volume %", "bend 120 volume %",
+         "bend 120 bulge %"],
+    ))
+    cyl = two_bone_cylinder()
+    cyl_centers = cor_module.centers_of_rotation(cyl.points, cyl.faces, cyl.indices, cyl.weights)
+    twist = child_rotation_xforms(cyl, [1, 0, 0], np.pi)
+    bend_angle = np.radians(120)
+    bend = child_rotation_xforms(cyl, [0, 0, 1], bend_angle)
+    methods = {
+        "lbs": lambda p, i, w, x, c: lbs(p, i, w, x),
+        "dqs": lambda p, i, w, x, c: dqs(p, i, w, x),
+        "cor": lambda p, i, w, x, c: cor(p, i, w, x, c),
+    }
+    for method, fn in methods.items():
+        speeds = []
+        for name, points, faces, indices, weights, xforms in (rigs[0], rigs[-1]):
+            c = cor_module.centers_of_rotation(points, faces, indices, weights)
+            t = median_time(lambda: fn(points, indices, weights, xforms, c), repeat=repeat)
+            speeds.append(points.shape[0] * xforms.shape[0] / t / 1e6)
+        bent = fn(cyl.points, cyl.indices, cyl.weights, bend, cyl_centers)
+        table.add(method, *speeds, _volume_change(cyl, fn(cyl.points, cyl.indices, cyl.weights, twist, cyl_centers)),
+                  _volume_change(cyl, bent), _bulge(bent.astype(np.float64), bend_angle))
+    table.notes.append("Volume by the divergence theorem on the closed tube (3,890 points); bulge = how far "
+                       "the skin leaves the rest radius away from the bones (DQS's known artifact).")
+    scatter_table(report, "skin_time_vs_error", table, x="Mvf/s " + rigs[0][0], y="twist 180 volume %",
+                  group="method", note="twist volume change (%) against throughput on " + rigs[0][0])
+
+
+def _precompute_table(report, rigs, quick):
+    table = report.add(Table(
+        "Center-of-rotation precomputation (Le & Hodgins 2016), sigma = 0.1, epsilon = 0.1",
+        ["rig", "points", "triangles", "cold s", "memoized ms", "goal"],
+    ))
+    for name, points, faces, indices, weights, _ in rigs:
+        cor_module.clear_memory_cache()
+        start = time.perf_counter()
+        cor_module.centers_of_rotation(points, faces, indices, weights)
+        cold = time.perf_counter() - start
+        warm = median_time(lambda: cor_module.centers_of_rotation(points, faces, indices, weights), repeat=3)
+        goal = f"< {GOAL_COR_PRECOMPUTE_S} s" if points.shape[0] >= 30_000 else ""
+        table.add(name, points.shape[0], faces.shape[0], cold, warm * 1e3, goal)
+    table.notes.append("cold = nothing cached; memoized = the same inputs again (a digest lookup). "
+                       "centers_of_rotation(cache_dir=...) keeps results on disk across runs.")
