@@ -12,9 +12,9 @@ USD_SUFFIXES = (".usd", ".usda", ".usdc")
 
 
 @click.command()
-@click.argument("input_path", metavar="INPUT")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
-              help="The .akc file to write.")
+@click.argument("inputs", metavar="INPUT...", nargs=-1, required=True)
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="The .akc file to write, or a folder for several inputs.")
 @click.option("--bits", type=click.IntRange(1, 16), default=None,
               help="Grid bits per coordinate (default 16).")
 @click.option("--max-error", type=float, default=None,
@@ -27,11 +27,39 @@ USD_SUFFIXES = (".usd", ".usda", ".usdc")
               help="Store normals (the input's, or computed from the positions); default: when the input has them.")
 @click.option("--uvs/--no-uvs", default=None, help="Store UVs; default: when the input has them.")
 @click.option("--threads", type=click.IntRange(1, 64), default=1, show_default=True,
-              help="Encode groups concurrently (same bytes either way).")
+              help="Encode groups concurrently in threads (same bytes either way).")
+@click.option("--workers", type=click.IntRange(1, 256), default=1, show_default=True,
+              help="Encode groups and files in this many local processes (same bytes either way).")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Send the work to a running Dask cluster (needs animkit[dask]).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @reports_errors
-def encode(input_path, output, bits, max_error, keyframe_interval, level, normals, uvs, threads, quiet):
-    """Compress a vertex sequence (an .npz with positions and faces, or an OBJ/PLY glob) to .akc."""
+def encode(inputs, output, bits, max_error, keyframe_interval, level, normals, uvs, threads, workers,
+           scheduler, quiet):
+    """Compress vertex sequences (.npz with positions and faces, or an OBJ/PLY glob) to .akc.
+
+    One INPUT and an .akc OUTPUT encode in this process; several inputs (or a glob of .npz files),
+    a folder OUTPUT, --workers or --scheduler hand the work to animkit.cache.parallel.
+    """
+    if bits is not None and max_error is not None:
+        raise UserError("--bits and --max-error exclude each other; give one")
+    if len(inputs) > 1 or output.is_dir() or workers > 1 or scheduler or _npz_glob(inputs[0]):
+        from animkit_cli.encode_many import run_encode_many
+
+        status = run_encode_many(list(inputs), output, workers=workers, scheduler=scheduler, quiet=quiet,
+                                 bits=bits, max_error=max_error, keyframe_interval=keyframe_interval,
+                                 level=level, normals=normals, uvs=uvs, threads=threads)
+        raise SystemExit(status)
+    _encode_one(inputs[0], output, bits, max_error, keyframe_interval, level, normals, uvs, threads, quiet)
+
+
+def _npz_glob(text):
+    import glob
+
+    return glob.has_magic(text) and text.lower().endswith(".npz")
+
+
+def _encode_one(input_path, output, bits, max_error, keyframe_interval, level, normals, uvs, threads, quiet):
     import numpy as np
 
     from animkit import cache
@@ -39,8 +67,8 @@ def encode(input_path, output, bits, max_error, keyframe_interval, level, normal
     from animkit.io.meshes import load_sequence
     from animkit.math.mesh import vertex_normals
 
-    if bits is not None and max_error is not None:
-        raise UserError("--bits and --max-error exclude each other; give one")
+    if output.suffix.lower() != ".akc":
+        raise UserError(f"-o {output}: expected an .akc file name (or an existing folder for several inputs)")
     seq = load_sequence(input_path)
     positions, faces = seq["positions"], seq["faces"]
     stored_normals = None

@@ -92,3 +92,18 @@ def test_decode_to_usd_uses_the_point_cache_writer(tmp_path, sequence_npz):
         pytest.skip("animkit.io.usd.write_point_cache is not available yet")
     assert result.exit_code == 0, result.output
     assert usd.exists()
+
+
+def test_several_inputs_go_to_a_folder_with_the_same_bytes(tmp_path, sequence_npz):
+    from animkit import cache
+
+    src, p, faces = sequence_npz
+    other = tmp_path / "other.npz"
+    np.savez(other, positions=p[::-1].copy(), faces=faces)
+    out = tmp_path / "out"
+    out.mkdir()
+    result = run("encode", src, other, "-o", out, "--quiet")
+    assert result.exit_code == 0, result.output
+    cache.encode(tmp_path / "serial.akc", p, faces)
+    assert (out / "seq.akc").read_bytes() == (tmp_path / "serial.akc").read_bytes()
+    assert (out / "other.akc").exists()
