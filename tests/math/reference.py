@@ -6,63 +6,20 @@ under test and its own rounding never eats into a tolerance.
 
 The angle between two rotations is taken from their relative quaternion ``r = a b*`` as
 ``2 atan2(|r_v|, |r_w|)``, never ``acos``: near 0, ``acos(1 − x)`` turns a rounding of 1e-19 in
-its argument into an angle of 4.7e-10, which would make a 1e-13 tolerance unmeasurable.
+its argument into an angle of 4.7e-10, which would make a 1e-13 tolerance unmeasurable
+(``rotation_angle_error``, shared with the benchmark).
 """
 
 import numpy as np
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-LD = np.longdouble
-
-
-def ld_normalize(q):
-    q = np.asarray(q, LD)
-    return q / np.sqrt((q * q).sum(-1, keepdims=True))
-
-
-def ld_multiply(p, q):
-    p, q = np.asarray(p, LD), np.asarray(q, LD)
-    px, py, pz, pw = np.moveaxis(p, -1, 0)
-    qx, qy, qz, qw = np.moveaxis(q, -1, 0)
-    return np.stack([
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy + py * qw + pz * qx - px * qz,
-        pw * qz + pz * qw + px * qy - py * qx,
-        pw * qw - px * qx - py * qy - pz * qz,
-    ], axis=-1)
-
-
-def ld_conjugate(q):
-    q = np.array(q, LD)
-    q[..., :3] *= -1
-    return q
-
-
-def rotation_angle_error(q, q_ref):
-    """Angle (radians, float64) of the rotation taking ``q_ref`` to ``q``; sign-insensitive."""
-    r = ld_multiply(ld_normalize(q), ld_conjugate(ld_normalize(q_ref)))
-    nv = np.sqrt((r[..., :3] ** 2).sum(-1))
-    return (2 * np.arctan2(nv, np.abs(r[..., 3]))).astype(np.float64)
-
-
-def ld_from_axis_angle(axis, angle):
-    """Unit quaternion in longdouble of ``angle`` about ``axis`` (normalized in longdouble)."""
-    axis = np.asarray(axis, LD)
-    axis = axis / np.sqrt((axis * axis).sum(-1, keepdims=True))
-    half = np.asarray(angle, LD)[..., None] / 2
-    shape = np.broadcast_shapes(axis.shape[:-1] + (1,), half.shape)
-    return np.concatenate([axis * np.sin(half), np.broadcast_to(np.cos(half), shape)], axis=-1)
-
-
-def ld_to_matrix(q):
-    """Eq. 4.46 in longdouble of a unit quaternion."""
-    x, y, z, w = np.moveaxis(np.asarray(q, LD), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+# The longdouble kernels are shared with `animkit bench math`, so that the benchmark's error
+# columns and these tests measure the same thing.
+from animkit.bench.math import (  # noqa: E402,F401
+    LD, ld_conjugate, ld_from_axis_angle, ld_multiply, ld_normalize, ld_slerp, ld_to_matrix,
+    rotation_angle_error,
+)
 
 
 def ld_rotate(q, v):

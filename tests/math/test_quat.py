@@ -14,7 +14,7 @@ from animkit.errors import InputError
 from animkit.math import quat
 
 from .reference import (
-    DTYPES, LD, ld_from_axis_angle, ld_multiply, ld_normalize, ld_rotate, ld_to_matrix,
+    DTYPES, LD, ld_from_axis_angle, ld_multiply, ld_normalize, ld_rotate, ld_slerp, ld_to_matrix,
     rotation_angle_error, tolerance, unit_quats, vector_angle, vectors,
 )
 
@@ -277,17 +277,6 @@ def test_from_matrix_rejects_reflections_and_singular_matrices(bad):
 
 
 # --- slerp and squad ---------------------------------------------------------------------------
-
-
-def ld_slerp(q, r, t):
-    """Eq. 4.53 in longdouble along the shortest arc (the reference for slerp)."""
-    q, r = ld_normalize(q), ld_normalize(r)
-    r = np.where(((q * r).sum(-1) < 0)[..., None], -r, r)
-    phi = 2 * np.arctan2(np.sqrt(((q - r) ** 2).sum(-1)), np.sqrt(((q + r) ** 2).sum(-1)))
-    t = np.asarray(t, LD)
-    a = np.where(phi > 0, np.sin((1 - t) * phi) / np.where(phi > 0, np.sin(phi), 1), 1 - t)
-    b = np.where(phi > 0, np.sin(t * phi) / np.where(phi > 0, np.sin(phi), 1), t)
-    return a[..., None] * q + b[..., None] * r
 
 
 @dtypes
