@@ -290,5 +290,6 @@ class GLScene:
         raw = np.frombuffer(self.fbo.read(components=4, attachment=0, dtype="f4"), np.float32)
         color = raw.reshape(self.height, self.width, 4)[::-1, :, :3].copy()
         prim = np.frombuffer(self.fbo.read(components=1, attachment=1, dtype="f4"), np.float32)
-        prim = prim.reshape(self.height, self.width)[::-1].astype(np.int64) - 1
+        # Shaders without the primitive output (the reference ones) leave it undefined: −1.
+        prim = np.where(np.isfinite(prim), prim, 0).reshape(self.height, self.width)[::-1].astype(np.int64) - 1
         return color, prim.astype(np.int32)
