@@ -7,6 +7,7 @@ comes from the ``bench`` extra and is imported only when a plot is drawn. No pyp
 """
 
 import math
+import textwrap
 
 from animkit.atomic import atomic_path
 from animkit.errors import InputError, require
@@ -52,7 +53,8 @@ def scatter(path, series, *, xlabel, ylabel, title, logx=False, logy=False, line
     axes.set_yscale("log" if logy else "linear")
     axes.set_xlabel(xlabel)
     axes.set_ylabel(ylabel)
-    axes.set_title(title)
+    # Table titles run long; wrap instead of letting the figure clip them.
+    axes.set_title("\n".join(textwrap.wrap(str(title), 70)), fontsize="medium")
     axes.grid(True, which="both", alpha=0.3)
     if drawn:
         axes.legend(fontsize="small")
