@@ -2,12 +2,12 @@
 
 ``run_demo(out_dir)`` is what ``animkit demo`` calls. For each skinning method (LBS, DQS, CoR)
 it evaluates every frame of the rig's clip (``animkit.scene.evaluate``: blend shapes first,
-then skinning), times it,
-measures the enclosed volume at the most twisted frame against the same frame before skinning,
-encodes the frames into ``<method>.akc``, decodes them again and measures the largest error
-against what was encoded. Then it draws the decoded frames side by side (``comparison.png`` of
-the most twisted frame, ``comparison.gif`` of the clip) and returns the figures as one table,
-which it also writes as ``summary.md`` and ``summary.csv``. Every file appears atomically.
+then skinning), times it, measures the enclosed volume at the most twisted frame against the
+same frame before skinning, encodes the frames into ``<method>.akc``, decodes them again and
+measures the largest error against what was encoded. Then it draws the decoded frames side by
+side (``comparison.png`` of the most twisted frame, ``comparison.gif`` of the clip) and returns
+the figures as one table, also written as ``summary.md`` and ``summary.csv``. Every file
+appears atomically.
 """
 
 import dataclasses
@@ -19,10 +19,10 @@ import numpy as np
 from animkit import cache
 from animkit.anim.blendshapes import apply_blend_shapes
 from animkit.anim.cor import centers_of_rotation
+from animkit.anim.synthetic import closed_mesh_volume
 from animkit.atomic import atomic_write
 from animkit.bench import Table, median_time
 from animkit.demo import picture
-from animkit.anim.synthetic import closed_mesh_volume
 from animkit.demo.rig import BEND_DEG, TWIST_DEG, demo_scene, twist_angles
 from animkit.errors import InputError
 from animkit.math.mesh import bounding_box
