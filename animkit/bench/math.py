@@ -136,7 +136,7 @@ def run(*, data_dir, quick, report):
 
     n = 100_000 if quick else 1_000_000
     sample = 10_000 if quick else 100_000  # accuracy is measured on this many inputs
-    repeat = 3 if quick else 5
+    repeat = 3
     rng = np.random.default_rng(2024)
     q_ref = _random_unit_quats(rng, n)
     p_ref = _random_unit_quats(rng, n)

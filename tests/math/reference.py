@@ -29,6 +29,14 @@ def ld_rotate(q, v):
     return ld_multiply(ld_multiply(q, pure), ld_conjugate(q))[..., :3]
 
 
+def nearly_opposite_pair(gap, dtype):
+    """Unit vectors (s, t) of ``dtype`` whose angle is π − gap, built in longdouble, then rounded."""
+    s = np.array([0.36, 0.48, 0.8], LD)
+    axis = np.cross([0.0, 0, 1], s.astype(np.float64))
+    t = ld_rotate(ld_from_axis_angle(axis, LD(np.pi) - LD(gap)), s)
+    return s.astype(dtype), t.astype(dtype)
+
+
 def vector_angle(a, b):
     """Angle between vectors, longdouble ``2 atan2(|â − b̂|, |â + b̂|)`` (accurate at 0 and π)."""
     a, b = np.asarray(a, LD), np.asarray(b, LD)

@@ -14,7 +14,7 @@ from animkit.errors import InputError
 from animkit.math import quat
 
 from .reference import (
-    DTYPES, LD, ld_from_axis_angle, ld_multiply, ld_normalize, ld_rotate, ld_slerp, ld_to_matrix,
+    DTYPES, LD, ld_from_axis_angle, nearly_opposite_pair, ld_multiply, ld_normalize, ld_rotate, ld_slerp, ld_to_matrix,
     rotation_angle_error, tolerance, unit_quats, vector_angle, vectors,
 )
 
@@ -435,10 +435,7 @@ def test_rotation_between_maps_s_onto_t_by_the_shortest_arc(dtype, s, t):
 def test_rotation_between_nearly_opposite_vectors(dtype, gap):
     # At π − 1e-9, 1 + s·t = 5e-19 underflows float64 resolution: eq. 4.56 computed from s·t
     # would be pure noise, so 1 + e must come from |s + t|².
-    s = np.array([0.36, 0.48, 0.8], LD)
-    axis = np.cross([0.0, 0, 1], s.astype(np.float64))
-    t = ld_rotate(ld_from_axis_angle(axis, LD(np.pi) - LD(gap)), s)
-    s32, t32 = s.astype(dtype), t.astype(dtype)
+    s32, t32 = nearly_opposite_pair(gap, dtype)
     q = quat.rotation_between(s32, t32)
     # The exact angle between the (rounded) inputs, in longdouble.
     want = vector_angle(s32, t32)

@@ -13,7 +13,10 @@ from scipy.spatial.transform import Rotation
 from animkit.errors import InputError
 from animkit.math import quat, xform
 
-from .reference import DTYPES, LD, ld_from_axis_angle, ld_rotate, ld_to_matrix, rotation_angle_error, tolerance, unit_quats, vector_angle, vectors
+from .reference import (
+    DTYPES, LD, ld_from_axis_angle, ld_to_matrix, nearly_opposite_pair, rotation_angle_error, tolerance,
+    vector_angle, vectors,
+)
 
 dtypes = pytest.mark.parametrize("dtype", DTYPES)
 
@@ -187,10 +190,7 @@ def test_rotation_between_matrix_maps_s_onto_t_and_matches_the_quaternion(dtype,
 @pytest.mark.parametrize("gap", [1e-9, 1e-12, 1e-15])
 def test_rotation_between_matrix_nearly_opposite(dtype, gap):
     # h = 1/(1+e) with 1 + e = 5e-19 at π − 1e-9: only the |s + t|² form keeps it accurate.
-    s = np.array([0.36, 0.48, 0.8], LD)
-    axis = np.cross([0.0, 0, 1], s.astype(np.float64))
-    t = ld_rotate(ld_from_axis_angle(axis, LD(np.pi) - LD(gap)), s)
-    s_, t_ = s.astype(dtype), t.astype(dtype)
+    s_, t_ = nearly_opposite_pair(gap, dtype)
     r = xform.rotation_between(s_, t_)
     check_rotation(r, s_, t_, dtype)
     # Where the rounded inputs are still distinguishable from opposite (|ŝ + t̂| above a few
