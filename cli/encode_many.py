@@ -21,18 +21,24 @@ def run_encode_many(inputs, output, *, workers=1, scheduler=None, quiet=False, *
     A user's mistake that stops the whole run (no input matches, a bad option, Dask missing for
     --scheduler) raises animkit's errors, which the encode command turns into exit status 2.
     """
-    from animkit.cache.parallel import encode_many, expand_inputs
+    from animkit.cache import parallel
 
     options = {k: v for k, v in codec_options.items() if not (k in DEFAULTED and v is None)}
-    expanded = expand_inputs(inputs)
-    out_dir = Path(output)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    expanded = parallel.expand_inputs(inputs)
+    output = Path(output)
     where = f"the Dask scheduler at {scheduler}" if scheduler else f"{workers} local worker(s)"
-    if not quiet:
-        click.echo(f"encoding {len(expanded)} input(s) into {out_dir} on {where}", err=True)
-    with progressbar(len(expanded), "encoding", quiet=quiet) as bar:
-        summary = encode_many(expanded, out_dir, client=scheduler, workers=workers, progress=bar.update,
-                              **options)
+    if len(expanded) == 1 and output.suffix.lower() == ".akc" and not output.is_dir():
+        # One input to one file (`-o shot.akc --workers 4`): its groups in parallel.
+        if not quiet:
+            click.echo(f"encoding {expanded[0]} into {output} on {where}", err=True)
+        summary = parallel.encode_many(expanded, output, client=scheduler, workers=workers, **options)
+    else:
+        output.mkdir(parents=True, exist_ok=True)
+        if not quiet:
+            click.echo(f"encoding {len(expanded)} input(s) into {output} on {where}", err=True)
+        with progressbar(len(expanded), "encoding", quiet=quiet) as bar:
+            summary = parallel.encode_many(expanded, output, client=scheduler, workers=workers,
+                                           progress=bar.update, **options)
     click.echo(summary_table(summary))
     return 0 if summary.all_ok else 1
 

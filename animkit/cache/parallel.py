@@ -410,6 +410,11 @@ def output_name(input):
 
 def _outputs(inputs, out_dir):
     out_dir = Path(out_dir)
+    if out_dir.suffix.lower() == ".akc" and not out_dir.is_dir():
+        if len(inputs) != 1:
+            raise InputError(f"out_dir {str(out_dir)!r}: one .akc file can hold one input, got {len(inputs)}; "
+                             f"give a folder")
+        return [out_dir]
     if not out_dir.is_dir():
         raise InputError(f"out_dir {str(out_dir)!r}: not an existing folder")
     outputs, seen = [], {}
@@ -470,6 +475,7 @@ def encode_file(input, output, options, *, workers=1, client=None, retries=DEFAU
             stats = codec.encode(output, positions, seq["faces"], normals=stored_normals, uvs=stored_uvs,
                                  **options)
         else:
+            options.pop("threads", None)  # the workers are the concurrency
             stats = encode_parallel(output, positions, seq["faces"], workers=workers, client=client,
                                     normals=stored_normals, uvs=stored_uvs, retries=retries, **options)
     except (AnimkitError, OSError) as exc:
@@ -489,6 +495,8 @@ def _remove_leftovers(output):
 def encode_many(inputs, out_dir, *, client=None, workers=1, retries=DEFAULT_RETRIES, timeout=None,
                 progress=None, **codec_options):
     """Encode each input (an .npz, or an OBJ/PLY glob; globs of .npz expand) to ``out_dir/NAME.akc``.
+
+    ``out_dir`` may instead be an .akc path when there is exactly one input.
 
     Work goes to ``client`` (a dask.distributed Client or a scheduler address) or to ``workers``
     local processes; one input alone is encoded group-parallel instead. A bad input fails its

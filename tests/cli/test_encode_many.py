@@ -93,3 +93,11 @@ def test_bad_codec_option_values_fail_every_job_clearly(tmp_path):
     result = CliRunner().invoke(encode, [str(p) for p in good] + ["-o", str(tmp_path / "out"), "--bits", "40"])
     assert result.exit_code == 1
     assert result.output.count("bits: expected an integer from 1 to 16") == 2
+
+
+def test_one_input_to_an_akc_file_with_workers_encodes_its_groups_in_parallel(tmp_path):
+    (npz,) = write_shots(tmp_path, 1)
+    out = tmp_path / "single.akc"
+    result = CliRunner().invoke(encode, [str(npz), "-o", str(out), "--workers", "2"])
+    assert result.exit_code == 0, result.output
+    assert out.is_file() and out.read_bytes() == serial_file_bytes(npz, tmp_path / "ref.akc")
