@@ -156,7 +156,10 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
     tri_img = np.full(height * width, -1, dtype=np.int32)
     tri_img[cov.pixels] = cov.triangle
     if cov.pixels.size:
-        color[cov.pixels] = _shade_visible(v64, f, normals, model, view, lights, material, shading, cov).T
+        shaded = _shade_visible(v64, f, normals, model, view, lights, material, shading, cov)
+        flat, at = color.reshape(-1), cov.pixels * 3
+        for c in range(3):  # three 1-D scatters: faster than one (n, 3) row scatter
+            flat[at + c] = shaded[c]
     return RenderResult(color.reshape(height, width, 3), cov.depth, cov.mask, tri_img.reshape(height, width))
 
 
