@@ -170,7 +170,7 @@ def animkit_method(m, faces, folder, **options):
 
 def run(*, data_dir, quick, report):
     meshopt, draco = _optional("meshoptimizer"), _optional("DracoPy")
-    repeat = 1 if quick else 3
+    repeat = 1 if quick else 2
     seqs = sequences(data_dir, quick)
     columns = ["sequence", "method", "bits", "predictor", "keyframe interval", "ratio",
                "max error / diagonal", "encode MB/s", "decode MB/s"]

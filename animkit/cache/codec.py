@@ -21,7 +21,7 @@ from animkit.math.mesh import bounding_box
 
 from . import container, entropy, predict, quantize, traversal
 
-DEFAULT_LEVEL = 19
+DEFAULT_LEVEL = 17
 DEFAULT_NORMAL_BITS = 12
 UV_BITS = 16
 #: The encoder scores predictors on at most this many motion frames of a group (evenly spaced).
@@ -50,6 +50,8 @@ class GroupChoice:
     key: tuple
     orders: tuple
     spatial: tuple
+    #: the encoder's rigid-motion prediction errors (V, n, 3) when it chose that mode (not stored)
+    rigid_errors: np.ndarray | None = dataclasses.field(default=None, repr=False, compare=False)
 
 
 def _resolve(name, table, what):
@@ -90,13 +92,16 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
     if options:
         chosen = [min(options, key=lambda km: (options[km][a], km)) for a in range(3)]
         total = sum(options[km][a] for a, km in enumerate(chosen))
+    rigid_errors = None
     if use_rigid:
         err = x - predict.RigidMotion(tables, x[:, 0]).predict_all(x)
         rigid = {k: entropy.estimated_bits(predict.temporal_forward(err, (k,) * 3)[:, picks]) for k in k_candidates}
         best = [min(rigid, key=lambda k: (rigid[k][a], k)) for a in range(3)]
         if sum(rigid[k][a] for a, k in enumerate(best)) < total:
             chosen = [(k, predict.SPATIAL_RIGID) for k in best]
-    return GroupChoice(key, tuple(int(k) for k, _ in chosen), tuple(int(s) for _, s in chosen))
+            rigid_errors = err
+    return GroupChoice(key, tuple(int(k) for k, _ in chosen), tuple(int(s) for _, s in chosen),
+                       rigid_errors)
 
 
 def group_residuals(x, tables, choice):
@@ -105,7 +110,9 @@ def group_residuals(x, tables, choice):
     if x.shape[1] == 1:
         return key
     if choice.spatial[0] == predict.SPATIAL_RIGID:
-        err = x - predict.RigidMotion(tables, x[:, 0]).predict_all(x)
+        err = choice.rigid_errors
+        if err is None:
+            err = x - predict.RigidMotion(tables, x[:, 0]).predict_all(x)
         return np.concatenate([key, predict.temporal_forward(err, choice.orders)], axis=1)
     y = predict.temporal_forward(x, choice.orders)
     return np.concatenate([key, tables.residuals(y, choice.spatial)], axis=1)

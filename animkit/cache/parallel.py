@@ -227,7 +227,7 @@ def _process_pool(workers):
 def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None, bits=16,
                     keyframe_interval=32, max_error=None, level=codec.DEFAULT_LEVEL, normals=None,
                     normal_bits=codec.DEFAULT_NORMAL_BITS, uvs=None, spatial="auto", temporal="auto",
-                    bounds=None, in_flight=None, retries=DEFAULT_RETRIES, progress=None):
+                    bounds=None, in_flight=None, retries=DEFAULT_RETRIES, timeout=None, progress=None):
     """Encode like ``animkit.cache.encode`` (same options, same bytes), its groups in parallel.
 
     ``positions_or_reader``: an (F, V, 3) array, a memory-mapped .npy (array or path), any object
@@ -236,8 +236,9 @@ def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None,
     Without ``bounds`` a first pass computes the box a chunk at a time. ``normals`` is a source of
     the same kind, frame-aligned with the positions, or None. ``workers`` local processes (1:
     this process), or ``client`` a dask.distributed Client. At most ``in_flight`` groups (default
-    2 × workers) are read and not yet written, which bounds memory. ``progress`` is called with
-    the number of frames written. Returns codec.EncodeStats.
+    2 × workers) are read and not yet written, which bounds memory. ``timeout`` (seconds) bounds
+    the wait for each group. ``progress`` is called with the number of frames written. Returns
+    codec.EncodeStats.
     """
     start_time = time.perf_counter()
     if client is None:
@@ -268,11 +269,11 @@ def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None,
                                             uvs=uvs, spatial=spatial, temporal=temporal)
                     plan = _plan(encoder, normal_bits if normals is not None else 0)
                 while len(pending) >= in_flight:
-                    _write_next(encoder, pending, progress)
+                    _write_next(encoder, pending, progress, timeout)
                 pending.append((executor.submit(encode_group_task, plan, first, chunk, nrm), first,
                                 chunk.shape[0]))
             while pending:
-                _write_next(encoder, pending, progress)
+                _write_next(encoder, pending, progress, timeout)
         except BaseException:
             for future, _, _ in pending:
                 future.cancel()
@@ -313,13 +314,15 @@ def _plan(encoder, normal_bits):
     faces = np.ascontiguousarray(encoder.faces, dtype=np.int64)
     digest = hashlib.blake2b(faces.tobytes(), digest_size=16)
     digest.update(str(encoder.vertex_count).encode())
+    # The encoder built the tables already: inline tasks, and workers forked from here, reuse them.
+    _TABLES[digest.hexdigest()] = encoder.tables
     return GroupPlan(digest.hexdigest(), faces, encoder.vertex_count, encoder.grid, encoder.level,
                      normal_bits, encoder.spatial, encoder.temporal)
 
 
-def _write_next(encoder, pending, progress):
+def _write_next(encoder, pending, progress, timeout):
     future, first, count = pending.popleft()
-    encoder.writer.add_group(future.result(), first, count)
+    encoder.writer.add_group(future.result(timeout=timeout), first, count)
     if progress is not None:
         progress(count)
 

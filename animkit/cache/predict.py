@@ -253,9 +253,17 @@ class RigidMotion:
         fallback = self.keyframe[s:e, None, :] + np.where(ncount[:, None, None] > 0, moved, 0)
         return np.where(count[:, None, None] > 0, rigid, fallback)
 
+    def _predict_level(self, x, s, e, par, nbr):
+        # Most levels have a usable triangle for every vertex: skip the fallback's gathers there.
+        if (self.count[s:e] > 0).all():
+            t = self.tables.t
+            total = _segment_sums(self._entries(x, *par), t.par_rank[par[0]:par[1]], e - s, s)
+            return rounded_mean(total, self.count[s:e, None, None])
+        return self._predict(x, s, e, par, nbr)
+
     def predict_all(self, x):
         v = x.shape[0]
-        return self._predict(x, 0, v, (0, self.tables.t.par_rank.size), (0, self.tables.t.nbr_rank.size))
+        return self._predict_level(x, 0, v, (0, self.tables.t.par_rank.size), (0, self.tables.t.nbr_rank.size))
 
     def reconstruct(self, y, orders):
         """Decoder: frames (V, n, 3) from the keyframe and the temporal residuals ``y`` (V, n-1, 3)."""
@@ -266,7 +274,7 @@ class RigidMotion:
             s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
             par = (tables.parallelogram.level[level], tables.parallelogram.level[level + 1])
             nbr = (tables.average.level[level], tables.average.level[level + 1])
-            pred = self._predict(x, s, e, par, nbr)
+            pred = self._predict_level(x, s, e, par, nbr)
             # Only frames 1.. are unknown; frame 0's prediction error e_0 anchors the sums.
             e0 = self.keyframe[s:e] - pred[:, 0]
             x[s:e, 1:] = pred[:, 1:] + temporal_inverse(e0, y[s:e], orders)
