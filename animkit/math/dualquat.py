@@ -98,18 +98,15 @@ def blend(dq, weights):
             f"weights: expected shape (..., k) matching dq (..., k, 8), got {w.shape} for dq {dq.shape}"
         )
     k = dq.shape[-2]
-    pivot_index = np.argmax(w, axis=-1)
     batch = np.broadcast_shapes(dq.shape[:-2], w.shape[:-1])
     dq = np.broadcast_to(dq, batch + (k, 8))
     w = np.broadcast_to(w, batch + (k,))
-    pivot = np.take_along_axis(dq[..., :4], np.broadcast_to(pivot_index, batch)[..., None, None], axis=-2)[..., 0, :]
-    # k is the (small) number of influences per element: the loop is over influences, never
-    # over vertices, and keeps every temporary at (..., 8).
-    out = np.zeros(batch + (8,), dtype)
-    for j in range(k):
-        dj = dq[..., j, :]
-        wj = np.where(dot4(dj[..., :4], pivot) < 0, -w[..., j], w[..., j])
-        out += wj[..., None] * dj
+    pivot_index = np.argmax(w, axis=-1)
+    pivot = np.take_along_axis(dq[..., :4], pivot_index[..., None, None], axis=-2)[..., 0, :]
+    # Two contractions over the influence axis (one einsum each, no per-influence temporaries):
+    # the hemisphere of every real part against the pivot's, then the signed weighted sum.
+    side = np.einsum("...kc,...c->...k", dq[..., :4], pivot)
+    out = np.einsum("...k,...kc->...c", np.where(side < 0, -w, w), dq)
     return _normalized(out, "weights", "weights are all zero (or cancel), nothing to blend")
 
 
