@@ -107,6 +107,12 @@ class Smooth:
         return f * f
 
 
+def _vectors(obj, *names):
+    """Validate and store the named 3-vector fields of a frozen light as float64 arrays."""
+    for name in names:
+        object.__setattr__(obj, name, _vec3(name, getattr(obj, name)))
+
+
 def _check_falloff(falloff):
     if not callable(falloff) or not hasattr(falloff, "range"):
         raise InputError(f"falloff: expected InverseSquare(...) or Smooth(...), got {falloff!r}")
@@ -139,7 +145,7 @@ class DirectionalLight:
 
     def __post_init__(self):
         object.__setattr__(self, "direction", _unit("direction", self.direction))
-        object.__setattr__(self, "color", _vec3("color", self.color))
+        _vectors(self, "color")
 
     def reaches(self, center, radius):
         return True
@@ -160,8 +166,7 @@ class PointLight:
     falloff: object = InverseSquare()
 
     def __post_init__(self):
-        object.__setattr__(self, "position", _vec3("position", self.position))
-        object.__setattr__(self, "color", _vec3("color", self.color))
+        _vectors(self, "position", "color")
         _check_falloff(self.falloff)
 
     def reaches(self, center, radius):
@@ -187,9 +192,8 @@ class SpotLight:
     profile: str = "frostbite"
 
     def __post_init__(self):
-        object.__setattr__(self, "position", _vec3("position", self.position))
+        _vectors(self, "position", "color")
         object.__setattr__(self, "direction", _unit("direction", self.direction))
-        object.__setattr__(self, "color", _vec3("color", self.color))
         _check_falloff(self.falloff)
         umbra, penumbra = float(self.umbra_deg), float(self.penumbra_deg)
         if not (0 < umbra < 180):
@@ -240,9 +244,7 @@ class CapsuleLight:
     falloff: object = InverseSquare()
 
     def __post_init__(self):
-        object.__setattr__(self, "a", _vec3("a", self.a))
-        object.__setattr__(self, "b", _vec3("b", self.b))
-        object.__setattr__(self, "color", _vec3("color", self.color))
+        _vectors(self, "a", "b", "color")
         _check_falloff(self.falloff)
 
     def closest(self, p):
