@@ -22,7 +22,7 @@ USD_SUFFIXES = (".usd", ".usda", ".usdc")
 @click.option("--keyframe-interval", type=click.IntRange(0, None), default=32, show_default=True,
               help="Frames per independently decodable group (0: one group).")
 @click.option("--level", type=click.IntRange(1, 22), default=None,
-              help="zstd level (default: the codec's, see data_formats/akc.md).")
+              help="zstd level 1..22 (default 17; 3 encodes about twice as fast for ~4% larger files).")
 @click.option("--normals/--no-normals", default=None,
               help="Store normals (the input's, or computed from the positions); default: when the input has them.")
 @click.option("--uvs/--no-uvs", default=None, help="Store UVs; default: when the input has them.")
@@ -64,29 +64,15 @@ def _encode_one(input_path, output, bits, max_error, keyframe_interval, level, n
 
     from animkit import cache
     from animkit.cache.codec import DEFAULT_LEVEL
+    from animkit.cache.parallel import _sequence_arguments
     from animkit.io.meshes import load_sequence
-    from animkit.math.mesh import vertex_normals
 
     if output.suffix.lower() != ".akc":
         raise UserError(f"-o {output}: expected an .akc file name (or an existing folder for several inputs)")
     seq = load_sequence(input_path)
     positions, faces = seq["positions"], seq["faces"]
-    stored_normals = None
-    if normals or (normals is None and "normals" in seq):
-        stored_normals = seq.get("normals")
-        if stored_normals is None:
-            stored_normals = vertex_normals(positions, faces)
-        elif stored_normals.ndim == 2:
-            stored_normals = np.broadcast_to(stored_normals, positions.shape)
-    stored_uvs = None
-    if uvs or (uvs is None and "uvs" in seq):
-        if "uvs" not in seq:
-            raise UserError(f"--uvs: {input_path} has no UVs")
-        stored_uvs = seq["uvs"]
-        if stored_uvs.ndim == 3:
-            if not (stored_uvs == stored_uvs[:1]).all():
-                raise UserError("--uvs: UVs that change over time are not supported; use --no-uvs")
-            stored_uvs = stored_uvs[0]
+    # One rule for which normals/UVs to store, shared with the many-input path.
+    stored_normals, stored_uvs = _sequence_arguments(seq, normals, uvs, str(input_path))
     start = time.perf_counter()
     with progressbar(positions.shape[0], "encoding", quiet=quiet) as bar:
         stats = cache.encode(output, positions, faces, bits=16 if bits is None else bits,
