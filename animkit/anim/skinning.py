@@ -109,6 +109,7 @@ class SkinPlan:
     groups: tuple               # (start, stop, pivot, cols) relative to ``multi``, compact joints
     group_weights: tuple        # (Vg, Jg) float64 weights of each group on its cols
     weightless: np.ndarray      # vertices without any non-zero weight (original indices)
+    inverse: np.ndarray         # (V,) position of each vertex in plan order
 
     @property
     def multi_vertices(self) -> np.ndarray:
@@ -176,9 +177,12 @@ def skin_plan(indices, weights, joint_count, *, normalize_weights=False, vertex_
         cols = np.flatnonzero(used[rows].any(axis=0))
         groups.append((int(start), int(stop), int(np.searchsorted(cols, j)), cols))
         group_weights.append(dense[rows][:, cols])
+    inverse = np.empty(v, dtype=np.int64)
+    inverse[perm] = np.arange(v)
     plan = SkinPlan(key, v, joints, dense, perm, bounds, dense[single, pivot[single]],
-                    slice(single.size, single.size + multi.size), tuple(groups), tuple(group_weights), weightless)
-    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, *group_weights):
+                    slice(single.size, single.size + multi.size), tuple(groups), tuple(group_weights), weightless,
+                    inverse)
+    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights):
         a.flags.writeable = False
     return _remember(_PLANS, key, plan)
 
@@ -212,11 +216,11 @@ def _finish(out, out_n, single_frame):
 # linear blends of per-joint matrices (LBS, its normals, DQS's stretch)
 
 
-def _features(plan, p, homogeneous, dense):
+def _features(plan, p, homogeneous, dense, plan_order=False):
     """Weighted point features: dense ``(V, Ju·c)`` in vertex order, or per single-joint block
     ``(Vs_j, c)`` and per group ``(Vg, Jg·c)`` in plan order (c = 4 homogeneous, else 3).
     Memoized per plan and points."""
-    key = (plan.key, digest(p), homogeneous, dense)
+    key = (plan.key, digest(p), homogeneous, dense, plan_order)
     cached = _FEATURES.get(key)
     if cached is not None:
         _FEATURES.move_to_end(key)
@@ -224,6 +228,8 @@ def _features(plan, p, homogeneous, dense):
     hp = np.concatenate([p, np.ones((p.shape[0], 1), p.dtype)], 1) if homogeneous else p
     if dense:
         feats = (plan.dense[:, :, None] * hp[:, None, :]).reshape(p.shape[0], -1).astype(p.dtype)
+        if plan_order:
+            feats = np.ascontiguousarray(feats[plan.perm])
     else:
         singles = [(hp[plan.single_vertices(j)] * plan.single_weight[plan.single_bounds[j]:plan.single_bounds[j + 1], None])
                    .astype(p.dtype) for j in range(plan.joints.size)]
@@ -242,13 +248,21 @@ def _frames_first(u, vertices, frames):
     return np.ascontiguousarray(records.T).view(u.dtype).reshape(frames, vertices, 3)
 
 
-def _linear(plan, p, mats):
-    """Σ_j w_vj (A_j p_v [+ t_j]) for every vertex and frame, ``(F, V, 3)`` in p's dtype;
-    ``mats`` (F, Ju, 3, 4) with translations or (F, Ju, 3, 3) without."""
+def _to_vertex_order(plan, out):
+    """(F, V, 3) in plan order → vertex order: one gather of 3-float records per frame."""
+    item = np.dtype((np.void, 3 * out.dtype.itemsize))
+    records = out.view(item).reshape(out.shape[:2])
+    return np.take(records, plan.inverse, axis=1).view(out.dtype).reshape(out.shape)
+
+
+def _linear(plan, p, mats, *, plan_order=False):
+    """Σ_j w_vj (A_j p_v [+ t_j]) for every vertex and frame, ``(F, V, 3)`` in p's dtype, in
+    vertex order or (``plan_order``) in plan order; ``mats`` (F, Ju, 3, 4) with translations or
+    (F, Ju, 3, 3) without."""
     frames, joints, _, width = mats.shape
     dtype = p.dtype
     dense = joints <= DENSE_JOINTS
-    feats = _features(plan, p, width == 4, dense)
+    feats = _features(plan, p, width == 4, dense, plan_order)
     out = np.empty((frames, plan.vertex_count, 3), dtype)
     for chunk in _chunks(frames, plan.vertex_count * 6):
         x = mats[chunk].transpose(1, 3, 0, 2).reshape(joints, width, -1).astype(dtype)  # (Ju, c, 3F)
@@ -264,7 +278,10 @@ def _linear(plan, p, mats):
         base = plan.multi.start
         for (a, b, _, cols), f in zip(plan.groups, blocks):
             u[base + a:base + b] = f @ x[cols].reshape(cols.size * width, -1)
-        out[chunk][:, plan.perm] = _frames_first(u, plan.vertex_count, nf)
+        if plan_order:
+            out[chunk] = _frames_first(u, plan.vertex_count, nf)
+        else:
+            out[chunk][:, plan.perm] = _frames_first(u, plan.vertex_count, nf)
     return out
 
 
@@ -303,50 +320,70 @@ def _blend_by_pivot(plan, values):
     frames, _, comps = values.shape
     vm = plan.multi.stop - plan.multi.start
     buf = np.empty((comps, frames, vm), values.dtype)
+    by_component = np.ascontiguousarray(values.transpose(2, 0, 1))  # (C, F, Ju)
+    quats = values[..., :4]
+    negative = (quats @ np.swapaxes(quats, -1, -2)) < 0  # (F, Ju, Ju): pairs in opposite hemispheres
     for (a, b, pivot, cols), w in zip(plan.groups, plan.group_weights):
-        v = values[:, cols]
-        flip = np.einsum("fjc,fc->fj", v[..., :4], v[:, pivot, :4]) < 0
-        v = np.where(flip[..., None], -v, v)
-        buf[:, :, a:b] = (v.transpose(2, 0, 1).reshape(comps * frames, cols.size) @ w.T.astype(values.dtype)
-                          ).reshape(comps, frames, b - a)
+        lhs = by_component[:, :, cols]
+        flip = negative[:, cols, cols[pivot]]
+        if flip.any():
+            lhs = np.where(flip, -lhs, lhs)
+        buf[:, :, a:b] = (lhs.reshape(comps * frames, cols.size) @ w.T.astype(values.dtype)).reshape(comps, frames, b - a)
     return buf
+
+
+def _cross_components(x, y, z, vx, vy, vz):
+    return y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
+
+
+def _inverse_norm2(x, y, z, w):
+    """2 / |q|² (0 where q = 0, so a zero blend leaves vectors unchanged)."""
+    n2 = x * x
+    n2 += y * y
+    n2 += z * z
+    n2 += w * w
+    n2[n2 == 0] = np.inf
+    return np.divide(2, n2, out=n2)
 
 
 def _rotate_components(q, v):
     """Rotate component arrays ``v`` (3, ...) by quaternion components ``q`` (4, ...): the
-    formula of ``animkit.math.quat.rotate`` (v + 2/n² (w (q_v × v) + q_v × (q_v × v)), exact for
-    any non-zero norm n) on a structure-of-arrays layout. Private on purpose: on (F, V) batches
-    it runs 4-5x faster than the interleaved (..., 4) API (measured in ``animkit bench skin``),
-    which is what the DQS/CoR throughput needs. A zero q leaves v unchanged."""
+    formula of ``animkit.math.quat.rotate`` (v + 2/n² (w c + q_v × c), c = q_v × v, exact for
+    any non-zero norm n) on a structure-of-arrays layout, written into ``(..., 3)``. Private on
+    purpose: on (F, V) batches it runs several times faster than the interleaved (..., 4) API
+    (``animkit bench skin``, "DQS per-vertex kernel"), which DQS/CoR throughput needs."""
     x, y, z, w = q
-    vx, vy, vz = v
-    n2 = x * x + y * y + z * z + w * w
-    s = 2 / np.where(n2 > 0, n2, np.inf).astype(n2.dtype)
-    cx, cy, cz = y * vz - z * vy, z * vx - x * vz, x * vy - y * vx
-    return (vx + s * (w * cx + y * cz - z * cy), vy + s * (w * cy + z * cx - x * cz),
-            vz + s * (w * cz + x * cy - y * cx)), s
+    s = _inverse_norm2(x, y, z, w)
+    c = _cross_components(x, y, z, *v)
+    return _finish_rotation(x, y, z, w, s, c, v, None)
+
+
+def _finish_rotation(x, y, z, w, s, c, v, dw):
+    """v + s (w c + q_v × c [− dw q_v]) into a new (..., 3) array."""
+    e = _cross_components(x, y, z, *c)
+    out = np.empty(s.shape + (3,), s.dtype)
+    for i, (ci, ei, qi) in enumerate(zip(c, e, (x, y, z))):
+        t = w * ci
+        t += ei
+        if dw is not None:
+            t -= dw * qi
+        t *= s
+        t += v[i]
+        out[..., i] = t
+    return out
 
 
 def _dual_quaternion_components(b, p):
     """Rigid motion of blended dual quaternion components ``b`` (8, ...) applied to points
-    ``p`` (3, ...): R(q) p + t with t the vector part of 2 d q* / |q|² — the formula of
-    ``animkit.math.dualquat.transform_points`` (which normalizes first; the normalization's
-    correction of d along q drops out of t) in the same layout as ``_rotate_components``.
-    Returns (F, V, 3)-ordered stacked components."""
+    ``p`` (3, ...), written into ``(..., 3)``: R(q) p + t with t the vector part of
+    2 d q* / |q|² — the formula of ``animkit.math.dualquat.transform_points`` (whose
+    normalization's correction of d along q drops out of t). With e = q_v × p + d_v the two
+    parts share their cross products: p' = p + s (w e + q_v × e − d_w q_v), s = 2/|q|²."""
     x, y, z, w, dx, dy, dz, dw = b
-    (rx, ry, rz), s = _rotate_components(b[:4], p)
-    out = np.empty(rx.shape + (3,), rx.dtype)
-    out[..., 0] = rx + s * (w * dx - dw * x + y * dz - z * dy)
-    out[..., 1] = ry + s * (w * dy - dw * y + z * dx - x * dz)
-    out[..., 2] = rz + s * (w * dz - dw * z + x * dy - y * dx)
-    return out
-
-
-def _stacked(components):
-    out = np.empty(components[0].shape + (3,), components[0].dtype)
-    for i, c in enumerate(components):
-        out[..., i] = c
-    return out
+    s = _inverse_norm2(x, y, z, w)
+    c = _cross_components(x, y, z, *p)
+    e = (c[0] + dx, c[1] + dy, c[2] + dz)
+    return _finish_rotation(x, y, z, w, s, e, p, dw)
 
 
 def _stretched(plan, p, stretch):
@@ -366,15 +403,29 @@ def _components(a, rows):
     return np.moveaxis(sub[None] if a.ndim == 2 else sub, -1, 0)
 
 
-def _rigid_singles(out, plan, rot, translation, src):
-    """Single-influence vertices: the joint's own rotation (and translation) of ``src``
-    ((V, 3) or (F, V, 3), original order), per joint."""
-    for j in range(plan.joints.size):
-        rows = plan.single_vertices(j)
-        if rows.size:
-            r = np.einsum("fik,fvk->fvi" if src.ndim == 3 else "fik,vk->fvi", rot[:, j],
-                          src[:, rows] if src.ndim == 3 else src[rows])
-            out[:, rows] = r if translation is None else r + translation[:, None, j]
+def _single_plan(plan):
+    """The plan of the single-influence vertices alone, each with weight 1 on its joint (in
+    the parent plan's compact joint numbering): their rigid motion is then one linear product."""
+    pivots = np.repeat(np.arange(plan.joints.size), np.diff(plan.single_bounds))
+    return skin_plan(pivots[:, None], np.ones((pivots.size, 1), np.float32), max(plan.joints.size, 1))
+
+
+def _rigid_singles(plan, mats, src):
+    """Single-influence vertices moved rigidly by their joint, (F, Vs, 3) in plan order:
+    ``mats`` (F, Ju, 3, 4) or (F, Ju, 3, 3) (compact joints), ``src`` (V, 3) points or
+    (F, V, 3) stretched points."""
+    rows = plan.perm[:plan.single_bounds[-1]]
+    if rows.size == 0:
+        return np.zeros((mats.shape[0], 0, 3), src.dtype)
+    sub = _single_plan(plan)  # its vertices are already sorted by joint: same order as rows
+    mats = mats[:, sub.joints]
+    if src.ndim == 2:
+        return _linear(sub, src[rows], mats, plan_order=True)
+    joint_of = np.repeat(np.arange(sub.joints.size), np.diff(sub.single_bounds))
+    r = np.einsum("fvik,fvk->fvi", mats[:, joint_of, :, :3], src[:, rows])
+    if mats.shape[-1] == 4:
+        r += mats[..., 3][:, joint_of]
+    return r
 
 
 # ---------------------------------------------------------------------------------------------
@@ -391,27 +442,32 @@ def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     dtype = p.dtype
     frames = m.shape[0]
+    # Everything is computed in plan order (contiguous blocks) and put in vertex order once.
     out = np.empty((frames, plan.vertex_count, 3), dtype)
     out_n = None if n is None else np.empty((frames, plan.vertex_count, 3), dtype)
+    singles = slice(0, plan.multi.start)
+    rest = slice(plan.multi.stop, plan.vertex_count)
     rows = plan.multi_vertices
     for chunk in _chunks(frames, plan.vertex_count * 40):
         mc = m[chunk]
         rot, stretch = _joint_rotations(mc)
         src = p if stretch is None else _stretched(plan, p, stretch)
         translation = mc[..., :3, 3]
-        _rigid_singles(out[chunk], plan, rot, translation, src)
-        out[chunk, plan.weightless] = p[plan.weightless]
+        out[chunk, singles] = _rigid_singles(plan, np.concatenate([rot, translation[..., None]], -1), src)
+        out[chunk, rest] = p[plan.weightless]  # no influence: stays put, as in UsdSkel
         blended = None
         if rows.size:
             dq = dualquat.from_rigid(quat.from_matrix(rot), translation).astype(dtype)  # (F, Ju, 8)
             blended = _blend_by_pivot(plan, dq)  # (8, F, Vm)
-            out[chunk][:, rows] = _dual_quaternion_components(blended, _components(src, rows))
+            out[chunk, plan.multi] = _dual_quaternion_components(blended, _components(src, rows))
         if n is not None:
             nsrc = n if stretch is None else _stretch_normals(plan, n, stretch)
-            _rigid_singles(out_n[chunk], plan, rot, None, nsrc)
-            out_n[chunk, plan.weightless] = n[plan.weightless]
+            out_n[chunk, singles] = _rigid_singles(plan, rot, nsrc)
+            out_n[chunk, rest] = n[plan.weightless]
             if blended is not None:
-                out_n[chunk][:, rows] = _stacked(_rotate_components(blended[:4], _components(nsrc, rows))[0])
+                out_n[chunk, plan.multi] = _rotate_components(blended[:4], _components(nsrc, rows))
+    out = _to_vertex_order(plan, out)
+    out_n = None if out_n is None else _to_vertex_order(plan, out_n)
     return _finish(out, out_n, single_frame)
 
 
@@ -442,19 +498,24 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
     dtype = p.dtype
     rows = plan.multi_vertices
     has_center = np.isfinite(c[rows]).all(axis=1)
-    cor_rows = rows[has_center]
-    # LBS(p*) for CoR vertices and LBS(v) for the others is one LBS of the substituted points.
+    # LBS(p*) for CoR vertices and LBS(v) for the others is one LBS of the substituted points;
+    # vertices without a center get a zero offset, so rotating it adds nothing.
     q_points = p.copy()
-    q_points[cor_rows] = c[cor_rows]
-    offsets = (p[cor_rows] - c[cor_rows]).astype(dtype)
-    out = _linear(plan, q_points, m[..., :3, :])
-    out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m))
-    if cor_rows.size:
+    q_points[rows[has_center]] = c[rows[has_center]]
+    offsets = (p[rows] - q_points[rows]).T[:, None, :].astype(dtype)  # (3, 1, Vm) components
+    out = _linear(plan, q_points, m[..., :3, :], plan_order=True)
+    out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m), plan_order=True)
+    if rows.size:
+        block = out[:, plan.multi]
+        normal_rows = None if n is None else n[rows].T[:, None, :]
         for chunk in _chunks(m.shape[0], plan.vertex_count * 16):
             rot, _ = _joint_rotations(m[chunk])
-            q = _blend_by_pivot(plan, quat.from_matrix(rot).astype(dtype))[:, :, has_center]  # (4, F, Vc)
-            # Weights that cancel (q = 0) leave the offset unrotated: see _rotate_components.
-            out[chunk][:, cor_rows] += _stacked(_rotate_components(q, offsets.T[:, None, :])[0])
+            q = _blend_by_pivot(plan, quat.from_matrix(rot).astype(dtype))  # (4, F, Vm)
+            # A zero blend (weights that cancel) leaves the offset unrotated: _rotate_components.
+            block[chunk] += _rotate_components(q, offsets)
             if n is not None:
-                out_n[chunk][:, cor_rows] = _stacked(_rotate_components(q, n[cor_rows].T[:, None, :])[0])
+                rotated = _rotate_components(q, normal_rows)
+                out_n[chunk, plan.multi] = np.where(has_center[:, None], rotated, out_n[chunk, plan.multi])
+    out = _to_vertex_order(plan, out)
+    out_n = None if out_n is None else _to_vertex_order(plan, out_n)
     return _finish(out, out_n, single_frame)
