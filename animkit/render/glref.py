@@ -43,10 +43,8 @@ float f_dist(int i, float r) {
         x = max(x, 0.0);
         return x * x;                                   // eq. 5.16
     }
-    float f;
-    if (q.y >= 0.0)      f = q.x * q.x / (r * r + q.y);  // eq. 5.12
-    else if (q.z >= 0.0) f = pow(q.x / max(r, q.z), 2.0); // eq. 5.13
-    else                 f = pow(q.x / r, 2.0);          // eq. 5.11
+    float rc = q.z >= 0.0 ? max(r, q.z) : r;             // eq. 5.13
+    float f = q.x * q.x / (rc * rc + max(q.y, 0.0));    // eqs. 5.11, 5.12
     if (q.w > 0.0) {
         float x = r / q.w;
         float w = max(1.0 - x * x * x * x, 0.0);

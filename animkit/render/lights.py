@@ -53,8 +53,9 @@ def _positive(name, value, *, allow_none=False):
 @dataclasses.dataclass(frozen=True)
 class InverseSquare:
     """Inverse-square attenuation (r0 / r)² (eq. 5.11), with the singularity at r = 0 tamed by
-    ``epsilon`` (r0² / (r² + ε), eq. 5.12) or by clamping at ``r_min`` (eq. 5.13), and windowed
-    to reach zero at ``r_max`` by f_win = (1 − (r / r_max)⁴)⁺² (eq. 5.14)."""
+    ``epsilon`` (r0² / (r² + ε), eq. 5.12) and/or by clamping r at ``r_min`` (eq. 5.13; both
+    together give r0² / (max(r, r_min)² + ε)), and windowed to reach zero at ``r_max`` by
+    f_win = (1 − (r / r_max)⁴)⁺² (eq. 5.14, which reads the true r)."""
 
     r0: float = 1.0
     epsilon: float | None = None
@@ -66,22 +67,16 @@ class InverseSquare:
         object.__setattr__(self, "epsilon", _positive("epsilon", self.epsilon, allow_none=True))
         object.__setattr__(self, "r_min", _positive("r_min", self.r_min, allow_none=True))
         object.__setattr__(self, "r_max", _positive("r_max", self.r_max, allow_none=True))
-        if self.epsilon is not None and self.r_min is not None:
-            raise InputError("epsilon, r_min: alternative fixes of r = 0 (eqs. 5.12, 5.13); give one")
 
     @property
     def range(self):
         return math.inf if self.r_max is None else self.r_max
 
     def __call__(self, r2):
-        """f_dist from the squared distance r² (the square root is needed only for r_min)."""
+        """f_dist from the squared distance r² (no square root needed)."""
         r0_sq = self.r0 * self.r0
-        if self.epsilon is not None:
-            f = r0_sq / (r2 + self.epsilon)
-        elif self.r_min is not None:
-            f = r0_sq / np.maximum(r2, self.r_min * self.r_min)
-        else:
-            f = r0_sq / r2
+        clamped = r2 if self.r_min is None else np.maximum(r2, self.r_min * self.r_min)
+        f = r0_sq / (clamped if self.epsilon is None else clamped + self.epsilon)
         if self.r_max is not None:
             x2 = r2 / (self.r_max * self.r_max)
             win = np.maximum(1.0 - x2 * x2, 0.0)

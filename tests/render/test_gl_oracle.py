@@ -66,6 +66,7 @@ FALLOFFS = {
     "r_min_5_13": InverseSquare(r0=1.0, r_min=4.5),
     "windowed_5_14": InverseSquare(r0=1.0, epsilon=1.0, r_max=5.5),
     "smooth_5_16": Smooth(r_max=6.5),
+    "r_min_and_epsilon_windowed": InverseSquare(r0=1.2, epsilon=0.3, r_min=4.6, r_max=6.0),
 }
 
 

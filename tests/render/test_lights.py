@@ -23,6 +23,8 @@ def _at_distances(light_pos, r):
     (InverseSquare(r0=2.0), lambda r: (2.0 / r) ** 2),                                  # 5.11
     (InverseSquare(r0=1.5, epsilon=0.25), lambda r: 1.5 ** 2 / (r * r + 0.25)),          # 5.12
     (InverseSquare(r0=1.0, r_min=1.0), lambda r: (1.0 / np.maximum(r, 1.0)) ** 2),       # 5.13
+    (InverseSquare(r0=1.0, epsilon=0.5, r_min=1.0, r_max=6.0),                           # all three
+     lambda r: 1 / (np.maximum(r, 1.0) ** 2 + 0.5) * np.maximum(1 - (r / 6.0) ** 4, 0) ** 2),
     (InverseSquare(r0=1.0, epsilon=1.0, r_max=5.0),
      lambda r: 1 / (r * r + 1) * np.maximum(1 - (r / 5.0) ** 4, 0) ** 2),                # 5.12·5.14
     (Smooth(r_max=5.0), lambda r: np.maximum(1 - (r / 5.0) ** 2, 0) ** 2),               # 5.16
@@ -99,7 +101,7 @@ def test_spot_light_reaching_test_is_conservative():
 
 
 @pytest.mark.parametrize("make,match", [
-    (lambda: InverseSquare(epsilon=1.0, r_min=0.5), "epsilon"),
+    (lambda: InverseSquare(epsilon=-1.0), "epsilon"),
     (lambda: InverseSquare(r0=-1.0), "r0"),
     (lambda: Smooth(0.0), "r_max"),
     (lambda: SpotLight((0, 0, 0), (0, 0, 1), (1, 1, 1), 10, 20), "penumbra"),
