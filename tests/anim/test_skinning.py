@@ -190,3 +190,35 @@ def test_bad_input_raises_input_error_naming_it(bad, message):
 def test_negative_index_names_vertex():
     with pytest.raises(InputError, match="vertex 2"):
         lbs(np.zeros((3, 3)), np.array([[0], [0], [-1]]), np.ones((3, 1)), np.eye(4)[None])
+
+
+@pytest.mark.parametrize("dense_joints", [10**9, -1])
+def test_lbs_dense_and_block_strategies_agree_with_equation_4_59(dense_joints, monkeypatch):
+    from animkit.anim import skinning
+
+    monkeypatch.setattr(skinning, "DENSE_JOINTS", dense_joints)
+    points, indices, weights, xforms = _rig(11, j=9, dtype=np.float64)
+    np.testing.assert_allclose(lbs(points, indices, weights, xforms),
+                               _lbs_reference(points, indices, weights, xforms), atol=1e-11)
+
+
+def test_vertices_without_weights_follow_usd():
+    # UsdSkel: LBS sums nothing (the origin); DQS leaves such a point where it is.
+    points, indices, weights, xforms = _rig(12, dtype=np.float64)
+    weights[7] = 0
+    assert np.allclose(lbs(points, indices, weights, xforms)[:, 7], 0)
+    np.testing.assert_allclose(dqs(points, indices, weights, xforms)[:, 7], np.broadcast_to(points[7], (3, 3)))
+
+
+def test_private_soa_kernels_match_the_math_module():
+    from animkit.anim.skinning import _dual_quaternion_components, _rotate_components
+    from animkit.math import dualquat
+
+    rng = np.random.default_rng(13)
+    q = rng.normal(size=(5, 40, 4))
+    dq = dualquat.from_rigid(q, rng.normal(size=(5, 40, 3))) * rng.uniform(0.5, 2, (5, 40, 1))  # unnormalized
+    p = rng.normal(size=(40, 3))
+    soa_p = p.T[:, None, :]
+    np.testing.assert_allclose(_dual_quaternion_components(np.moveaxis(dq, -1, 0), soa_p),
+                               dualquat.transform_points(dq, p), atol=1e-12)
+    np.testing.assert_allclose(_rotate_components(np.moveaxis(q, -1, 0), soa_p), quat.rotate(q, p), atol=1e-12)
