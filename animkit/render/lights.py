@@ -269,7 +269,15 @@ LIGHT_TYPES = (DirectionalLight, PointLight, SpotLight, CapsuleLight)
 
 
 def check_lights(lights):
-    lights = list(lights)
+    """The lights as a list (one light or None are accepted too); InputError for anything else."""
+    if lights is None:
+        return []
+    if isinstance(lights, LIGHT_TYPES):
+        return [lights]
+    try:
+        lights = list(lights)
+    except TypeError:
+        raise InputError(f"lights: expected a list of lights, got {type(lights).__name__}") from None
     for i, light in enumerate(lights):
         if not isinstance(light, LIGHT_TYPES):
             raise InputError(f"lights[{i}]: expected a DirectionalLight, PointLight, SpotLight or "
