@@ -73,18 +73,28 @@ class CacheReader:
             "uvs": self.uvs is not None, "file_bytes": self._file_size, "raw_float32_bytes": raw,
             "ratio": raw / self._file_size, "sizes": dict(lay.sizes), "group_count": len(lay.groups),
         }
+        summaries = [self._group_summary(i) for i in range(len(lay.groups))]
+        # Per-stream totals inside the groups, from the group headers (nothing is decompressed).
+        for stream in ("positions", "normals"):
+            if any(f"{stream}_bytes" in g for g in summaries):
+                out["sizes"][f"{stream} streams"] = sum(g.get(f"{stream}_bytes", 0) for g in summaries)
         if groups:
-            out["groups"] = [self._group_summary(i) for i in range(len(lay.groups))]
+            out["groups"] = summaries
         return out
 
     def _group_summary(self, i):
         offset, first, count = self._layout.groups[i]
         self._handle.seek(offset + 4)
         length = int.from_bytes(self._handle.read(8), "little")
-        head = self._handle.read(codec.GROUP_HEAD.size)
+        head = self._handle.read(codec.GROUP_HEAD.size + codec.STREAM_LEN.size)
         summary = {"first_frame": first, "frames": count, "bytes": length + 16}
-        if len(head) == codec.GROUP_HEAD.size:
-            fields = codec.GROUP_HEAD.unpack(head)
+        if len(head) == codec.GROUP_HEAD.size + codec.STREAM_LEN.size:
+            (positions,) = codec.STREAM_LEN.unpack_from(head, codec.GROUP_HEAD.size)
+            summary["positions_bytes"] = positions
+            if self.has_normals:
+                self._handle.seek(offset + 12 + len(head) + positions)
+                summary["normals_bytes"] = int.from_bytes(self._handle.read(8), "little")
+            fields = codec.GROUP_HEAD.unpack_from(head)
             summary["keyframe"] = [predict.SPATIAL_NAMES.get(m, "?") for m in fields[2:5]]
             summary["motion"] = [
                 f"{predict.TEMPORAL_NAMES.get(k, '?')}+{predict.SPATIAL_NAMES.get(s, '?')}"

@@ -73,7 +73,10 @@ def test_info_reports_bound_before_decoding(encoded, count_group_decodes):
     assert [g["frames"] for g in info["groups"]] == [5, 5, 5, 5, 3]
     assert info["ratio"] == pytest.approx(23 * 36 * 12 / path.stat().st_size)
     assert np.abs(cache.decode(path) - p).max() <= info["error_bound"]
-    assert sum(info["sizes"].values()) == path.stat().st_size
+    parts = ("header", "faces", "groups", "index")
+    assert sum(info["sizes"][k] for k in parts) == path.stat().st_size
+    # Streams are the groups minus their 16-byte chunk framing and 24-byte group headers.
+    assert info["sizes"]["positions streams"] == info["sizes"]["groups"] - 5 * (16 + 24)
 
 
 def test_out_of_range_frames_raise_input_error(encoded):
