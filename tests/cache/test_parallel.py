@@ -73,9 +73,9 @@ def test_normals_and_uvs_are_encoded_as_the_serial_encoder_does(tmp_path):
 
 def test_real_sequence_in_parallel_matches_serial(tmp_path):
     data = np.load(shared_file("caches", "samba.npz"))
-    positions, faces = data["positions"][:40], data["faces"]  # 40 frames show the same as 175
-    expected = serial_bytes(tmp_path / "s.akc", positions, faces, keyframe_interval=16)
-    parallel.encode_parallel(tmp_path / "p.akc", positions, faces, workers=2, keyframe_interval=16)
+    positions, faces = data["positions"][:20], data["faces"]  # 3 groups show what 175 frames would
+    expected = serial_bytes(tmp_path / "s.akc", positions, faces, keyframe_interval=8)
+    parallel.encode_parallel(tmp_path / "p.akc", positions, faces, workers=2, keyframe_interval=8)
     assert (tmp_path / "p.akc").read_bytes() == expected
 
 
@@ -290,7 +290,8 @@ def dask_client():
 def test_dask_groups_write_the_serial_bytes(tmp_path, dask_client):
     positions, faces = wave_sequence()
     expected = serial_bytes(tmp_path / "s.akc", positions, faces, keyframe_interval=8)
-    parallel.encode_parallel(tmp_path / "p.akc", positions, faces, client=dask_client, keyframe_interval=8)
+    parallel.encode_parallel(tmp_path / "p.akc", positions, faces, client=dask_client, keyframe_interval=8,
+                             timeout=TIMEOUT)
     assert (tmp_path / "p.akc").read_bytes() == expected
 
 
