@@ -35,6 +35,7 @@ HALF = ONE // 2
 TILE = 16
 _WINDOWS = (1, 2, 3, 4, 5, 6, 8, 12, 16)
 _NO_KEY = np.iinfo(np.int64).max
+_OFFSETS = {w: np.arange(w, dtype=np.int32) for w in _WINDOWS}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,11 +174,11 @@ def _covered_centres(counts, needs_box, nx, ny, edges64, edges32):
     for key in np.flatnonzero(counts):
         lo, hi = int(ends[key] - counts[key]), int(ends[key])
         wx, wy = _WINDOWS[key // n_bins], _WINDOWS[key % n_bins]
-        t = np.arange(lo, hi)
-        cx = np.arange(wx, dtype=np.int32)[None, :, None]  # (1, wx, 1) offsets from the box corner
-        cy = np.arange(wy, dtype=np.int32)[:, None, None]  # (wy, 1, 1)
+        cx = _OFFSETS[wx][None, :, None]  # (1, wx, 1) offsets from the box corner
+        cy = _OFFSETS[wy][:, None, None]  # (wy, 1, 1)
         tiled = wx == TILE or wy == TILE
         if tiled:
+            t = np.arange(lo, hi)
             # Split bounding boxes larger than a window into tiles of the window's size (int64).
             tx = (nx[t] + wx - 1) // wx
             tiles = tx * ((ny[t] + wy - 1) // wy)
@@ -191,13 +192,15 @@ def _covered_centres(counts, needs_box, nx, ny, edges64, edges32):
         else:
             # No tiling: the group is a contiguous slice (no gather) in int32.
             e0, sx, sy = (a[:, lo:hi] for a in edges32)
-        m = t.size
+            t = None
+        m = hi - lo if t is None else t.size
         # Edge functions (3, wy, wx, m); inside where all three (and the box limits where the
         # screen border clamped the box) are ≥ 0: one sign test on their OR (negative iff one is).
         term = (e0[:, None, None, :] + sx[:, None, None, :] * cx) + sy[:, None, None, :] * cy
         acc = term[0] | term[1] | term[2]
         if needs_box[key] or tiled:
-            acc |= (nx[t] - 1 - cx) | (ny[t] - 1 - cy)
+            rows = slice(lo, hi) if t is None else t
+            acc |= (nx[rows] - 1 - cx) | (ny[rows] - 1 - cy)
         flat = np.flatnonzero(acc >= 0)
         rest, m_idx = np.divmod(flat, m)
         yy, xx = np.divmod(rest, wx)
@@ -206,7 +209,7 @@ def _covered_centres(counts, needs_box, nx, ny, edges64, edges32):
             yy = yy + oy[m_idx]
         frag_x.append(xx)
         frag_y.append(yy)
-        frag_tri.append(t[m_idx])
+        frag_tri.append(m_idx + lo if t is None else t[m_idx])
     return frag_tri, frag_x, frag_y
 
 
