@@ -15,6 +15,7 @@ import dataclasses
 
 import numpy as np
 
+from animkit.anim.skinning import frames_result
 from animkit.errors import InputError
 
 
@@ -164,13 +165,7 @@ def apply_blend_shapes(points, shapes, weights, *, normals=None):
         _add(out, delta, shape, count)
         if out_n is not None and sub_normals is not None:
             _add(out_n, np.tensordot(coeff, sub_normals.astype(dtype, copy=False), axes=1), shape, count)
-    if out_n is not None:
-        length = np.linalg.norm(out_n, axis=-1, keepdims=True)
-        out_n /= np.where(length > 0, length, 1)
-    if single:
-        out = out[0]
-        out_n = None if out_n is None else out_n[0]
-    return out if out_n is None else (out, out_n)
+    return frames_result(out, out_n, single)
 
 
 def _add(target, delta, shape, count):

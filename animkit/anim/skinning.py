@@ -202,7 +202,9 @@ def _chunks(frames, per_frame):
     return [slice(s, min(s + step, frames)) for s in range(0, frames, step)]
 
 
-def _finish(out, out_n, single_frame):
+def frames_result(out, out_n, single_frame):
+    """Shared ending of the per-frame functions of animkit.anim: renormalize normals (zero stays
+    zero), drop the frame axis for single-frame input, return points or (points, normals)."""
     if out_n is not None:
         length = np.linalg.norm(out_n, axis=-1, keepdims=True)
         out_n /= np.where(length > 0, length, 1)
@@ -292,7 +294,7 @@ def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     out = _linear(plan, p, m[..., :3, :])
     out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m))
-    return _finish(out, out_n, single_frame)
+    return frames_result(out, out_n, single_frame)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -468,7 +470,7 @@ def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
                 out_n[chunk, plan.multi] = _rotate_components(blended[:4], _components(nsrc, rows))
     out = _to_vertex_order(plan, out)
     out_n = None if out_n is None else _to_vertex_order(plan, out_n)
-    return _finish(out, out_n, single_frame)
+    return frames_result(out, out_n, single_frame)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -518,4 +520,4 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
                 out_n[chunk, plan.multi] = np.where(has_center[:, None], rotated, out_n[chunk, plan.multi])
     out = _to_vertex_order(plan, out)
     out_n = None if out_n is None else _to_vertex_order(plan, out_n)
-    return _finish(out, out_n, single_frame)
+    return frames_result(out, out_n, single_frame)

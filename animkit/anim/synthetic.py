@@ -114,3 +114,18 @@ def joint_chain(*, joints=20, rings=730, segments=48, radius=0.3, length=10.0, i
     clip = Clip(keys, names, translations, rotations)
     rig = SyntheticRig(points.astype(np.float32), faces, skeleton, nearest.astype(np.int32), w.astype(np.float32))
     return rig, clip
+
+
+def bent_bones_distance(points, angle):
+    """Distance of each point to the two bones of ``two_bone_cylinder`` with the second joint
+    bent by ``angle`` about z: segments (0,0,0)→(1,0,0) and (1,0,0)→(1,0,0) + (cos, sin, 0)."""
+    p = np.asarray(points, dtype=np.float64)
+    joint = np.array([1.0, 0, 0])
+    tip = joint + np.array([np.cos(angle), np.sin(angle), 0])
+
+    def segment(a, b):
+        d = b - a
+        t = np.clip((p - a) @ d / (d @ d), 0, 1)
+        return np.linalg.norm(p - (a + t[:, None] * d), axis=1)
+
+    return np.minimum(segment(np.zeros(3), joint), segment(joint, tip))

@@ -20,7 +20,8 @@ import numpy as np
 
 from animkit.anim import cor as cor_module, skinning
 from animkit.anim.skinning import cor, dqs, lbs
-from animkit.anim.synthetic import child_rotation_xforms, closed_mesh_volume, joint_chain, two_bone_cylinder
+from animkit.anim.synthetic import (bent_bones_distance, child_rotation_xforms, closed_mesh_volume, joint_chain,
+                                    two_bone_cylinder)
 from animkit.bench import Table, median_time
 from animkit.math import dualquat, xform
 
@@ -188,16 +189,8 @@ def _volume_change(rig, out):
 
 
 def _bulge(points, angle):
-    """Largest distance of a vertex to the bent two-bone skeleton, relative to the radius."""
-    joint = np.array([1.0, 0, 0])
-    tip = joint + np.array([np.cos(angle), np.sin(angle), 0])
-
-    def segment(a, b):
-        d = b - a
-        t = np.clip((points - a) @ d / (d @ d), 0, 1)
-        return np.linalg.norm(points - (a + t[:, None] * d), axis=1)
-
-    return 100 * (np.minimum(segment(np.zeros(3), joint), segment(joint, tip)).max() / 0.25 - 1)
+    """Largest distance of a vertex to the bent two-bone skeleton, relative to the radius (%)."""
+    return 100 * (bent_bones_distance(points, angle).max() / 0.25 - 1)
 
 
 def _quality_table(report, rigs, repeat):
@@ -228,7 +221,7 @@ def _quality_table(report, rigs, repeat):
             speeds.append(points.shape[0] * xforms.shape[0] / t / 1e6)
         bent = fn(cyl.points, cyl.indices, cyl.weights, bend, cyl_centers)
         table.add(method, *speeds, _volume_change(cyl, fn(cyl.points, cyl.indices, cyl.weights, twist, cyl_centers)),
-                  _volume_change(cyl, bent), _bulge(bent.astype(np.float64), bend_angle))
+                  _volume_change(cyl, bent), _bulge(bent[:-2], bend_angle))
     table.notes.append("Volume by the divergence theorem on the closed tube (3,890 points); bulge = how far "
                        "the skin leaves the rest radius away from the bones (DQS's known artifact).")
     scatter_table(report, "skin_time_vs_error", table, x="Mvf/s " + rigs[0][0], y="twist 180 volume %",

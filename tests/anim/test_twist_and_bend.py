@@ -6,7 +6,7 @@ import pytest
 
 from animkit.anim.cor import centers_of_rotation
 from animkit.anim.skinning import cor, dqs, lbs
-from animkit.anim.synthetic import child_rotation_xforms, closed_mesh_volume, two_bone_cylinder
+from animkit.anim.synthetic import bent_bones_distance, child_rotation_xforms, closed_mesh_volume, two_bone_cylinder
 
 RINGS, SEGMENTS = 81, 48
 
@@ -55,19 +55,6 @@ def test_dqs_and_cor_keep_twist_volume_within_two_percent(rig, method):
     assert abs(_volume_change(rig, out)) < 0.02
 
 
-def _distance_to_bones(points, angle):
-    """Distance of each point to the bent skeleton: segments 0→joint and joint→tip."""
-    joint = np.array([1.0, 0, 0])
-    tip = joint + np.array([np.cos(angle), np.sin(angle), 0])
-
-    def segment(a, b):
-        d = b - a
-        t = np.clip((points - a) @ d / (d @ d), 0, 1)
-        return np.linalg.norm(points - (a + t[:, None] * d), axis=1)
-
-    return np.minimum(segment(np.zeros(3), joint), segment(joint, tip))
-
-
 def test_elbow_bent_120_degrees_cor_keeps_volume_better_than_lbs_and_bulges_less_than_dqs(rig):
     rig, centers = rig
     angle = np.radians(120)
@@ -87,6 +74,6 @@ def test_elbow_bent_120_degrees_cor_keeps_volume_better_than_lbs_and_bulges_less
     joint = np.array([1.0, 0, 0])
     np.testing.assert_allclose(np.linalg.norm(out["dqs"] - joint, axis=1),
                                np.linalg.norm(rig.points - joint, axis=1), atol=1e-5)
-    bulge = {m: _distance_to_bones(o.astype(np.float64), angle)[:-2].max() / 0.25 - 1 for m, o in out.items()}
+    bulge = {m: bent_bones_distance(o[:-2], angle).max() / 0.25 - 1 for m, o in out.items()}
     assert bulge["dqs"] > 0.05
     assert bulge["cor"] < 0.5 * bulge["dqs"]
