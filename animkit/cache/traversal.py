@@ -110,14 +110,61 @@ def parallelograms(faces):
     return quads[quads[:, 0] != quads[:, 3]]
 
 
+def _csr(owner, items, vertex_count):
+    """(indptr, items sorted by owner): the items of each vertex, for gathering by vertex."""
+    order = np.argsort(owner, kind="stable")
+    indptr = np.searchsorted(owner[order], np.arange(vertex_count + 1))
+    return indptr, items[order]
+
+
+def _gather(indptr, items, nodes):
+    counts = indptr[nodes + 1] - indptr[nodes]
+    if not counts.sum():
+        return items[:0]
+    starts = np.repeat(indptr[nodes] - np.cumsum(counts) + counts, counts)
+    return items[starts + np.arange(int(counts.sum()))]
+
+
 def levels(vertex_count, src, dst, quads):
-    """Level of every vertex by the wavefront rule of the module docstring."""
+    """Level of every vertex by the wavefront rule of the module docstring.
+
+    Work is proportional to the mesh, not to levels × mesh: a parallelogram can only become
+    complete when one of a, b, c is visited, so each level checks the parallelograms of the
+    vertices the previous level added; the fallback set (unvisited neighbours of visited
+    vertices) is kept up to date the same way.
+    """
+    level = np.full(vertex_count, -1, dtype=np.int64)
+    seeds = component_seeds(src, dst, vertex_count)
+    level[seeds] = 0
+    visited = level >= 0
+    nbr_ptr, nbr = _csr(src, dst, vertex_count)
+    corner_ptr, corner_quads = _csr(quads[:, 1:].T.reshape(-1), np.tile(np.arange(len(quads)), 3), vertex_count)
+    new, current = seeds, 0
+    boundary = np.unique(_gather(nbr_ptr, nbr, seeds))
+    boundary = boundary[~visited[boundary]]
+    remaining = int(vertex_count - seeds.size)
+    while remaining:
+        q = quads[_gather(corner_ptr, corner_quads, new)]
+        ready = visited[q[:, 1]] & visited[q[:, 2]] & visited[q[:, 3]] & ~visited[q[:, 0]]
+        new = np.unique(q[ready, 0])
+        if new.size == 0:
+            new = boundary
+        current += 1
+        level[new] = current
+        visited[new] = True
+        remaining -= new.size
+        boundary = np.unique(np.concatenate([boundary, _gather(nbr_ptr, nbr, new)]))
+        boundary = boundary[~visited[boundary]]
+    return level
+
+
+def _levels_by_definition(vertex_count, src, dst, quads):
+    """The rule as the spec words it, scanning everything each level (kept for tests)."""
     level = np.full(vertex_count, -1, dtype=np.int64)
     level[component_seeds(src, dst, vertex_count)] = 0
     visited = level >= 0
     current = 0
-    remaining = int(vertex_count - visited.sum())
-    while remaining:
+    while not visited.all():
         ready = visited[quads[:, 1]] & visited[quads[:, 2]] & visited[quads[:, 3]] & ~visited[quads[:, 0]]
         new = np.unique(quads[ready, 0])
         if new.size == 0:
@@ -125,7 +172,6 @@ def levels(vertex_count, src, dst, quads):
         current += 1
         level[new] = current
         visited[new] = True
-        remaining -= new.size
     return level
 
 

@@ -99,3 +99,13 @@ def test_rigid_mode_carries_a_rotating_mesh_to_rounding_error():
     # a few units at most for triangles of ~500 units whose coefficients stay below ~2.
     assert np.abs(err[has]).max() <= 4
     assert np.abs(par[has]).max() > 20 * np.abs(err[has]).max()
+
+
+@given(st.integers(1, 40), st.integers(0, 2**32 - 1))
+def test_incremental_levels_equal_the_rule_as_specified(vertices, seed):
+    rng = np.random.default_rng(seed)
+    faces = rng.integers(0, vertices, size=(rng.integers(0, 3 * vertices + 1), 3))
+    src, dst = traversal.edges(faces, vertices)
+    quads = traversal.parallelograms(faces)
+    np.testing.assert_array_equal(traversal.levels(vertices, src, dst, quads),
+                                  traversal._levels_by_definition(vertices, src, dst, quads))
