@@ -71,7 +71,7 @@ def run(*, data_dir, quick, report):
     table = report.add(Table(
         "render: ms per frame, NumPy rasterizer vs llvmpipe (same scene, same run)",
         ["mesh", "triangles", "size", "shading", "animkit ms", "llvmpipe ms", "ratio",
-         "PSNR vs pixel dB", "max |err| vs pixel", "PSNR vs llvmpipe dB"],
+         "PSNR vs pixel dB", "RMSE vs pixel", "PSNR vs llvmpipe dB"],
     ))
     if not gl_ok:
         table.notes.append(f"llvmpipe not timed: {gl_why} (install: apt-get install libegl1 libegl-mesa0 "
@@ -100,19 +100,20 @@ def run(*, data_dir, quick, report):
                     scene = glref.GLScene(m["positions"], m["faces"], shaders=_shaders(data_dir, shading), **kw)
                     t_gl = median_time(scene.draw, repeat=max(repeat, 5))
                     vs_gl = _psnr(images[shading], scene.read()[0])
-                err = np.abs(images[shading] - images["pixel"])
+                rmse = float(np.sqrt(np.mean((images[shading].astype(np.float64) - images["pixel"]) ** 2)))
                 table.add(name, int(m["faces"].shape[0]), size, shading, t * 1e3,
                           None if t_gl is None else t_gl * 1e3, None if t_gl is None else t / t_gl,
                           _psnr(images[shading], images["pixel"]) if shading != "pixel" else None,
-                          float(err.max()), vs_gl)
+                          rmse, vs_gl)
                 if name == "bunny" and size == 512 and shading == "pixel" and t_gl:
                     goal = t / t_gl
     if goal is not None:
         verdict = "met" if goal <= GOAL_RATIO else "missed"
         table.notes.append(f"goal (bunny 512², per-pixel Gooch, 3 point lights, ≤ {GOAL_RATIO}× llvmpipe): "
                            f"{goal:.2f}× — {verdict}")
-    scatter_table(report, "render_time_vs_error", table, x="animkit ms", y="max |err| vs pixel",
-                  group="shading", logx=True)
+    # Per-pixel shading is the reference of the error axis (RMSE 0: not drawn on a log axis).
+    scatter_table(report, "render_time_vs_error", table, x="animkit ms", y="RMSE vs pixel",
+                  group="shading", logx=True, logy=True)
     _light_culling(report, meshes, common, repeat)
     _depth_precision(report)
 
