@@ -8,6 +8,7 @@ pick the wrong surface under each depth mapping with near = 0.01 and far = 1e5.
 """
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -71,7 +72,8 @@ def run(*, data_dir, quick, report):
     table = report.add(Table(
         "render: ms per frame, NumPy rasterizer vs llvmpipe (same scene, same run)",
         ["mesh", "triangles", "size", "shading", "animkit ms", "llvmpipe ms", "ratio",
-         "PSNR vs pixel dB", "RMSE vs pixel", "PSNR vs llvmpipe dB"],
+         "animkit CPU ms", "llvmpipe CPU ms", "CPU ratio", "PSNR vs pixel dB", "RMSE vs pixel",
+         "PSNR vs llvmpipe dB"],
     ))
     if not gl_ok:
         table.notes.append(f"llvmpipe not timed: {gl_why} (install: apt-get install libegl1 libegl-mesa0 "
@@ -79,6 +81,8 @@ def run(*, data_dir, quick, report):
     else:
         table.notes.append(f"llvmpipe: {gl_why}, draw + glFinish timed (no read-back), reference shaders "
                            "from ../shared/data/render/shaders where present")
+        table.notes.append("ms: median wall time; CPU ms: least process CPU time of the repeats, all threads "
+                           "(llvmpipe rasterizes on every core, animkit on one), the fairer figure on a busy machine")
     if not meshes:
         table.notes.append(f"no meshes under {Path(data_dir) / 'render' / 'meshes'}: nothing measured")
         return
@@ -94,15 +98,18 @@ def run(*, data_dir, quick, report):
                     return render(m["positions"], m["faces"], **kw)
 
                 t = median_time(ours, repeat=repeat)
+                c = _cpu_time(ours, repeat)
                 images[shading] = ours().color
-                t_gl, vs_gl = None, None
+                t_gl, c_gl, vs_gl = None, None, None
                 if gl_ok:
                     scene = glref.GLScene(m["positions"], m["faces"], shaders=_shaders(data_dir, shading), **kw)
                     t_gl = median_time(scene.draw, repeat=max(repeat, 5))
+                    c_gl = _cpu_time(scene.draw, max(repeat, 5))
                     vs_gl = _psnr(images[shading], scene.read()[0])
                 rmse = float(np.sqrt(np.mean((images[shading].astype(np.float64) - images["pixel"]) ** 2)))
                 table.add(name, int(m["faces"].shape[0]), size, shading, t * 1e3,
                           None if t_gl is None else t_gl * 1e3, None if t_gl is None else t / t_gl,
+                          c * 1e3, None if c_gl is None else c_gl * 1e3, None if c_gl is None else c / c_gl,
                           _psnr(images[shading], images["pixel"]) if shading != "pixel" else None,
                           rmse, vs_gl)
                 if name == "bunny" and size == 512 and shading == "pixel" and t_gl:
@@ -116,6 +123,16 @@ def run(*, data_dir, quick, report):
                   group="shading", logx=True, logy=True)
     _light_culling(report, meshes, common, repeat)
     _depth_precision(report)
+
+
+def _cpu_time(fn, repeat):
+    """Least process CPU time (all threads) of ``repeat`` calls, in seconds."""
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.process_time()
+        fn()
+        best = min(best, time.process_time() - start)
+    return best
 
 
 def _light_culling(report, meshes, common, repeat):
