@@ -113,11 +113,11 @@ def run(*, data_dir, quick, report):
                           _psnr(images[shading], images["pixel"]) if shading != "pixel" else None,
                           rmse, vs_gl)
                 if name == "bunny" and size == 512 and shading == "pixel" and t_gl:
-                    goal = t / t_gl
+                    goal = (t / t_gl, c / c_gl)
     if goal is not None:
-        verdict = "met" if goal <= GOAL_RATIO else "missed"
+        verdicts = ["met" if g <= GOAL_RATIO else "missed" for g in goal]
         table.notes.append(f"goal (bunny 512², per-pixel Gooch, 3 point lights, ≤ {GOAL_RATIO}× llvmpipe): "
-                           f"{goal:.2f}× — {verdict}")
+                           f"wall {goal[0]:.2f}× ({verdicts[0]}), CPU {goal[1]:.2f}× ({verdicts[1]})")
     # Per-pixel shading is the reference of the error axis (RMSE 0: not drawn on a log axis).
     scatter_table(report, "render_time_vs_error", table, x="animkit ms", y="RMSE vs pixel",
                   group="shading", logx=True, logy=True)
