@@ -14,8 +14,11 @@ import numpy as np
 SPATIAL_NONE = 0           # prediction 0
 SPATIAL_AVERAGE = 1        # rounded mean of the neighbours of earlier levels
 SPATIAL_PARALLELOGRAM = 2  # rounded mean of a + b - c over complete parallelograms, else AVERAGE
+SPATIAL_RIGID = 3          # motion only: carried along with the adjacent triangles (RigidMotion)
 SPATIAL_MODES = (SPATIAL_NONE, SPATIAL_AVERAGE, SPATIAL_PARALLELOGRAM)
-SPATIAL_NAMES = {SPATIAL_NONE: "none", SPATIAL_AVERAGE: "average", SPATIAL_PARALLELOGRAM: "parallelogram"}
+MOTION_SPATIAL_MODES = SPATIAL_MODES + (SPATIAL_RIGID,)
+SPATIAL_NAMES = {SPATIAL_NONE: "none", SPATIAL_AVERAGE: "average", SPATIAL_PARALLELOGRAM: "parallelogram",
+                 SPATIAL_RIGID: "rigid"}
 
 # Temporal orders: 0 = each frame on its own, 1 = previous frame, 2 = linear extrapolation of the
 # last motion. Combined with a spatial mode on the result: (1, PARALLELOGRAM) is the
@@ -178,10 +181,6 @@ def temporal_inverse(first, y, orders):
     return out
 
 
-# Motion spatial mode 3: rigid motion of the adjacent triangle, relative to the keyframe.
-SPATIAL_RIGID = 3
-SPATIAL_NAMES[SPATIAL_RIGID] = "rigid"
-MOTION_SPATIAL_MODES = SPATIAL_MODES + (SPATIAL_RIGID,)
 #: Rigid predictions are clamped to ±2^24 before conversion so a near-degenerate keyframe
 #: triangle (huge coefficients) can neither overflow nor produce non-integers.
 RIGID_CLAMP = float(1 << 24)
