@@ -32,6 +32,9 @@ METHODS = ("LBS", "DQS", "CoR")
 #: Every GIF_EVERY-th frame goes into the GIF (the PNG always shows the most twisted frame).
 GIF_EVERY = 2
 SKIN_REPEATS = 2
+# Progress units of each step of one method, roughly in proportion to its time (one rendered
+# panel is one unit), so that the bar moves evenly.
+_STEP_UNITS = {"skin": 8, "encode": 24, "decode": 8}
 
 COLUMNS = [
     "method", "skin ms", "volume change at twist %", "cache ratio",
@@ -69,7 +72,7 @@ class DemoResult:
 def demo_units(frames):
     """Progress units ``run_demo`` reports for a clip of ``frames`` frames (for a progress bar)."""
     gif_frames = len(range(0, frames, GIF_EVERY))
-    return len(METHODS) * 3 + picture.render_units(len(METHODS), gif_frames)
+    return len(METHODS) * sum(_STEP_UNITS.values()) + picture.render_units(len(METHODS), gif_frames)
 
 
 def run_demo(out_dir, *, progress=None, scene=None):
@@ -108,18 +111,18 @@ def run_demo(out_dir, *, progress=None, scene=None):
 
         positions = evaluate_all()
         seconds = median_time(evaluate_all, repeat=SKIN_REPEATS, warmup=0)
-        tick(1)
+        tick(_STEP_UNITS["skin"])
         volume = closed_mesh_volume(positions[twist_frame], mesh.faces)
 
         path = out / f"{method.lower()}.akc"
         stats = cache.encode(path, positions, mesh.faces)
-        tick(1)
+        tick(_STEP_UNITS["encode"])
         # Throughput: the faster of two decodes (the first one's result is the one measured).
         t0 = time.perf_counter()
         back = cache.decode(path)
         decode_seconds = time.perf_counter() - t0
         decode_seconds = min(decode_seconds, median_time(lambda: cache.decode(path), repeat=1, warmup=0))
-        tick(1)
+        tick(_STEP_UNITS["decode"])
         results.append(MethodResult(
             method=method,
             skin_seconds=seconds,

@@ -29,12 +29,38 @@ from animkit_cli.main import cli
 METHODS = ("LBS", "DQS", "CoR")
 
 
+class _CountingBar:
+    """Stands in for cli.common.progressbar: records the length asked for and the updates."""
+
+    runs = []
+
+    def __init__(self, length, label, *, quiet=False):
+        self.length, self.done = length, 0
+        _CountingBar.runs.append(self)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def update(self, n, current_item=None):
+        self.done += n
+
+
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo") / "tmp"
-    result = CliRunner().invoke(cli, ["demo", "--out", str(out)], catch_exceptions=False)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr("animkit_cli.demo.progressbar", _CountingBar)
+        result = CliRunner().invoke(cli, ["demo", "--out", str(out)], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     return out, result.output
+
+
+def test_progress_bar_is_told_the_whole_length_and_reaches_it(demo_run):
+    bar = _CountingBar.runs[-1]
+    assert bar.length > 0 and bar.done == bar.length
 
 
 @pytest.fixture(scope="module")
