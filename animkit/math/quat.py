@@ -68,7 +68,8 @@ def raise_where(bad, name, message, at=None):
 
 #: Rows per block of the blocked kernels. A kernel makes some 20-40 passes over its inputs;
 #: blocks of this many rows keep every temporary in a core's L2 cache instead of streaming
-#: each pass through main memory, about 2-3x faster at 1e6 rows (animkit bench math).
+#: each pass through main memory (to_matrix of 1e6 quaternions: 0.26 s in one piece, 0.08 s
+#: in blocks, on the 2-core development machine).
 BLOCK = 8192
 
 
