@@ -32,13 +32,26 @@ def rounded_mean(total, count):
     return (2 * total + count) // (2 * count)
 
 
-def _segment_sums(values, keys, size, offset=0):
-    """Sum ``values[e]`` into row ``keys[e] - offset`` (keys sorted); (size, ...) int64."""
-    out = np.zeros((size,) + values.shape[1:], dtype=np.int64)
-    if keys.size:
-        starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
-        out[keys[starts] - offset] = np.add.reduceat(values, starts, axis=0)
-    return out
+class _Segments:
+    """Summing entries into rows: entry e goes to row ``keys[e] - offset`` (keys sorted).
+
+    The segment boundaries are fixed by the traversal, so they are found once, not per call.
+    """
+
+    def __init__(self, keys, size, offset=0):
+        self.size = size
+        self.starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]]) if keys.size else keys[:0]
+        self.rows = keys[self.starts] - offset
+        # One entry per row, every row present: the sums are the values themselves.
+        self.identity = keys.size == size and self.starts.size == size
+
+    def __call__(self, values):
+        if self.identity:
+            return values
+        out = np.zeros((self.size,) + values.shape[1:], dtype=np.int64)
+        if self.starts.size:
+            out[self.rows] = np.add.reduceat(values, self.starts, axis=0)
+        return out
 
 
 class _Means:
@@ -68,8 +81,12 @@ class _Entries:
         self.count = np.bincount(rank, minlength=traversal.vertex_count)
         self.level = np.searchsorted(rank, traversal.level_starts)
         self.means = _Means(self.count)
+        self.segments = _Segments(rank, traversal.vertex_count)
         starts = traversal.level_starts
         self.level_means = [_Means(self.count[starts[i]:starts[i + 1]]) for i in range(starts.size - 1)]
+        self.level_segments = [
+            _Segments(rank[self.level[i]:self.level[i + 1]], int(starts[i + 1] - starts[i]), int(starts[i]))
+            for i in range(starts.size - 1)]
 
     def values(self, z, a=None, b=None):
         cols = [c[a:b] for c in self.columns]
@@ -80,11 +97,11 @@ class _Entries:
         return out
 
     def all(self, z):
-        return self.means(_segment_sums(self.values(z), self.rank, z.shape[0]))
+        return self.means(self.segments(self.values(z)))
 
     def at_level(self, z, level, s, e):
         a, b = self.level[level], self.level[level + 1]
-        return self.level_means[level](_segment_sums(self.values(z, a, b), self.rank[a:b], e - s, s))
+        return self.level_means[level](self.level_segments[level](self.values(z, a, b)))
 
 
 class SpatialTables:
@@ -238,31 +255,27 @@ class RigidMotion:
         q = np.clip(np.rint(p), -RIGID_CLAMP, RIGID_CLAMP).astype(np.int64)
         return q * self.valid[a:b, None, None]
 
-    def _predict(self, x, s, e, par, nbr):
+    def _predict(self, x, s, e, par, nbr, par_sum, nbr_sum):
         """Predictions of ranks s:e in every frame of ``x`` (V, n, 3) from earlier levels."""
         t = self.tables.t
-        total = _segment_sums(self._entries(x, *par), t.par_rank[par[0]:par[1]], e - s, s)
         count = self.count[s:e]
+        total = par_sum(self._entries(x, *par))
+        if (count > 0).all():
+            # Most levels have a usable triangle for every vertex: no fallback needed.
+            return rounded_mean(total, count[:, None, None])
         rigid = rounded_mean(total, np.maximum(count, 1)[:, None, None])
         # No usable triangle: keyframe position plus the neighbours' mean motion since the keyframe.
-        motion = x[t.nbr_other[nbr[0]:nbr[1]]] - self.keyframe[t.nbr_other[nbr[0]:nbr[1]], None, :]
+        others = t.nbr_other[nbr[0]:nbr[1]]
+        motion = x[others] - self.keyframe[others, None, :]
         ncount = self.tables.average.count[s:e]
-        moved = rounded_mean(_segment_sums(motion, t.nbr_rank[nbr[0]:nbr[1]], e - s, s),
-                             np.maximum(ncount, 1)[:, None, None])
+        moved = rounded_mean(nbr_sum(motion), np.maximum(ncount, 1)[:, None, None])
         fallback = self.keyframe[s:e, None, :] + np.where(ncount[:, None, None] > 0, moved, 0)
         return np.where(count[:, None, None] > 0, rigid, fallback)
 
-    def _predict_level(self, x, s, e, par, nbr):
-        # Most levels have a usable triangle for every vertex: skip the fallback's gathers there.
-        if (self.count[s:e] > 0).all():
-            t = self.tables.t
-            total = _segment_sums(self._entries(x, *par), t.par_rank[par[0]:par[1]], e - s, s)
-            return rounded_mean(total, self.count[s:e, None, None])
-        return self._predict(x, s, e, par, nbr)
-
     def predict_all(self, x):
-        v = x.shape[0]
-        return self._predict_level(x, 0, v, (0, self.tables.t.par_rank.size), (0, self.tables.t.nbr_rank.size))
+        t, tables = self.tables.t, self.tables
+        return self._predict(x, 0, x.shape[0], (0, t.par_rank.size), (0, t.nbr_rank.size),
+                             tables.parallelogram.segments, tables.average.segments)
 
     def reconstruct(self, y, orders):
         """Decoder: frames (V, n, 3) from the keyframe and the temporal residuals ``y`` (V, n-1, 3)."""
@@ -273,7 +286,8 @@ class RigidMotion:
             s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
             par = (tables.parallelogram.level[level], tables.parallelogram.level[level + 1])
             nbr = (tables.average.level[level], tables.average.level[level + 1])
-            pred = self._predict_level(x, s, e, par, nbr)
+            pred = self._predict(x, s, e, par, nbr, tables.parallelogram.level_segments[level],
+                                 tables.average.level_segments[level])
             # Only frames 1.. are unknown; frame 0's prediction error e_0 anchors the sums.
             e0 = self.keyframe[s:e] - pred[:, 0]
             x[s:e, 1:] = pred[:, 1:] + temporal_inverse(e0, y[s:e], orders)
