@@ -139,7 +139,7 @@ def _light_culling(report, meshes, common, repeat):
     from animkit.render import InverseSquare, Material, PointLight, Smooth, render
 
     table = report.add(Table("render: skipping what the scene does not need (bunny or spot, 512²)",
-                             ["case", "ms", "vs baseline"]))
+                             ["case", "CPU ms", "vs baseline"]))
     name = "bunny" if "bunny" in meshes else next(iter(meshes))
     m = meshes[name]
     kw = dict(common, width=512, height=512, model=m["model"], normals=m["vertex_normals"])
@@ -156,7 +156,9 @@ def _light_culling(report, meshes, common, repeat):
     }
     base = None
     for case, args in cases.items():
-        t = median_time(lambda: render(m["positions"], m["faces"], **args), repeat=repeat)
+        # Least CPU time of the repeats: a few-percent claim needs a figure the machine's other
+        # load does not swamp.
+        t = _cpu_time(lambda: render(m["positions"], m["faces"], **args), max(repeat, 5))
         base = base or t
         table.add(f"{name}: {case}", t * 1e3, t / base)
     table.notes.append("claim: 100 out-of-range lights cost < 10% over none (they are culled against the "
