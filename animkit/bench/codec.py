@@ -200,11 +200,15 @@ def run(*, data_dir, quick, report):
                     methods["draco/frame cl7"] = anchor_draco(m, faces, bits, draco)
                 if bits == 16:
                     methods["zstd19 raw float32"] = anchor_zstd_raw(m)
+                    # The speed end of the trade-off: same predictors, zstd level 3.
+                    methods["animkit --level 3"] = animkit_method(m, faces, folder, bits=16, keyframe_interval=32,
+                                                                  level=3)
                 for method, (enc, dec) in methods.items():
                     ratio, err, e_mb, d_mb = m.row(enc, dec)
                     shown_bits = "-" if method.startswith("zstd19 raw") else bits
-                    main.add(name, method, shown_bits, "auto" if method == "animkit" else "-",
-                             32 if method == "animkit" else "-", ratio, err, e_mb, d_mb)
+                    ours = method.startswith("animkit")
+                    main.add(name, method, shown_bits, "auto" if ours else "-", 32 if ours else "-",
+                             ratio, err, e_mb, d_mb)
                     results[(method, bits)] = (ratio, err, e_mb, d_mb)
                     if name == seqs[0][0] or not quick:
                         grid_err = err if err == err else 0.5 / (2**bits - 1)
@@ -216,7 +220,7 @@ def run(*, data_dir, quick, report):
                                               temporal=temporal, spatial=spatial)
                     sweep.add(name, "animkit", 16, f"{temporal}+{spatial}", interval, *m.row(enc, dec))
             ours = results[("animkit", 16)]
-            anchors = {k[0]: v for k, v in results.items() if k[1] == 16 and k[0] != "animkit"}
+            anchors = {k[0]: v for k, v in results.items() if k[1] == 16 and not k[0].startswith("animkit")}
             best = max(anchors, key=lambda k: anchors[k][0])
             zstd_dec = anchors["zstd19 raw float32"][3]
             goals.add(name, ours[0], best, anchors[best][0], ours[0] / anchors[best][0], ours[0],
