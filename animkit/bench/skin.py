@@ -13,6 +13,7 @@ read. Speed is measured here, never asserted in tests.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -136,6 +137,10 @@ def run(*, data_dir, quick, report):
     throughput.notes.append("Mvf/s = million vertex-frames per second; animkit skins all frames in one call, "
                             "UsdSkel.SkinPoints one frame per call (its API), inSerial=True and False.")
     throughput.notes.append("CoR excludes its one-time precomputation (see the CoR precompute table).")
+    throughput.notes.append(
+        f"BLAS threads: OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset (OpenBLAS default)')}. "
+        "animkit's blends are BLAS products; on a busy machine OpenBLAS's threads wait for each other, so "
+        "OPENBLAS_NUM_THREADS=1 gives the like-for-like figure against USD's serial column.")
 
     _strategy_table(report, rigs, quick, repeat)
     _kernel_table(report, rigs, repeat)
