@@ -206,8 +206,8 @@ def run(*, data_dir, quick, report):
                 for method, (enc, dec) in methods.items():
                     ratio, err, e_mb, d_mb = m.row(enc, dec)
                     shown_bits = "-" if method.startswith("zstd19 raw") else bits
-                    ours = method.startswith("animkit")
-                    main.add(name, method, shown_bits, "auto" if ours else "-", 32 if ours else "-",
+                    is_ours = method.startswith("animkit")
+                    main.add(name, method, shown_bits, "auto" if is_ours else "-", 32 if is_ours else "-",
                              ratio, err, e_mb, d_mb)
                     results[(method, bits)] = (ratio, err, e_mb, d_mb)
                     if name == seqs[0][0] or not quick:
