@@ -113,9 +113,11 @@ def _normalize_rows(n):
 def render(vertices, faces, *, view, projection, lights, material, width, height, shading="pixel",
            model=None, normals=None, background=(0, 0, 0), cull_backfaces=False, depth="standard",
            zero_to_one=None):
-    """Render a triangle mesh; see the module docs and issue 6 for the conventions.
+    """Render a triangle mesh as OpenGL would: a :class:`RenderResult` of ``height`` × ``width``.
 
-    ``vertices`` (V, 3) and ``normals`` (V, 3) are object space; ``model`` (4×4, default
+    Row 0 is the top of the image, pixel centres sit at +0.5, coverage follows GL's fill rule
+    (:mod:`animkit.render.raster`), attributes are interpolated perspective-correctly, and
+    triangles crossing the near plane are clipped in clip space. ``vertices`` (V, 3) and ``normals`` (V, 3) are object space; ``model`` (4×4, default
     identity) takes them to world space (normals by its inverse transpose); ``view`` and
     ``projection`` are 4×4 column-vector matrices (:mod:`animkit.math.projection`); the lights
     (:mod:`animkit.render.lights`) are world space, and the eye is the inverse view's
