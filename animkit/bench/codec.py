@@ -12,6 +12,7 @@ sequences, decode ≥ 0.5× zstd's decompression speed of the raw float32, encod
 
 import importlib
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -63,10 +64,16 @@ class Measure:
 
     def row(self, encode, decode):
         """encode() → size in bytes; decode() → positions or None when the method cannot say."""
+        start = time.perf_counter()
         size = encode()
-        t_enc = median_time(encode, repeat=self.repeat, warmup=0)
+        t_enc = time.perf_counter() - start
+        if self.repeat > 1:
+            t_enc = median_time(encode, repeat=self.repeat, warmup=0)
+        start = time.perf_counter()
         out = decode()
-        t_dec = median_time(decode, repeat=self.repeat, warmup=0)
+        t_dec = time.perf_counter() - start
+        if self.repeat > 1:
+            t_dec = median_time(decode, repeat=self.repeat, warmup=0)
         err = float("nan") if out is None else float(np.abs(out.astype(np.float64) - self.p).max()) / self.diagonal
         return self.raw / size, err, self.raw / t_enc / 1e6, self.raw / t_dec / 1e6
 
@@ -170,7 +177,7 @@ def animkit_method(m, faces, folder, **options):
 
 def run(*, data_dir, quick, report):
     meshopt, draco = _optional("meshoptimizer"), _optional("DracoPy")
-    repeat = 1 if quick else 2
+    repeat = 1 if quick else 3
     seqs = sequences(data_dir, quick)
     columns = ["sequence", "method", "bits", "predictor", "keyframe interval", "ratio",
                "max error / diagonal", "encode MB/s", "decode MB/s"]
