@@ -139,3 +139,25 @@ def test_lbs_uses_weights_as_given_like_usd():
     np.testing.assert_allclose(lbs(points, indices, weights, xforms), theirs, atol=1e-5)
     normalized = lbs(points, indices, weights, xforms, normalize_weights=True)
     assert not np.allclose(normalized, theirs, atol=1e-3)
+
+
+@pytest.mark.parametrize("method", ["lbs", "dqs"])
+def test_scaled_and_sheared_joints_match_usd_skin_points(method):
+    # Joints with non-uniform scale and shear and 3 influences per point: UsdSkel's DQS blends
+    # the scale/shear part linearly and applies it before the rigid dual quaternion part.
+    from animkit.math import quat
+
+    rng = np.random.default_rng(21)
+    j, v = 5, 300
+    shear = np.tile(np.eye(4), (j, 1, 1))
+    shear[:, 0, 1] = rng.uniform(-0.3, 0.3, j)
+    xforms = xform.compose_trs(rng.normal(size=(j, 3)), quat.normalize(rng.normal(size=(j, 4))),
+                               rng.uniform(0.6, 1.6, (j, 3))) @ shear
+    points = rng.normal(size=(v, 3)).astype(np.float32)
+    indices = np.stack([rng.choice(j, 3, replace=False) for _ in range(v)]).astype(np.int32)
+    weights = rng.random((v, 3)).astype(np.float32)
+    weights /= weights.sum(1, keepdims=True)
+    fn = lbs if method == "lbs" else dqs
+    theirs = usd_skin_points(method, np.eye(4), xforms, indices, weights, points)
+    # float32 points through float64 transforms on both sides: ~1e-6 of the points' spread.
+    np.testing.assert_allclose(fn(points, indices, weights, xforms), theirs, atol=1e-5)
