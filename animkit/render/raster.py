@@ -371,7 +371,8 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
     row = (height - 1 - pixels // width) - j0[r]
     persp = np.empty((3, pixels.size))
     for k in range(3):
-        # Exact in float64: |E| < 2⁵³ for every triangle inside the guard band.
+        # float64 is exact while |E| < 2⁵³ (all but guard-band-sized triangles, which round
+        # at 1e-16 relative: far below what the weights need).
         e = e_exact_f[k][r] + col * step_x_f[k][r] + row * step_y_f[k][r]
         persp[k] = e * inv_w[k][r]
     persp /= persp.sum(0)
