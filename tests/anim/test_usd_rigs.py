@@ -25,10 +25,27 @@ POINT_TOL = 1e-5
 NORMAL_TOL = 1e-4
 
 
-@pytest.fixture(scope="module", params=ASSETS)
+#: The assets whose meshes carry normals (vertex or face-varying).
+NORMAL_ASSETS = ["skel_lbs.usda", "skel_dqs.usda", "skel_blendshapes_normals.usda"]
+
+_LOADED = {}
+
+
+def _load(name):
+    if name not in _LOADED:
+        path = shared_file("usd", name)
+        _LOADED[name] = (path, load_rigs(path), bake_reference(path))
+    return _LOADED[name]
+
+
+@pytest.fixture(params=ASSETS)
 def asset(request):
-    path = shared_file("usd", request.param)
-    return path, load_rigs(path), bake_reference(path)
+    return _load(request.param)
+
+
+@pytest.fixture(params=NORMAL_ASSETS)
+def normal_asset(request):
+    return _load(request.param)
 
 
 def _posed_inputs(rig):
@@ -89,8 +106,8 @@ def test_points_match_usd_bake_skinning_on_every_frame(asset):
         assert error.max() <= POINT_TOL, f"{rig.prim_path}: worst frame {error.argmax()} at {error.max():.2e}"
 
 
-def test_normals_match_usd_bake_skinning_on_every_frame(asset):
-    _, rigs, reference = asset
+def test_normals_match_usd_bake_skinning_on_every_frame(normal_asset):
+    _, rigs, reference = normal_asset
     checked = 0
     for rig in rigs:
         expected = reference[rig.prim_path][1]
@@ -111,8 +128,7 @@ def test_normals_match_usd_bake_skinning_on_every_frame(asset):
         angle = _angle(np.stack(out), expected)
         assert angle.max() <= NORMAL_TOL, f"{rig.prim_path}: {angle.max():.2e} rad"
         checked += 1
-    if not checked:
-        pytest.skip("no skinned normals in this asset")
+    assert checked, "the asset has no mesh with normals to compare"
 
 
 @pytest.mark.parametrize("method", ["lbs", "dqs"])
