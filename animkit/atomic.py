@@ -13,6 +13,15 @@ from pathlib import Path
 from animkit.errors import InputError
 
 
+def _publish(tmp, path):
+    """Give the temporary file the permissions a plain open() would have, then rename it."""
+    # mkstemp creates files owner-only (0600); outputs should honour the umask like any file.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)
+
+
 @contextlib.contextmanager
 def atomic_write(path, mode="wb"):
     """Context manager yielding a file object; ``path`` appears only if the block succeeds."""
@@ -26,7 +35,7 @@ def atomic_write(path, mode="wb"):
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -48,7 +57,7 @@ def atomic_path(path):
     os.close(fd)
     try:
         yield Path(tmp)
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
