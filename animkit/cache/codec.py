@@ -221,6 +221,9 @@ def decode_group(payload, header, tables, expected_first, expected_count):
     choice = GroupChoice(key, tuple(orders), tuple(spatial))
     if n > 1 and choice.spatial[0] == predict.SPATIAL_RIGID:
         z0 = tables.reconstruct(residuals[:, :1], choice.key)
+        # The rigid coefficients come from the keyframe: reject a corrupt one before using it.
+        if z0.min() < 0 or z0.max() > (1 << header.bits) - 1:
+            raise FormatError(f"{what}: decoded keyframe leaves 0..{(1 << header.bits) - 1} (corrupt residuals)")
         x = predict.RigidMotion(tables, z0[:, 0]).reconstruct(residuals[:, 1:], choice.orders)
     elif n > 1 and choice.key == choice.spatial:
         # Same spatial predictor for keyframe and motion: one level-by-level pass for both.
