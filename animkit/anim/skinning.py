@@ -26,12 +26,16 @@ products over all frames at once:
   dense product ``(V, 4·J) @ (4·J, 3·F)`` over all vertices (a single-influence vertex is then
   one sparse row; a separate path would cost more than the row); with many, one product per
   block, which skips the zeros.
-- DQS and CoR multiply each pivot group's weights with its joints' (dual) quaternions, flipped
-  into the pivot joint's hemisphere, into structure-of-arrays buffers, then normalize and
-  transform with ``animkit.math.dualquat`` / ``animkit.math.quat``.
+- DQS and CoR multiply each pivot group's weights with its joints' (dual) quaternions (made by
+  ``animkit.math.quat`` / ``animkit.math.dualquat``), flipped into the pivot joint's hemisphere,
+  into structure-of-arrays buffers; the per-vertex rotation then runs on those component arrays
+  (``_rotate_components``, ``_dual_quaternion_components``: the math module's formulas in that
+  layout, tested equal to it, several times faster than its interleaved (..., 4) API here).
+  Single-influence vertices move rigidly by their joint (one product, no blend, no
+  normalization). Results are assembled in plan order and put in vertex order by one gather.
 
 ``animkit bench skin`` times these strategies against gathering the k influences per vertex
-(its "blend strategy" table).
+(its "blend strategy" and "DQS per-vertex kernel" tables).
 """
 
 from __future__ import annotations
