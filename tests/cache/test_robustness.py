@@ -126,3 +126,30 @@ def test_bad_shapes_and_faces_raise_input_error(tmp_path):
         cache.encode(tmp_path / "a.akc", wave(rest, 2), faces + 100)
     with pytest.raises(InputError, match="uvs"):
         cache.encode(tmp_path / "a.akc", wave(rest, 2), faces, uvs=np.zeros((3, 2)))
+
+
+@pytest.mark.parametrize("motion", [(0x13, 0x13, 0x13), (0x22, 0x22, 0x22), (0x01, 0x00, 0x02)])
+def test_forged_residuals_with_valid_checksums_raise_format_error(tmp_path, motion):
+    # A hostile writer can make every CRC match; huge residuals must still end in FormatError
+    # (decoded values leave the grid), without overflow warnings or crashes on the way.
+    import io
+    import warnings
+
+    from animkit.cache import codec, entropy
+    from animkit.math.mesh import bounding_box
+
+    rest, faces = grid_mesh(4)
+    p = wave(rest, 6)
+    buf = io.BytesIO()
+    enc = cache.Encoder(buf, faces, p.shape[1], bounding_box(p), keyframe_interval=0)
+    n, v, planes = 6, p.shape[1], 4
+    # Keyframe residuals 0 (a valid, all-zero keyframe), motion residuals as large as 4 planes allow.
+    section = b"\x00" * v + b"\xff" * (v * (n - 1))
+    stream = entropy.compress(section * (3 * planes), 3)
+    payload = codec.GROUP_HEAD.pack(0, n, 2, 2, 2, *motion, planes, 0) + codec.STREAM_LEN.pack(len(stream)) + stream
+    enc.writer.add_group(payload, 0, n)
+    enc.writer.finish()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(FormatError):
+            decode_bytes(tmp_path, buf.getvalue())
