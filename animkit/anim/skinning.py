@@ -60,6 +60,9 @@ DENSE_JOINTS = 48
 
 #: Temporary arrays of one frame chunk hold about this many floats (bounds memory for long F).
 _CHUNK_FLOATS = 1 << 23
+#: The linear blends stream their product through a transpose: smaller chunks keep it in cache
+#: (35k-vertex chain, 48 frames: 85 ms at 2^20-2^21 floats against 108-133 ms at 2^23).
+_LINEAR_CHUNK_FLOATS = 1 << 21
 
 
 # ---------------------------------------------------------------------------------------------
@@ -201,8 +204,8 @@ def _prepare(points, indices, weights, skin_xforms, normals, normalize_weights):
     return p, m[:, plan.joints], plan, n, single_frame
 
 
-def _chunks(frames, per_frame):
-    step = max(1, _CHUNK_FLOATS // max(per_frame, 1))
+def _chunks(frames, per_frame, budget=None):
+    step = max(1, (_CHUNK_FLOATS if budget is None else budget) // max(per_frame, 1))
     return [slice(s, min(s + step, frames)) for s in range(0, frames, step)]
 
 
@@ -270,7 +273,7 @@ def _linear(plan, p, mats, *, plan_order=False):
     dense = joints <= DENSE_JOINTS
     feats = _features(plan, p, width == 4, dense, plan_order)
     out = np.empty((frames, plan.vertex_count, 3), dtype)
-    for chunk in _chunks(frames, plan.vertex_count * 6):
+    for chunk in _chunks(frames, plan.vertex_count * 6, _LINEAR_CHUNK_FLOATS):
         x = mats[chunk].transpose(1, 3, 0, 2).reshape(joints, width, -1).astype(dtype)  # (Ju, c, 3F)
         nf = x.shape[-1] // 3
         if dense:
