@@ -101,6 +101,16 @@ def _gather_lbs(points, indices, weights, xforms):
     return np.einsum("fvij,vj->fvi", blended[..., :3], points) + blended[..., 3]
 
 
+def _interleaved(fns, *, rounds, repeat):
+    """Median time of each callable of ``fns`` (name → fn), measured in alternating rounds so
+    that a change of machine load mid-run hits every column alike (medians of medians)."""
+    samples = {name: [] for name in fns}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            samples[name].append(median_time(fn, repeat=repeat))
+    return {name: float(np.median(v)) for name, v in samples.items()}
+
+
 def run(*, data_dir, quick, report):
     repeat = 3 if quick else 7
     rigs = _real_rigs(data_dir, quick) + [_synthetic_rig(quick)]
@@ -115,13 +125,19 @@ def run(*, data_dir, quick, report):
     for name, points, faces, indices, weights, xforms in rigs:
         frames, v = xforms.shape[0], points.shape[0]
         centers[name] = cor_module.centers_of_rotation(points, faces, indices, weights)
-        ours = {
-            "lbs": median_time(lambda: lbs(points, indices, weights, xforms), repeat=repeat),
-            "dqs": median_time(lambda: dqs(points, indices, weights, xforms), repeat=repeat),
-            "cor": median_time(lambda: cor(points, indices, weights, xforms, centers[name]), repeat=repeat),
+        fns = {
+            "lbs": lambda: lbs(points, indices, weights, xforms),
+            "dqs": lambda: dqs(points, indices, weights, xforms),
+            "cor": lambda: cor(points, indices, weights, xforms, centers[name]),
         }
-        cor_ratio[name] = ours["cor"] / ours["lbs"]
-        for method, t in ours.items():
+        if anchor is not None:
+            for method in ("lbs", "dqs"):
+                fns[f"usd {method} serial"] = anchor(method, points, indices, weights, xforms, True)
+                fns[f"usd {method} threaded"] = anchor(method, points, indices, weights, xforms, False)
+        times = _interleaved(fns, rounds=1 if quick else 3, repeat=repeat)
+        cor_ratio[name] = times["cor"] / times["lbs"]
+        for method in ("lbs", "dqs", "cor"):
+            t = times[method]
             mvfs = v * frames / t / 1e6
             if method == "cor":
                 throughput.add(name, v, frames, method, mvfs, "", "", "", "",
@@ -130,12 +146,12 @@ def run(*, data_dir, quick, report):
             if anchor is None:
                 throughput.add(name, v, frames, method, mvfs, "n/a", "n/a", "", "", "usd-core absent")
                 continue
-            serial = median_time(anchor(method, points, indices, weights, xforms, True), repeat=repeat)
-            threaded = median_time(anchor(method, points, indices, weights, xforms, False), repeat=repeat)
+            serial, threaded = times[f"usd {method} serial"], times[f"usd {method} threaded"]
             throughput.add(name, v, frames, method, mvfs, v * frames / serial / 1e6, v * frames / threaded / 1e6,
                            serial / t, threaded / t, f">= {GOALS[method]}x")
     throughput.notes.append("Mvf/s = million vertex-frames per second; animkit skins all frames in one call, "
-                            "UsdSkel.SkinPoints one frame per call (its API), inSerial=True and False.")
+                            "UsdSkel.SkinPoints one frame per call (its API), inSerial=True and False. "
+                            "All columns of a rig are timed in alternating rounds (median of round medians).")
     throughput.notes.append("CoR excludes its one-time precomputation (see the CoR precompute table).")
     throughput.notes.append(
         f"BLAS threads: OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset (OpenBLAS default)')}. "
