@@ -9,6 +9,7 @@ sequences of growing length streaming, against the whole-array encoder.
 """
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -57,6 +58,7 @@ def run(*, data_dir, quick, report):
         timing.notes.append(f"{Path(data_dir) / 'caches' / SOURCE} is absent: nothing measured")
         return
     base, faces = loaded
+    load_before = os.getloadavg()[0]
     frames = QUICK_FRAMES if quick else FULL_FRAMES
     source = RepeatedFrames(base, frames)
     raw_mb = frames * base.shape[1] * 12 / 1e6
@@ -102,6 +104,8 @@ def run(*, data_dir, quick, report):
                         f"interval 32, zstd level of the codec's default; median of {repeat} run(s), "
                         f"Dask cluster start-up not timed")
     timing.notes.append("speed-up = serial seconds / method seconds, measured in this run on this machine")
+    timing.notes.append(f"{os.cpu_count()} CPUs; 1-minute load average {load_before:.1f} before and "
+                        f"{os.getloadavg()[0]:.1f} after the timings (speed-ups need idle cores)")
     _memory_table(report, data_dir, quick)
 
 
