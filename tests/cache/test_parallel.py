@@ -220,14 +220,19 @@ def check_many(summary, good, bad, out, tmp_path):
     assert no_partial_files(out) == []
 
 
-@pytest.mark.parametrize("workers", [1, 2])
-def test_local_many_bad_inputs_fail_alone(tmp_path, workers):
-    shots = tmp_path / "shots"
+@pytest.fixture
+def mixed_shots(tmp_path):
+    """(shots folder, good .npz paths, bad .npz paths, empty output folder)."""
+    shots, out = tmp_path / "shots", tmp_path / "out"
     shots.mkdir()
-    good = write_shots(shots)
-    bad = write_bad_shots(shots)
-    out = tmp_path / "out"
     out.mkdir()
+    good = write_shots(shots)
+    return shots, good, write_bad_shots(shots), out
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_local_many_bad_inputs_fail_alone(tmp_path, mixed_shots, workers):
+    shots, good, bad, out = mixed_shots
     done = []
     summary = parallel.encode_many([str(shots / "*.npz")], out, workers=workers, keyframe_interval=8,
                                    progress=done.append)
@@ -295,13 +300,8 @@ def test_dask_groups_write_the_serial_bytes(tmp_path, dask_client):
     assert (tmp_path / "p.akc").read_bytes() == expected
 
 
-def test_dask_many_bad_inputs_fail_alone(tmp_path, dask_client):
-    shots = tmp_path / "shots"
-    shots.mkdir()
-    good = write_shots(shots)
-    bad = write_bad_shots(shots)
-    out = tmp_path / "out"
-    out.mkdir()
+def test_dask_many_bad_inputs_fail_alone(tmp_path, mixed_shots, dask_client):
+    shots, good, bad, out = mixed_shots
     summary = parallel.encode_many(sorted(shots.glob("*.npz")), out, client=dask_client, keyframe_interval=8,
                                    timeout=TIMEOUT)
     check_many(summary, good, bad, out, tmp_path)
