@@ -243,6 +243,29 @@ def test_local_many_bad_inputs_fail_alone(tmp_path, mixed_shots, workers):
     assert "frame 7, vertex 3" in messages["infinite.npz"]
 
 
+def test_a_local_worker_that_dies_is_replaced_and_its_job_rerun(tmp_path, monkeypatch):
+    shots, out = tmp_path / "shots", tmp_path / "out"
+    shots.mkdir()
+    out.mkdir()
+    good = write_shots(shots)
+    marker = tmp_path / "killed-once"
+    load = parallel.load_input
+
+    def load_or_die(path):
+        # Forked workers inherit this patch; the first job to load an input kills its process.
+        try:
+            os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
+        except FileExistsError:
+            return load(path)
+        os._exit(13)
+
+    monkeypatch.setattr(parallel, "load_input", load_or_die)
+    monkeypatch.setattr(parallel.threading, "active_count", lambda: 1)  # fork, so the patch is inherited
+    summary = parallel.encode_many(good, out, workers=2, keyframe_interval=8, timeout=TIMEOUT)
+    assert marker.exists()
+    check_many(summary, good, [], out, tmp_path)
+
+
 def test_an_obj_glob_is_one_sequence_named_after_its_folder(tmp_path):
     positions, faces = wave_sequence(frames=5)
     shot = tmp_path / "walk_cycle"
