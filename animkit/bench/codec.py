@@ -26,7 +26,7 @@ from animkit.cache.codec import DEFAULT_LEVEL
 from animkit.math.mesh import bounding_box
 
 ANCHOR_LEVEL = 19
-PREDICTORS = [(t, s) for t in ("intra", "previous", "extrapolate") for s in ("none", "average", "parallelogram")]
+PREDICTORS = [(t, s) for t in ("intra", "previous", "extrapolate") for s in ("none", "average", "parallelogram", "rigid")]
 
 
 def _optional(name):
