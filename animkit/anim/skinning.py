@@ -117,6 +117,8 @@ class SkinPlan:
     group_weights: tuple        # (Vg, Jg) float64 weights of each group on its cols
     weightless: np.ndarray      # vertices without any non-zero weight (original indices)
     inverse: np.ndarray         # (V,) position of each vertex in plan order
+    multi_weights_t: np.ndarray  # (Ju, Vm) float64 weights of the multi block, transposed
+    align: tuple                # (joint, reference joint) pairs: hemisphere alignment order
 
     @property
     def multi_vertices(self) -> np.ndarray:
@@ -186,12 +188,37 @@ def skin_plan(indices, weights, joint_count, *, normalize_weights=False, vertex_
         group_weights.append(dense[rows][:, cols])
     inverse = np.empty(v, dtype=np.int64)
     inverse[perm] = np.arange(v)
+    multi_t = np.ascontiguousarray(dense[multi].T)
     plan = SkinPlan(key, v, joints, dense, perm, bounds, dense[single, pivot[single]],
                     slice(single.size, single.size + multi.size), tuple(groups), tuple(group_weights), weightless,
-                    inverse)
+                    inverse, multi_t, _alignment_tree(np.abs(dense[multi])))
     for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights):
         a.flags.writeable = False
     return _remember(_PLANS, key, plan)
+
+
+def _alignment_tree(w):
+    """(joint, reference) pairs of a maximum spanning tree of the joints' co-weighting
+    (Σ_v |w_vj| |w_vk|), in the order a greedy (Prim) walk adds them: aligning each joint's
+    quaternion to its reference's hemisphere puts joints that share vertices side by side."""
+    count = w.shape[1]
+    if count == 0:
+        return ()
+    co = w.T @ w
+    np.fill_diagonal(co, -1)
+    done = np.zeros(count, dtype=bool)
+    pairs = []
+    while not done.all():
+        start = int(np.flatnonzero(~done)[np.argmax(w.sum(0)[~done])])  # a new component
+        done[start] = True
+        while True:
+            link = np.where(done[:, None] & ~done[None, :] & (co > 0), co, -1)
+            ref, j = np.unravel_index(np.argmax(link), link.shape)
+            if link[ref, j] <= 0:
+                break
+            done[j] = True
+            pairs.append((int(j), int(ref)))
+    return tuple(pairs)
 
 
 def _prepare(points, indices, weights, skin_xforms, normals, normalize_weights):
@@ -323,21 +350,31 @@ def _joint_rotations(m):
 def _blend_by_pivot(plan, values):
     """Per multi-influence vertex Σ_j w_vj s_j values_j (values (F, Ju, C), C = 4 or 8, the
     first 4 a quaternion), with s_j = ±1 putting each joint's quaternion in the hemisphere of
-    the vertex's pivot joint (the antipodality rule of Kavan et al.). One (C·F, Jg) @ (Jg, Vg)
-    product per pivot group; returns the structure-of-arrays buffer (C, F, Vm) in plan order
+    the vertex's pivot joint (the antipodality rule of Kavan et al.): one (C·F, Ju) @ (Ju, Vm)
+    product after aligning the joints, redone per pivot group only where a flip against its
+    pivot remains; returns the structure-of-arrays buffer (C, F, Vm) in plan order
     (each component contiguous, which the elementwise math downstream wants)."""
     frames, _, comps = values.shape
-    vm = plan.multi.stop - plan.multi.start
-    buf = np.empty((comps, frames, vm), values.dtype)
+    values = values.copy()
+    # Flip whole joints (q and -q are one motion) so joints sharing vertices sit in one
+    # hemisphere: then one product blends every vertex, and only the pivot groups where a flip
+    # against the pivot remains are redone.
+    for j, ref in plan.align:
+        opposite = np.einsum("fc,fc->f", values[:, j, :4], values[:, ref, :4]) < 0
+        values[opposite, j] *= -1
     by_component = np.ascontiguousarray(values.transpose(2, 0, 1))  # (C, F, Ju)
+    vm = plan.multi.stop - plan.multi.start
+    buf = (by_component.reshape(comps * frames, -1) @ plan.multi_weights_t.astype(values.dtype)).reshape(comps, frames, vm)
     quats = values[..., :4]
     negative = (quats @ np.swapaxes(quats, -1, -2)) < 0  # (F, Ju, Ju): pairs in opposite hemispheres
     for (a, b, pivot, cols), w in zip(plan.groups, plan.group_weights):
-        lhs = by_component[:, :, cols]
         flip = negative[:, cols, cols[pivot]]
-        if flip.any():
-            lhs = np.where(flip, -lhs, lhs)
-        buf[:, :, a:b] = (lhs.reshape(comps * frames, cols.size) @ w.T.astype(values.dtype)).reshape(comps, frames, b - a)
+        if not flip.any():
+            continue
+        lhs = np.where(flip, -by_component[:, :, cols], by_component[:, :, cols])
+        # einsum, not BLAS, for these small products: a threaded BLAS pays a thread hand-off per
+        # call that can cost 10-80x the product on a busy machine.
+        buf[:, :, a:b] = np.einsum("cfj,jv->cfv", lhs, np.ascontiguousarray(w.T, dtype=values.dtype))
     return buf
 
 

@@ -222,3 +222,23 @@ def test_private_soa_kernels_match_the_math_module():
     np.testing.assert_allclose(_dual_quaternion_components(np.moveaxis(dq, -1, 0), soa_p),
                                dualquat.transform_points(dq, p), atol=1e-12)
     np.testing.assert_allclose(_rotate_components(np.moveaxis(q, -1, 0), soa_p), quat.rotate(q, p), atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["dqs", "cor"])
+def test_blend_takes_the_short_way_between_opposite_hemispheres(method):
+    # Joints turned by +170° and -170° about z: their quaternions lie in opposite hemispheres
+    # (q0·q1 = cos²85° − sin²85° < 0). Resolving antipodality against the pivot, the halfway
+    # blend is the 180° turn (through the short 20° arc), never the 0° one the long way round.
+    angles = np.radians([170.0, -170.0])
+    xforms = xform.compose_trs(np.zeros((2, 3)), quat.from_axis_angle(np.tile([0, 0, 1.0], (2, 1)), angles))
+    points = np.array([[1.0, 0, 0], [0, 2.0, 0]])
+    indices = np.array([[0, 1], [1, 0]])
+    weights = np.array([[0.6, 0.4], [0.6, 0.4]])
+    args = (points, indices, weights, xforms) + ((np.zeros((2, 3)),) if method == "cor" else ())
+    out = (dqs if method == "dqs" else cor)(*args)
+    # First vertex (pivot +170°): 0.6 q0 + 0.4 (−q1) = (0, 0, sin 85°, 0.2 cos 85°), a turn by
+    # 2 atan2(sin 85°, 0.2 cos 85°) ≈ 178°; the second (pivot −170°) mirrors it, ≈ −178°.
+    phi0 = 2 * np.arctan2(np.sin(np.radians(85)), 0.2 * np.cos(np.radians(85)))
+    expected0 = [np.cos(phi0), np.sin(phi0), 0]
+    np.testing.assert_allclose(out[0], expected0, atol=1e-12)
+    assert out[1] @ points[1] < -3.9  # the second point also turned by about 180°
