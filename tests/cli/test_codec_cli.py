@@ -29,9 +29,9 @@ def test_encode_decode_info_round_trip(tmp_path, sequence_npz):
     assert "ratio" in result.output and "error bound" in result.output and "measured max error" in result.output
     result = run("decode", akc, "-o", out, "--frames", "2:9")
     assert result.exit_code == 0, result.output
-    data = np.load(out)
-    np.testing.assert_array_equal(data["positions"], expected_reconstruction(akc, p)[2:9])
-    np.testing.assert_array_equal(data["faces"], faces)
+    with np.load(out) as data:
+        np.testing.assert_array_equal(data["positions"], expected_reconstruction(akc, p)[2:9])
+        np.testing.assert_array_equal(data["faces"], faces)
     result = run("info", akc)
     assert result.exit_code == 0 and "3 groups" in result.output and "16 bits" in result.output
 
