@@ -1,27 +1,30 @@
 """Inputs shared by the codec tests: small meshes made in code, and the encoder's expected
 reconstruction derived from the quantization formula of data_formats/akc.md."""
 
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 
 from animkit.cache.reader import CacheReader
 
 
-def grid_mesh(n):
-    """n×n vertices in the xz plane, two counter-clockwise triangles per cell."""
-    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
-    a = (i * n + j).reshape(-1)
-    faces = np.stack([a, a + n, a + 1, a + 1, a + n, a + n + 1], axis=1).reshape(-1, 3)
-    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
-    rest = np.stack([u.reshape(-1), np.zeros(n * n), v.reshape(-1)], axis=1)
-    return rest, faces
+def _conformance_generator():
+    # The conformance files' generator is the one definition of these test meshes.
+    path = Path(__file__).resolve().parents[2] / "data_formats" / "conformance" / "make_conformance.py"
+    spec = importlib.util.spec_from_file_location("akc_make_conformance", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_GENERATOR = _conformance_generator()
+grid_mesh = _GENERATOR.grid_mesh
 
 
 def wave(rest, frames, dtype=np.float32):
-    t = np.arange(frames)[:, None]
-    out = np.repeat(rest[None], frames, axis=0)
-    out[..., 1] = 0.2 * np.sin(6.0 * rest[None, :, 0] + 0.4 * t) * np.cos(3.0 * rest[None, :, 2] - 0.3 * t)
-    out[..., 0] += 0.05 * t
-    return out.astype(dtype)
+    """The conformance files' travelling wave over ``rest``, in ``dtype``."""
+    return _GENERATOR.wave(rest, frames).astype(dtype)
 
 
 def expected_reconstruction(path, positions):
