@@ -217,9 +217,9 @@ def run(*, data_dir, quick, report):
                     main.add(name, method, shown_bits, "auto" if is_ours else "-", 32 if is_ours else "-",
                              ratio, err, e_mb, d_mb)
                     results[(method, bits)] = (ratio, err, e_mb, d_mb)
-                    if name == seqs[0][0] or not quick:
+                    if not method.startswith("zstd19 raw"):  # lossless: no point on a log error axis
                         grid_err = err if err == err else 0.5 / (2**bits - 1)
-                        plot.setdefault(f"{name} {method}", []).append((grid_err, ratio))
+                        plot.setdefault(name, {}).setdefault(method, []).append((grid_err, ratio))
             predictors = [("auto", "auto")] + ([] if quick else PREDICTORS)
             for temporal, spatial in predictors:
                 for interval in ((8, 32, 0) if (temporal, spatial) == ("auto", "auto") else (32,)):
@@ -241,9 +241,13 @@ def run(*, data_dir, quick, report):
     goals.notes.append("horse-48 repeats its 24-frame cycle exactly; horse-24 is the fair horse figure")
     for table in (goals, main, sweep):
         report.add(table)
-    path = report.plot_path("codec_ratio_vs_error")
-    if path is not None and _optional("matplotlib") is not None:
+    if _optional("matplotlib") is None:
+        return
+    for name, series in plot.items():
+        path = report.plot_path(f"codec_ratio_vs_error_{name}")
+        if path is None:
+            return
         path.parent.mkdir(parents=True, exist_ok=True)
-        scatter(path, plot, xlabel="max error / bbox diagonal (Draco: grid half step)",
-                ylabel="compression ratio (raw float32 / compressed)", title="codec: ratio against error",
+        scatter(path, series, xlabel="max error / bbox diagonal (Draco: grid half step / extent)",
+                ylabel="ratio (raw float32 / compressed)", title=f"codec on {name}: ratio against error",
                 logx=True, lines=True)
