@@ -249,11 +249,16 @@ class RigidMotion:
 
     def _entries(self, x, a, b):
         t = self.tables.t
-        e1, e2, e3, _ = _triangle_frame(x[t.par_a[a:b]], x[t.par_b[a:b]], x[t.par_c[a:b]])
+        # binary64 as the spec says: integer products would overflow (and differ) for big triangles.
+        pa = x[t.par_a[a:b]].astype(np.float64)
+        e1, e2, e3, _ = _triangle_frame(pa, x[t.par_b[a:b]].astype(np.float64), x[t.par_c[a:b]].astype(np.float64))
         c = self.coef[a:b, None, :]
-        p = x[t.par_a[a:b]] + c[..., :1] * e1 + c[..., 1:2] * e2 + c[..., 2:] * e3
-        q = np.clip(np.rint(p), -RIGID_CLAMP, RIGID_CLAMP).astype(np.int64)
-        return q * self.valid[a:b, None, None]
+        p = pa + c[..., :1] * e1 + c[..., 1:2] * e2 + c[..., 2:] * e3
+        np.rint(p, out=p)
+        np.clip(p, -RIGID_CLAMP, RIGID_CLAMP, out=p)
+        q = p.astype(np.int64)
+        valid = self.valid[a:b]
+        return q if valid.all() else q * valid[:, None, None]
 
     def _predict(self, x, s, e, par, nbr, par_sum, nbr_sum):
         """Predictions of ranks s:e in every frame of ``x`` (V, n, 3) from earlier levels."""

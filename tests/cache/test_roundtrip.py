@@ -138,3 +138,14 @@ def test_samba_round_trip(tmp_path, shared_data):
     np.testing.assert_array_equal(decoded, expected_reconstruction(path, p))
     with cache.CacheReader(path) as reader:
         assert np.abs(decoded - p).max() <= reader.error_bound
+
+
+@pytest.mark.parametrize("temporal", ["previous", "extrapolate"])
+def test_rigid_mode_on_box_sized_triangles_matches_the_reference(tmp_path, temporal):
+    # Triangles as large as the 16-bit grid: |e1 x e2|^2 exceeds 2^63, so the rigid predictor
+    # must compute in binary64 as the spec says (integers would overflow and disagree).
+    rng = np.random.default_rng(7)
+    rest = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.3], [0.5, 0.5, 1.0]])
+    faces = np.array([[0, 1, 2], [2, 1, 3], [0, 2, 4], [2, 3, 4], [3, 1, 4], [1, 0, 4]])
+    p = (rest[None] + 0.05 * rng.normal(size=(6, 5, 3))).astype(np.float32)
+    check_round_trip(tmp_path / "a.akc", p, faces, spatial="rigid", temporal=temporal, keyframe_interval=0)
