@@ -64,34 +64,12 @@ def _synthetic_rig(quick, joints=20):
 
 
 def _usd_anchor():
-    """``UsdSkel.SkinPoints`` as a timed callable, or None without usd-core.
-
-    The one place outside ``animkit/io/usd.py`` that touches pxr: it is the peer being measured
-    (like DracoPy in ``bench codec``), imported only here, never by the library."""
+    """``UsdSkel.SkinPoints`` as a factory of timed callables, or None without usd-core."""
     try:
-        from pxr import Gf, UsdSkel, Vt
+        from animkit.io.usd import usdskel_skin_points
     except ImportError:
         return None
-
-    def prepare(method, points, indices, weights, xforms, serial):
-        token = UsdSkel.Tokens.dualQuaternion if method == "dqs" else UsdSkel.Tokens.classicLinear
-        idx = Vt.IntArray.FromNumpy(np.ascontiguousarray(indices, dtype=np.int32).ravel())
-        w = Vt.FloatArray.FromNumpy(np.ascontiguousarray(weights, dtype=np.float32).ravel())
-        frames = [Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(m.transpose(0, 2, 1))) for m in xforms]
-        pts = np.ascontiguousarray(points, dtype=np.float32)
-        identity, k = Gf.Matrix4d(1), indices.shape[1]
-
-        def run():
-            out = []
-            for m in frames:
-                p = Vt.Vec3fArray.FromNumpy(pts)
-                UsdSkel.SkinPoints(token, identity, m, idx, w, k, p, serial)
-                out.append(p)
-            return out
-
-        return run
-
-    return prepare
+    return usdskel_skin_points
 
 
 def _gather_lbs(points, indices, weights, xforms):
@@ -132,8 +110,8 @@ def run(*, data_dir, quick, report):
         }
         if anchor is not None:
             for method in ("lbs", "dqs"):
-                fns[f"usd {method} serial"] = anchor(method, points, indices, weights, xforms, True)
-                fns[f"usd {method} threaded"] = anchor(method, points, indices, weights, xforms, False)
+                fns[f"usd {method} serial"] = anchor(method, points, indices, weights, xforms, serial=True)
+                fns[f"usd {method} threaded"] = anchor(method, points, indices, weights, xforms, serial=False)
         times = _interleaved(fns, rounds=1 if quick else 3, repeat=repeat)
         cor_ratio[name] = times["cor"] / times["lbs"]
         for method in ("lbs", "dqs", "cor"):

@@ -657,6 +657,34 @@ def usdskel_bake(path, times=None, *, skinning_method=None):
     return out
 
 
+def usdskel_skin_points(method, points, indices, weights, skin_xforms, *, serial=True):
+    """``UsdSkel.SkinPoints`` over every frame as a callable, the anchor ``animkit bench skin``
+    times against animkit's skinning on the same arrays.
+
+    ``method`` "lbs" or "dqs"; ``points (V, 3)``, ``indices``/``weights (V, k)``, ``skin_xforms
+    (F, J, 4, 4)`` column-vector skinning transforms (transposed here to USD's row vectors) and an
+    identity geomBindTransform. The conversions to Vt arrays happen once, outside the callable;
+    each call skins a fresh copy of the points per frame and returns the list of Vt arrays.
+    """
+    token = UsdSkel.Tokens.dualQuaternion if method == "dqs" else UsdSkel.Tokens.classicLinear
+    idx = Vt.IntArray.FromNumpy(np.ascontiguousarray(indices, dtype=np.int32).ravel())
+    w = Vt.FloatArray.FromNumpy(np.ascontiguousarray(weights, dtype=np.float32).ravel())
+    frames = [Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(m, -1, -2), dtype=np.float64))
+              for m in skin_xforms]
+    pts = np.ascontiguousarray(points, dtype=np.float32)
+    identity, k = Gf.Matrix4d(1), int(np.shape(indices)[1])
+
+    def run():
+        out = []
+        for m in frames:
+            p = Vt.Vec3fArray.FromNumpy(pts)
+            UsdSkel.SkinPoints(token, identity, m, idx, w, k, p, serial)
+            out.append(p)
+        return out
+
+    return run
+
+
 def _prim_path(name):
     """A mesh name → a valid absolute prim path (prim paths kept; other names sanitized under /Root)."""
     if isinstance(name, str) and name.startswith("/") and Sdf.Path.IsValidPathString(name):
