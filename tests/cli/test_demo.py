@@ -255,3 +255,56 @@ def test_demo_into_a_file_path_is_one_line_error(tmp_path):
     result = CliRunner().invoke(cli, ["demo", "--out", str(target), "--quiet"])
     assert result.exit_code == 2
     assert "error" in result.output.lower() and "Traceback" not in result.output
+
+
+# The built-in rig itself: what the demo's claims rest on.
+
+
+def test_rig_surface_is_closed_and_faces_outwards(scene):
+    mesh = scene.meshes[0]
+    f = mesh.faces.astype(np.int64)
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    keys = directed[:, 0] * mesh.vertex_count + directed[:, 1]
+    reverse = directed[:, 1] * mesh.vertex_count + directed[:, 0]
+    # Closed and consistently oriented: each directed edge once, and its reverse once.
+    assert np.unique(keys).size == keys.size
+    assert np.array_equal(np.sort(keys), np.sort(reverse))
+    # Outward faces give a positive volume, close to that of the arm's radius profile (a tube of
+    # radius 0.18..0.34 over ~4.4 units: between π·0.18²·4.4 and π·0.34²·4.4).
+    volume = closed_mesh_volume(mesh.points, mesh.faces)
+    assert np.pi * 0.18 ** 2 * 4.4 < volume < np.pi * 0.34 ** 2 * 4.4
+
+
+def test_rig_weights_blend_smoothly_across_elbow_and_wrist(scene):
+    mesh = scene.meshes[0]
+    idx, w = mesh.skin.influences.indices, mesh.skin.influences.weights.astype(np.float64)
+    assert np.allclose(w.sum(1), 1.0, atol=1e-6) and w.min() >= 0
+    dense = np.zeros((mesh.vertex_count, 3))
+    np.add.at(dense, (np.arange(mesh.vertex_count)[:, None], idx), w)
+    # Blended, not rigid: vertices share parent and child bone about equally at both joints.
+    for parent, child in ((0, 1), (1, 2)):
+        shared = (dense[:, parent] > 0.3) & (dense[:, child] > 0.3)
+        assert shared.sum() > 100
+    # Smooth: smoothstep over 2 × 0.3 units has slope ≤ 1.5 / 0.6 per unit; edges are ≤ 0.05
+    # long along the arm, so no edge's weights differ by more than 0.125 + rounding.
+    f = mesh.faces
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        assert np.abs(dense[f[:, a]] - dense[f[:, b]]).max() <= 0.13
+
+
+def test_rig_bulge_follows_the_bend_and_the_clip_bends_then_twists(scene):
+    rig, mesh = scene.rigs[0], scene.meshes[0]
+    times = scene.frame_times()
+    sample = rig.clip.sample(times)
+    elbow = sample.rotations[:, sample.joint_names.index("elbow")]
+    bend = 2 * np.arctan2(np.linalg.norm(elbow[:, :3], axis=1), np.abs(elbow[:, 3]))
+    weights = scene.blend_shape_weights(mesh, times)[:, 0]
+    # The bulge weight is the bend as a fraction of 120°, at every frame: at the keys by
+    # construction, and between them because slerp about a fixed axis interpolates the angle
+    # linearly, just as the weight channel is interpolated (rounding only).
+    assert np.allclose(weights, bend / np.radians(120.0), atol=1e-9)
+    assert np.degrees(bend.max()) == pytest.approx(120.0, abs=1e-9)
+    twist = twist_angles(rig.clip, times)
+    f = int(np.argmax(twist))
+    assert np.degrees(twist[f]) == pytest.approx(180.0, abs=1e-9)
+    assert np.degrees(bend[f]) == pytest.approx(120.0, abs=1e-9)
