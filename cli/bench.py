@@ -18,7 +18,7 @@ from animkit_cli.common import reports_errors
 @click.option("--quick", is_flag=True, help="Fewer repeats and smaller inputs (a smoke run).")
 @reports_errors
 def bench(suites, data_dir, report_dir, quick):
-    """Run benchmark SUITES (math, skin, codec, usd, render, all; default all)."""
+    """Run benchmark SUITES (math, skin, codec, usd, render, parallel, all; default all)."""
     from animkit.bench import SUITES, Report
 
     names = list(suites) or ["all"]

@@ -10,10 +10,13 @@ run are what a reader should compare, never absolute wall-clock figures from ano
 import csv
 import dataclasses
 import io
+import os
 import platform
 import statistics
 import time
 from pathlib import Path
+
+from animkit.atomic import atomic_write
 
 #: suite name → module that implements it, in the order `animkit bench all` runs them.
 SUITES = {
@@ -22,7 +25,19 @@ SUITES = {
     "codec": "animkit.bench.codec",
     "usd": "animkit.bench.usd",
     "render": "animkit.bench.render",
+    "parallel": "animkit.bench.parallel",
 }
+
+
+def machine_description():
+    """CPU model and core count (platform.processor() is empty on Linux, /proc/cpuinfo is not)."""
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return f"{platform.machine()}, {cpu or 'unknown CPU'}, {os.cpu_count()} cores"
 
 
 def median_time(fn, *, repeat=5, min_time=0.0, warmup=1):
@@ -106,8 +121,8 @@ class Report:
         head = [
             "# animkit benchmark report",
             "",
-            f"Machine: {platform.machine()}, {platform.processor() or 'unknown CPU'}, "
-            f"Python {platform.python_version()}, {platform.system()} {platform.release()}",
+            f"Machine: {machine_description()}, Python {platform.python_version()}, "
+            f"{platform.system()} {platform.release()}",
             "",
         ]
         body = [t.markdown() for t in self.tables]
@@ -119,7 +134,10 @@ class Report:
             return
         out = Path(self.out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "report.md").write_text(self.markdown())
+        files = {"report.md": self.markdown()}
         for i, table in enumerate(self.tables):
             slug = "".join(c if c.isalnum() else "_" for c in table.title.lower()).strip("_")
-            (out / f"{i:02d}_{slug[:60]}.csv").write_text(table.csv())
+            files[f"{i:02d}_{slug[:60]}.csv"] = table.csv()
+        for name, text in files.items():
+            with atomic_write(out / name, "w") as handle:
+                handle.write(text)
