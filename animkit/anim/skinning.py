@@ -41,8 +41,14 @@ products over all frames at once:
 from __future__ import annotations
 
 import collections
+import contextlib
+import ctypes
 import dataclasses
+import functools
+import glob
 import hashlib
+import os
+import threading
 
 import numpy as np
 
@@ -63,6 +69,72 @@ _CHUNK_FLOATS = 1 << 23
 #: The linear blends stream their product through a transpose: smaller chunks keep it in cache
 #: (35k-vertex chain, 48 frames: 85 ms at 2^20-2^21 floats against 108-133 ms at 2^23).
 _LINEAR_CHUNK_FLOATS = 1 << 21
+
+
+# ---------------------------------------------------------------------------------------------
+# BLAS threads
+
+
+@functools.lru_cache(maxsize=1)
+def _openblas_threads():
+    """(get, set) of the thread count of NumPy's bundled OpenBLAS (found by its exported
+    ``*openblas*_{get,set}_num_threads*`` symbols), or None when NumPy uses another BLAS."""
+    here = os.path.dirname(np.__file__)
+    libs = glob.glob(os.path.join(here + ".libs", "*openblas*")) + glob.glob(os.path.join(here, ".dylibs", "*openblas*"))
+    for path in libs:
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for prefix, suffix in (("scipy_openblas", "64_"), ("scipy_openblas", ""), ("openblas", "64_"), ("openblas", "")):
+            get = getattr(lib, f"{prefix}_get_num_threads{suffix}", None)
+            put = getattr(lib, f"{prefix}_set_num_threads{suffix}", None)
+            if get is not None and put is not None:
+                get.restype, get.argtypes, put.argtypes = ctypes.c_int, [], [ctypes.c_int]
+                return get, put
+    return None
+
+
+_serial_lock = threading.Lock()
+_serial_depth = [0, 0]  # nesting depth, thread count to restore
+
+
+@contextlib.contextmanager
+def serial_blas():
+    """Run NumPy's BLAS on one thread inside the block (restored after; nests, thread-safe).
+
+    Skinning's products are small (CesiumMan: (3273, 76) @ (76, 144), ~1 ms on one core): on a
+    busy machine OpenBLAS's threads wait for each other and the same product takes 10-20 ms
+    (measured on the shared 2-core machine), while a second thread can save at most half of
+    the 1 ms. Like ``OPENBLAS_NUM_THREADS=1``, but for these calls only. A no-op without
+    OpenBLAS."""
+    control = _openblas_threads()
+    if control is None:
+        yield
+        return
+    get, put = control
+    with _serial_lock:
+        if _serial_depth[0] == 0:
+            _serial_depth[1] = get()
+            if _serial_depth[1] > 1:
+                put(1)
+        _serial_depth[0] += 1
+    try:
+        yield
+    finally:
+        with _serial_lock:
+            _serial_depth[0] -= 1
+            if _serial_depth[0] == 0 and _serial_depth[1] > 1:
+                put(_serial_depth[1])
+
+
+def _serial(fn):
+    """``fn`` run under ``serial_blas``."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with serial_blas():
+            return fn(*args, **kwargs)
+    return wrapper
 
 
 # ---------------------------------------------------------------------------------------------
@@ -321,6 +393,7 @@ def _linear(plan, p, mats, *, plan_order=False):
     return out
 
 
+@_serial
 def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False):
     """Linear blend skinning, eq. 4.59: u = Σ wᵢ Bᵢ(t) Mᵢ⁻¹ p (see the module docstring for the
     shared contract). Normals are blended with each joint's inverse-transpose 3×3 (equal to the
@@ -478,6 +551,7 @@ def _rigid_singles(plan, mats, src):
 # dual quaternion skinning
 
 
+@_serial
 def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False):
     """Dual quaternion skinning (Kavan et al. 2008, DLB) the way UsdSkel does it: each joint's
     3×3 is factored A = R S; the stretches S are blended linearly and applied first, then the
@@ -532,6 +606,7 @@ def _check_centers(centers, count):
     return c
 
 
+@_serial
 def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normalize_weights=False):
     """Center-of-rotation skinning (Le & Hodgins 2016): v' = R(q)(v − p*) + LBS(p*), q the blend
     of the joints' rotation quaternions, each flipped into the hemisphere of the vertex's
