@@ -121,6 +121,15 @@ class SpatialTables:
         lonely = ~self.has_parallelogram[t.nbr_rank]
         self.fallback = _Entries(t.nbr_rank[lonely], (t.nbr_other[lonely],), t)
 
+    def rigid_gather(self, level):
+        """Ranks (a..., b..., c...) of the parallelograms of ``level``, for one gather per level."""
+        cache = self.__dict__.setdefault("_rigid_gather", {})
+        if level not in cache:
+            t, lv = self.t, self.parallelogram.level
+            a, b = lv[level], lv[level + 1]
+            cache[level] = np.concatenate([t.par_a[a:b], t.par_b[a:b], t.par_c[a:b]])
+        return cache[level]
+
     def predict(self, z, modes):
         """Prediction of every vertex from ``z`` itself (the encoder knows all of it)."""
         return self._predict(z, tuple(int(m) for m in modes), self.average.all, self.parallelogram.all,
@@ -197,6 +206,10 @@ def temporal_inverse(first, y, orders):
             out[..., axis] = first[:, None, axis] + np.cumsum(np.cumsum(ya, axis=1), axis=1)
     return out
 
+
+# Cyclic component shifts for the cross product: (u x w)_i = u_(i+1) w_(i+2) - u_(i+2) w_(i+1).
+_NEXT = np.array([1, 2, 0])
+_AFTER = np.array([2, 0, 1])
 
 #: Rigid predictions are clamped to ±2^24 before conversion so a near-degenerate keyframe
 #: triangle (huge coefficients) can neither overflow nor produce non-integers.
@@ -285,15 +298,67 @@ class RigidMotion:
     def reconstruct(self, y, orders):
         """Decoder: frames (V, n, 3) from the keyframe and the temporal residuals ``y`` (V, n-1, 3)."""
         t, tables = self.tables.t, self.tables
-        x = np.empty((y.shape[0], y.shape[1] + 1, 3), dtype=np.int64)
+        n = y.shape[1] + 1
+        x = np.empty((y.shape[0], n, 3), dtype=np.int64)
         x[:, 0] = self.keyframe
+        # binary64 mirror of x, so each level gathers its triangles once, without conversions.
+        xf = np.empty(x.shape, dtype=np.float64)
+        xf[:, 0] = self.keyframe
+        # E_t - E_0 (orders 1, 2) or E_t (order 0) does not depend on the predictions: one pass.
+        walked = temporal_inverse(np.zeros((y.shape[0], 3), dtype=np.int64), y, orders)
+        anchored = np.array([k > 0 for k in orders])
+        valid_f = self.valid.astype(np.float64)[:, None, None]
         for level in range(t.level_count):
             s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
-            par = (tables.parallelogram.level[level], tables.parallelogram.level[level + 1])
-            nbr = (tables.average.level[level], tables.average.level[level + 1])
-            pred = self._predict(x, s, e, par, nbr, tables.parallelogram.level_segments[level],
-                                 tables.average.level_segments[level])
+            a, b = tables.parallelogram.level[level], tables.parallelogram.level[level + 1]
+            count = self.count[s:e]
+            if a < b and (count > 0).all():
+                pred = self._level_rigid(xf, tables.rigid_gather(level), a, b, valid_f,
+                                         tables.parallelogram.level_segments[level], count)
+            else:
+                nbr = (tables.average.level[level], tables.average.level[level + 1])
+                pred = self._predict(x, s, e, (a, b), nbr, tables.parallelogram.level_segments[level],
+                                     tables.average.level_segments[level])
             # Only frames 1.. are unknown; frame 0's prediction error e_0 anchors the sums.
             e0 = self.keyframe[s:e] - pred[:, 0]
-            x[s:e, 1:] = pred[:, 1:] + temporal_inverse(e0, y[s:e], orders)
+            out = x[s:e, 1:]
+            np.add(pred[:, 1:], walked[s:e], out=out)
+            out += np.where(anchored, e0, 0)[:, None, :]
+            xf[s:e, 1:] = out
         return x
+
+    def _level_rigid(self, xf, gather, a, b, valid_f, segments, count):
+        """Rigid predictions of one level whose vertices all have a usable triangle: the spec's
+        binary64 operations in its order, fused into few passes over (E, n, 3) arrays."""
+        m_entries = b - a
+        g = xf[gather]                              # (3E, n, 3): a, b, c of every entry
+        pa = g[:m_entries]
+        edges = g[m_entries:].reshape((2, m_entries) + g.shape[1:])
+        edges -= pa                                 # e1 = b - a, e2 = c - a
+        u, w = edges[..., _NEXT], edges[..., _AFTER]
+        m = u[0] * w[1]
+        m -= w[0] * u[1]                            # m = e1 x e2, component by component
+        sq = m * m
+        length = sq[..., 0] + sq[..., 1]
+        length += sq[..., 2]                        # m.m left to right
+        np.sqrt(length, out=length)
+        np.sqrt(length, out=length)
+        # m.m is an integer (products of integers), so length > 0 means length >= 1.
+        np.maximum(length, 1.0, out=length)
+        m /= length[..., None]                      # e3 (0 where m = 0)
+        c = self.coef[a:b, None, :]
+        p = c[..., 0:1] * edges[0]
+        p += pa
+        np.multiply(c[..., 1:2], edges[1], out=sq)
+        p += sq
+        np.multiply(c[..., 2:3], m, out=sq)
+        p += sq                                     # ((a + alpha e1) + beta e2) + gamma e3
+        np.rint(p, out=p)
+        np.clip(p, -RIGID_CLAMP, RIGID_CLAMP, out=p)
+        valid = valid_f[a:b]
+        if not (valid == 1.0).all():
+            p *= valid
+        total = segments(p.astype(np.int64))
+        if (count == 1).all():
+            return total
+        return rounded_mean(total, count[:, None, None])
