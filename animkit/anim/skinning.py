@@ -14,8 +14,8 @@ Shared contract of ``lbs``, ``dqs`` and ``cor``:
   shape mismatches).
 
 How the work is organised: a *plan* of the influences is built once and memoized (keyed by a
-digest of indices, weights and joint count). Joints that no vertex uses are dropped (their
-transforms are never read), zero-weight slots vanish, and the vertices are ordered into
+cheap checksum of indices, weights and joint count, confirmed by comparing the arrays). Joints
+that no vertex uses are dropped (their transforms are never read), zero-weight slots vanish, and the vertices are ordered into
 contiguous blocks: single-influence vertices by joint (they take a rigid path: one small
 product per joint, no blending), then the others grouped by their largest-weight ("pivot")
 joint, each group with the few joints its vertices use. Every frame's blend is then matrix
@@ -49,6 +49,7 @@ import glob
 import hashlib
 import os
 import threading
+import zlib
 
 import numpy as np
 
@@ -204,20 +205,46 @@ class SkinPlan:
         return self.perm[self.single_bounds[j]:self.single_bounds[j + 1]]
 
 
-_PLANS: "collections.OrderedDict[bytes, SkinPlan]" = collections.OrderedDict()
-_FEATURES: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
+# key → (copies of the arrays it was made from, value); see _recall / _remember.
+_PLANS: "collections.OrderedDict[bytes, tuple]" = collections.OrderedDict()
+_FEATURES: "collections.OrderedDict[tuple, tuple]" = collections.OrderedDict()
 _CACHE_SIZE = 16
 
 
-def _remember(cache, key, value):
-    cache[key] = value
+def _fingerprint(*arrays) -> bytes:
+    """A cheap memoization key of arrays: dtypes, shapes and an Adler-32 of their bytes (~10x
+    faster than ``digest``'s BLAKE2; a hit is confirmed by comparing the arrays themselves, so a
+    collision costs a rebuild, never a wrong result)."""
+    parts = []
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        parts.append(f"{a.dtype.str}{a.shape}{zlib.adler32(a.view(np.uint8).reshape(-1)) if a.size else 0}")
+    return "|".join(parts).encode()
+
+
+def _recall(cache, key, arrays):
+    """The value memoized under ``key`` for exactly these arrays, or None."""
+    entry = cache.get(key)
+    if entry is None:
+        return None
+    kept, value = entry
+    if len(kept) != len(arrays) or not all(np.array_equal(k, a) for k, a in zip(kept, arrays)):
+        return None
+    cache.move_to_end(key)
+    return value
+
+
+def _remember(cache, key, value, arrays):
+    """Memoize ``value`` under ``key`` with copies of the arrays it was made from."""
+    cache[key] = (tuple(np.array(a) for a in arrays), value)
     if len(cache) > _CACHE_SIZE:
         cache.popitem(last=False)
     return value
 
 
 def digest(*arrays) -> bytes:
-    """A digest of arrays' dtypes, shapes and bytes (the memoization key of plans)."""
+    """A collision-resistant digest of arrays' dtypes, shapes and bytes (a memoization key
+    where the inputs are not kept to compare, e.g. animkit.anim.cor's on-disk cache)."""
     h = hashlib.blake2b(digest_size=20)
     for a in arrays:
         a = np.ascontiguousarray(a)
@@ -229,10 +256,9 @@ def digest(*arrays) -> bytes:
 def skin_plan(indices, weights, joint_count, *, normalize_weights=False, vertex_count=None) -> SkinPlan:
     """The (memoized) SkinPlan of validated influences; raises InputError on bad input."""
     idx, w = check_influences(indices, weights, joint_count=joint_count, vertex_count=vertex_count)
-    key = digest(idx, w, np.array([joint_count, normalize_weights]))
-    plan = _PLANS.get(key)
+    key = _fingerprint(idx, w) + f"|{joint_count}|{bool(normalize_weights)}".encode()
+    plan = _recall(_PLANS, key, (idx, w))
     if plan is not None:
-        _PLANS.move_to_end(key)
         return plan
     w = w.astype(np.float64)
     if normalize_weights:
@@ -270,7 +296,7 @@ def skin_plan(indices, weights, joint_count, *, normalize_weights=False, vertex_
                     inverse, multi_t, _alignment_tree(np.abs(dense[multi])))
     for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights):
         a.flags.writeable = False
-    return _remember(_PLANS, key, plan)
+    return _remember(_PLANS, key, plan, (idx, w))
 
 
 def _alignment_tree(w):
@@ -332,10 +358,9 @@ def _features(plan, p, homogeneous, dense, plan_order=False):
     """Weighted point features: dense ``(V, Ju·c)`` in vertex order, or per single-joint block
     ``(Vs_j, c)`` and per group ``(Vg, Jg·c)`` in plan order (c = 4 homogeneous, else 3).
     Memoized per plan and points."""
-    key = (plan.key, digest(p), homogeneous, dense, plan_order)
-    cached = _FEATURES.get(key)
+    key = (plan.key, _fingerprint(p), homogeneous, dense, plan_order)
+    cached = _recall(_FEATURES, key, (p,))
     if cached is not None:
-        _FEATURES.move_to_end(key)
         return cached
     hp = np.concatenate([p, np.ones((p.shape[0], 1), p.dtype)], 1) if homogeneous else p
     if dense:
@@ -349,7 +374,7 @@ def _features(plan, p, homogeneous, dense, plan_order=False):
         blocks = [(w[:, :, None] * hp[rows[a:b]][:, None, :]).reshape(b - a, -1).astype(p.dtype)
                   for (a, b, _, _), w in zip(plan.groups, plan.group_weights)]
         feats = (singles, blocks)
-    return _remember(_FEATURES, key, feats)
+    return _remember(_FEATURES, key, feats, (p,))
 
 
 def _frames_first(u, vertices, frames):
