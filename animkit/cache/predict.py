@@ -122,11 +122,12 @@ class SpatialTables:
         self.fallback = _Entries(t.nbr_rank[lonely], (t.nbr_other[lonely],), t)
 
     def rigid_gather(self, level):
-        """Ranks (a..., b..., c...) of the parallelograms of ``level``, for one gather per level."""
+        """Ranks (a..., b..., c...) of the parallelograms of ``level`` (None: of all levels), for
+        one gather per level."""
         cache = self.__dict__.setdefault("_rigid_gather", {})
         if level not in cache:
             t, lv = self.t, self.parallelogram.level
-            a, b = lv[level], lv[level + 1]
+            a, b = (0, t.par_rank.size) if level is None else (lv[level], lv[level + 1])
             cache[level] = np.concatenate([t.par_a[a:b], t.par_b[a:b], t.par_c[a:b]])
         return cache[level]
 
@@ -257,81 +258,18 @@ class RigidMotion:
         self.coef = np.stack([_dot(d, _cross(e2, e3)) / det, _dot(e1, _cross(d, e3)) / det,
                               _dot(e1, _cross(e2, d)) / det], axis=-1)  # (E, 3)
         self.valid = valid
+        self.all_valid = bool(valid.all())
+        self.valid_f = valid.astype(np.float64)[:, None, None]
         self.count = np.bincount(t.par_rank[valid], minlength=t.vertex_count)
         self.keyframe = keyframe
 
-    def _entries(self, x, a, b):
-        t = self.tables.t
-        # binary64 as the spec says: integer products would overflow (and differ) for big triangles.
-        pa = x[t.par_a[a:b]].astype(np.float64)
-        e1, e2, e3, _ = _triangle_frame(pa, x[t.par_b[a:b]].astype(np.float64), x[t.par_c[a:b]].astype(np.float64))
-        c = self.coef[a:b, None, :]
-        p = pa + c[..., :1] * e1 + c[..., 1:2] * e2 + c[..., 2:] * e3
-        np.rint(p, out=p)
-        np.clip(p, -RIGID_CLAMP, RIGID_CLAMP, out=p)
-        q = p.astype(np.int64)
-        valid = self.valid[a:b]
-        return q if valid.all() else q * valid[:, None, None]
-
-    def _predict(self, x, s, e, par, nbr, par_sum, nbr_sum):
-        """Predictions of ranks s:e in every frame of ``x`` (V, n, 3) from earlier levels."""
-        t = self.tables.t
-        count = self.count[s:e]
-        total = par_sum(self._entries(x, *par))
-        if (count > 0).all():
-            # Most levels have a usable triangle for every vertex: no fallback needed.
-            return rounded_mean(total, count[:, None, None])
-        rigid = rounded_mean(total, np.maximum(count, 1)[:, None, None])
-        # No usable triangle: keyframe position plus the neighbours' mean motion since the keyframe.
-        others = t.nbr_other[nbr[0]:nbr[1]]
-        motion = x[others] - self.keyframe[others, None, :]
-        ncount = self.tables.average.count[s:e]
-        moved = rounded_mean(nbr_sum(motion), np.maximum(ncount, 1)[:, None, None])
-        fallback = self.keyframe[s:e, None, :] + np.where(ncount[:, None, None] > 0, moved, 0)
-        return np.where(count[:, None, None] > 0, rigid, fallback)
-
-    def predict_all(self, x):
-        t, tables = self.tables.t, self.tables
-        return self._predict(x, 0, x.shape[0], (0, t.par_rank.size), (0, t.nbr_rank.size),
-                             tables.parallelogram.segments, tables.average.segments)
-
-    def reconstruct(self, y, orders):
-        """Decoder: frames (V, n, 3) from the keyframe and the temporal residuals ``y`` (V, n-1, 3)."""
-        t, tables = self.tables.t, self.tables
-        n = y.shape[1] + 1
-        x = np.empty((y.shape[0], n, 3), dtype=np.int64)
-        x[:, 0] = self.keyframe
-        # binary64 mirror of x, so each level gathers its triangles once, without conversions.
-        xf = np.empty(x.shape, dtype=np.float64)
-        xf[:, 0] = self.keyframe
-        # E_t - E_0 (orders 1, 2) or E_t (order 0) does not depend on the predictions: one pass.
-        walked = temporal_inverse(np.zeros((y.shape[0], 3), dtype=np.int64), y, orders)
-        anchored = np.array([k > 0 for k in orders])
-        valid_f = self.valid.astype(np.float64)[:, None, None]
-        for level in range(t.level_count):
-            s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
-            a, b = tables.parallelogram.level[level], tables.parallelogram.level[level + 1]
-            count = self.count[s:e]
-            if a < b and (count > 0).all():
-                pred = self._level_rigid(xf, tables.rigid_gather(level), a, b, valid_f,
-                                         tables.parallelogram.level_segments[level], count)
-            else:
-                nbr = (tables.average.level[level], tables.average.level[level + 1])
-                pred = self._predict(x, s, e, (a, b), nbr, tables.parallelogram.level_segments[level],
-                                     tables.average.level_segments[level])
-            # Only frames 1.. are unknown; frame 0's prediction error e_0 anchors the sums.
-            e0 = self.keyframe[s:e] - pred[:, 0]
-            out = x[s:e, 1:]
-            np.add(pred[:, 1:], walked[s:e], out=out)
-            out += np.where(anchored, e0, 0)[:, None, :]
-            xf[s:e, 1:] = out
-        return x
-
-    def _level_rigid(self, xf, gather, a, b, valid_f, segments, count):
-        """Rigid predictions of one level whose vertices all have a usable triangle: the spec's
-        binary64 operations in its order, fused into few passes over (E, n, 3) arrays."""
+    def _entries(self, xf, gather, a, b):
+        """Rounded, clamped predictions (E, n, 3) int64 of parallelograms a:b (0 for unusable
+        triangles) from ``xf``, the frames in binary64; ``gather`` holds their ranks
+        (a..., b..., c...), so one gather reads every triangle. The spec's binary64 operations in
+        its order, fused into few passes."""
         m_entries = b - a
-        g = xf[gather]                              # (3E, n, 3): a, b, c of every entry
+        g = xf[gather]                              # (3E, n, 3)
         pa = g[:m_entries]
         edges = g[m_entries:].reshape((2, m_entries) + g.shape[1:])
         edges -= pa                                 # e1 = b - a, e2 = c - a
@@ -355,10 +293,60 @@ class RigidMotion:
         p += sq                                     # ((a + alpha e1) + beta e2) + gamma e3
         np.rint(p, out=p)
         np.clip(p, -RIGID_CLAMP, RIGID_CLAMP, out=p)
-        valid = valid_f[a:b]
-        if not (valid == 1.0).all():
-            p *= valid
-        total = segments(p.astype(np.int64))
-        if (count == 1).all():
-            return total
-        return rounded_mean(total, count[:, None, None])
+        if not self.all_valid:
+            p *= self.valid_f[a:b]
+        return p.astype(np.int64)
+
+    def _predict(self, x, xf, s, e, par, nbr, par_sum, gather):
+        """Predictions of ranks s:e in every frame of ``x`` (V, n, 3) from earlier levels."""
+        count = self.count[s:e]
+        total = par_sum(self._entries(xf, gather, *par))
+        if count.size and count.min() == count.max() == 1:
+            return total  # one usable triangle each: the mean is the value itself
+        pred = rounded_mean(total, np.maximum(count, 1)[:, None, None])
+        lonely = np.flatnonzero(count == 0)
+        if lonely.size:
+            pred[lonely] = self._fallback(x, s + lonely, nbr)
+        return pred
+
+    def _fallback(self, x, ranks, nbr):
+        """No usable triangle: keyframe position plus the neighbours' mean motion since the
+        keyframe, for the (sorted) ``ranks`` only; ``nbr`` bounds their neighbour entries."""
+        t = self.tables.t
+        r, others = t.nbr_rank[nbr[0]:nbr[1]], t.nbr_other[nbr[0]:nbr[1]]
+        keep = np.isin(r, ranks)
+        others = others[keep]
+        total = _Segments(np.searchsorted(ranks, r[keep]), ranks.size)(x[others] - self.keyframe[others, None, :])
+        ncount = self.tables.average.count[ranks]
+        moved = rounded_mean(total, np.maximum(ncount, 1)[:, None, None])
+        return self.keyframe[ranks, None, :] + np.where(ncount[:, None, None] > 0, moved, 0)
+
+    def predict_all(self, x):
+        t, tables = self.tables.t, self.tables
+        return self._predict(x, x.astype(np.float64), 0, x.shape[0], (0, t.par_rank.size), (0, t.nbr_rank.size),
+                             tables.parallelogram.segments, tables.rigid_gather(None))
+
+    def reconstruct(self, y, orders):
+        """Decoder: frames (V, n, 3) from the keyframe and the temporal residuals ``y`` (V, n-1, 3)."""
+        t, tables = self.tables.t, self.tables
+        x = np.empty((y.shape[0], y.shape[1] + 1, 3), dtype=np.int64)
+        x[:, 0] = self.keyframe
+        # binary64 mirror of x, so each level gathers its triangles once, without conversions.
+        xf = np.empty(x.shape, dtype=np.float64)
+        xf[:, 0] = self.keyframe
+        # E_t - E_0 (orders 1, 2) or E_t (order 0) does not depend on the predictions: one pass.
+        walked = temporal_inverse(np.zeros((y.shape[0], 3), dtype=np.int64), y, orders)
+        anchored = np.array([k > 0 for k in orders])
+        for level in range(t.level_count):
+            s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
+            par = (tables.parallelogram.level[level], tables.parallelogram.level[level + 1])
+            nbr = (tables.average.level[level], tables.average.level[level + 1])
+            pred = self._predict(x, xf, s, e, par, nbr, tables.parallelogram.level_segments[level],
+                                 tables.rigid_gather(level))
+            # Only frames 1.. are unknown; frame 0's prediction error e_0 anchors the sums.
+            e0 = self.keyframe[s:e] - pred[:, 0]
+            out = x[s:e, 1:]
+            np.add(pred[:, 1:], walked[s:e], out=out)
+            out += np.where(anchored, e0, 0)[:, None, :]
+            xf[s:e, 1:] = out
+        return x
