@@ -377,38 +377,63 @@ def _features(plan, p, homogeneous, dense, plan_order=False):
     return _remember(_FEATURES, key, feats, (p,))
 
 
-def _frames_first(u, vertices, frames):
-    """(V, F·3) → contiguous (F, V, 3): a 2-D transpose of 3-float records (viewed as one
-    opaque item each, which NumPy copies about twice as fast as strided floats)."""
-    item = np.dtype((np.void, 3 * u.dtype.itemsize))
-    records = np.ascontiguousarray(u).view(item).reshape(vertices, frames)
-    return np.ascontiguousarray(records.T).view(u.dtype).reshape(frames, vertices, 3)
+#: Work arrays up to this many bytes are kept per thread and reused (see ``_scratch``).
+_SCRATCH_BYTES = 64 << 20
+_scratch_arrays = threading.local()
+
+
+def _scratch(name, shape, dtype):
+    """A reusable (per thread, per ``name``) uninitialized work array; never returned to a
+    caller. Big temporaries allocated afresh on every call cost page faults (glibc gives freed
+    blocks of a few MB back to the OS, and the kernel zeroes them again on the next call):
+    CesiumMan LBS, 48 frames, 7.5 ms of CPU time against 3.3 ms with them kept."""
+    dtype = np.dtype(dtype)
+    size = int(np.prod(shape))
+    if size * dtype.itemsize > _SCRATCH_BYTES:
+        return np.empty(shape, dtype)
+    buf = getattr(_scratch_arrays, name, None)
+    if buf is None or buf.dtype != dtype or buf.size < size:
+        buf = np.empty(size, dtype)
+        setattr(_scratch_arrays, name, buf)
+    return buf[:size].reshape(shape)
+
+
+def _records(a, shape):
+    """Contiguous ``a`` (..., 3) viewed as 3-float records of ``shape`` (NumPy moves one opaque
+    item about twice as fast as three strided floats)."""
+    return a.view(np.dtype((np.void, 3 * a.dtype.itemsize))).reshape(shape)
+
+
+def _frames_first(u, out):
+    """Contiguous (V, F·3) → ``out`` (F, V, 3) contiguous: a 2-D transpose of records."""
+    frames, vertices = out.shape[:2]
+    _records(out, (frames, vertices))[...] = _records(u, (vertices, frames)).T
 
 
 def _to_vertex_order(plan, out):
-    """(F, V, 3) in plan order → vertex order: one gather of 3-float records per frame."""
-    item = np.dtype((np.void, 3 * out.dtype.itemsize))
-    records = out.view(item).reshape(out.shape[:2])
-    return np.take(records, plan.inverse, axis=1).view(out.dtype).reshape(out.shape)
+    """(F, V, 3) in plan order → a new array in vertex order: one gather of records per frame."""
+    return np.take(_records(out, out.shape[:2]), plan.inverse, axis=1).view(out.dtype).reshape(out.shape)
 
 
-def _linear(plan, p, mats, *, plan_order=False):
-    """Σ_j w_vj (A_j p_v [+ t_j]) for every vertex and frame, ``(F, V, 3)`` in p's dtype, in
-    vertex order or (``plan_order``) in plan order; ``mats`` (F, Ju, 3, 4) with translations or
-    (F, Ju, 3, 3) without."""
+def _linear(plan, p, mats, *, plan_order=False, out=None):
+    """Σ_j w_vj (A_j p_v [+ t_j]) for every vertex and frame, ``(F, V, 3)`` in p's dtype (into
+    ``out`` if given), in vertex order or (``plan_order``) in plan order; ``mats`` (F, Ju, 3, 4)
+    with translations or (F, Ju, 3, 3) without."""
     frames, joints, _, width = mats.shape
     dtype = p.dtype
     dense = joints <= DENSE_JOINTS
     feats = _features(plan, p, width == 4, dense, plan_order)
-    out = np.empty((frames, plan.vertex_count, 3), dtype)
+    if out is None:
+        out = np.empty((frames, plan.vertex_count, 3), dtype)
     for chunk in _chunks(frames, plan.vertex_count * 6, _LINEAR_CHUNK_FLOATS):
         x = mats[chunk].transpose(1, 3, 0, 2).reshape(joints, width, -1).astype(dtype)  # (Ju, c, 3F)
-        nf = x.shape[-1] // 3
+        u = _scratch("linear", (plan.vertex_count, x.shape[-1]), dtype)
         if dense:
-            out[chunk] = _frames_first(feats @ x.reshape(joints * width, -1), plan.vertex_count, nf)
+            np.matmul(feats, x.reshape(joints * width, -1), out=u)
+            _frames_first(u, out[chunk])
             continue
         singles, blocks = feats
-        u = np.zeros((plan.vertex_count, x.shape[-1]), dtype)
+        u[plan.multi.stop:] = 0  # weightless vertices
         for j, f in enumerate(singles):
             if f.shape[0]:
                 u[plan.single_bounds[j]:plan.single_bounds[j + 1]] = f @ x[j]
@@ -416,9 +441,11 @@ def _linear(plan, p, mats, *, plan_order=False):
         for (a, b, _, cols), f in zip(plan.groups, blocks):
             u[base + a:base + b] = f @ x[cols].reshape(cols.size * width, -1)
         if plan_order:
-            out[chunk] = _frames_first(u, plan.vertex_count, nf)
+            _frames_first(u, out[chunk])
         else:
-            out[chunk][:, plan.perm] = _frames_first(u, plan.vertex_count, nf)
+            ordered = _scratch("linear_plan_order", out[chunk].shape, dtype)
+            _frames_first(u, ordered)
+            out[chunk][:, plan.perm] = ordered
     return out
 
 
@@ -606,8 +633,8 @@ def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
     dtype = p.dtype
     frames = m.shape[0]
     # Everything is computed in plan order (contiguous blocks) and put in vertex order once.
-    out = np.empty((frames, plan.vertex_count, 3), dtype)
-    out_n = None if n is None else np.empty((frames, plan.vertex_count, 3), dtype)
+    out = _scratch("plan_order", (frames, plan.vertex_count, 3), dtype)
+    out_n = None if n is None else _scratch("plan_order_normals", (frames, plan.vertex_count, 3), dtype)
     singles = slice(0, plan.multi.start)
     rest = slice(plan.multi.stop, plan.vertex_count)
     rows = plan.multi_vertices
@@ -667,8 +694,10 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
     q_points = p.copy()
     q_points[rows[has_center]] = c[rows[has_center]]
     offsets = (p[rows] - q_points[rows]).T[:, None, :].astype(dtype)  # (3, 1, Vm) components
-    out = _linear(plan, q_points, m[..., :3, :], plan_order=True)
-    out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m), plan_order=True)
+    shape = (m.shape[0], plan.vertex_count, 3)
+    out = _linear(plan, q_points, m[..., :3, :], plan_order=True, out=_scratch("plan_order", shape, dtype))
+    out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m), plan_order=True,
+                                           out=_scratch("plan_order_normals", shape, dtype))
     if rows.size:
         block = out[:, plan.multi]
         normal_rows = None if n is None else n[rows].T[:, None, :]

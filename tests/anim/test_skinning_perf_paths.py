@@ -89,3 +89,23 @@ def test_in_place_changes_of_influences_and_points_are_seen():
     # float64 throughout: only round-off of a few products separates the two (1e-12 is ~1e4 ulp).
     np.testing.assert_allclose(skinning.lbs(points, indices, weights, xforms),
                                _gathered_lbs(points, indices, weights, xforms), atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["lbs", "dqs", "cor"])
+def test_results_do_not_share_memory_with_later_calls(method):
+    """Work arrays are reused between calls; a returned result must never be one of them."""
+    rng = np.random.default_rng(3)
+    points, indices, weights, xforms = _rig(rng, vertices=40, joints=4, k=3)
+    rigid = np.tile(np.eye(4), (2, 4, 1, 1))
+    rigid[1, :, :3, 3] = rng.normal(size=(4, 3))
+    centers = points + 0.1  # any finite centers: only the aliasing is under test
+
+    def run(m):
+        if method == "cor":
+            return skinning.cor(points, indices, weights, m, centers)
+        return getattr(skinning, method)(points, indices, weights, m)
+
+    first = run(rigid)
+    kept = first.copy()
+    run(rigid[::-1].copy())
+    np.testing.assert_array_equal(first, kept)
