@@ -241,7 +241,8 @@ def _read_clip(anim_prim, skeleton, tcps):
         attr = attrs[field]
         if not attr.HasValue():
             return None
-        values = [attr.Get(t) for t in samples]
+        query = Usd.AttributeQuery(attr)  # resolves the value source once, not per Get (~2x faster)
+        values = [query.Get(t) for t in samples]
         expected = count if field != "blendShapeWeights" else len(shapes)
         sizes = [0 if v is None else len(v) for v in values]
         if any(n != expected for n in sizes):
@@ -348,7 +349,8 @@ def _read_mesh(prim, tcps, up, rig_of):
     codes = list(points_attr.GetTimeSamples())
     point_samples = point_times = normal_samples = None
     if len(codes) > 1:
-        frames = [points_attr.Get(t) for t in codes]  # one pxr read per sample, one conversion
+        query = Usd.AttributeQuery(points_attr)  # value source resolved once, not per Get
+        frames = [query.Get(t) for t in codes]  # one pxr read per sample, one conversion
         sizes = {0 if f is None else len(f) for f in frames}
         if len(sizes) != 1:
             raise FormatError(f"mesh {name}: 'points' changes its count over time ({sorted(sizes)}); animkit needs fixed connectivity")
