@@ -521,22 +521,24 @@ def _inverse_norm2(x, y, z, w):
     return np.divide(2, n2, out=n2)
 
 
-def _rotate_components(q, v):
+def _rotate_components(q, v, into=None, add=False):
     """Rotate component arrays ``v`` (3, ...) by quaternion components ``q`` (4, ...): the
     formula of ``animkit.math.quat.rotate`` (v + 2/n² (w c + q_v × c), c = q_v × v, exact for
     any non-zero norm n) on a structure-of-arrays layout, written into ``(..., 3)``. Private on
     purpose: on (F, V) batches it runs several times faster than the interleaved (..., 4) API
-    (``animkit bench skin``, "DQS per-vertex kernel"), which DQS/CoR throughput needs."""
+    (``animkit bench skin``, "DQS per-vertex kernel"), which DQS/CoR throughput needs.
+    ``into``/``add``: see ``_finish_rotation``."""
     x, y, z, w = q
     s = _inverse_norm2(x, y, z, w)
     c = _cross_components(x, y, z, *v)
-    return _finish_rotation(x, y, z, w, s, c, v, None)
+    return _finish_rotation(x, y, z, w, s, c, v, None, into, add)
 
 
-def _finish_rotation(x, y, z, w, s, c, v, dw):
-    """v + s (w c + q_v × c [− dw q_v]) into a new (..., 3) array."""
+def _finish_rotation(x, y, z, w, s, c, v, dw, into=None, add=False):
+    """v + s (w c + q_v × c [− dw q_v]) written into ``into`` (..., 3) (added to it with
+    ``add``; no intermediate result array and copy), or into a new array."""
     e = _cross_components(x, y, z, *c)
-    out = np.empty(s.shape + (3,), s.dtype)
+    out = np.empty(s.shape + (3,), s.dtype) if into is None else into
     for i, (ci, ei, qi) in enumerate(zip(c, e, (x, y, z))):
         t = w * ci
         t += ei
@@ -544,21 +546,26 @@ def _finish_rotation(x, y, z, w, s, c, v, dw):
             t -= dw * qi
         t *= s
         t += v[i]
-        out[..., i] = t
+        if add:
+            out[..., i] += t
+        else:
+            out[..., i] = t
     return out
 
 
-def _dual_quaternion_components(b, p):
+def _dual_quaternion_components(b, p, into=None, add=False):
     """Rigid motion of blended dual quaternion components ``b`` (8, ...) applied to points
     ``p`` (3, ...), written into ``(..., 3)``: R(q) p + t with t the vector part of
     2 d q* / |q|² — the formula of ``animkit.math.dualquat.transform_points`` (whose
     normalization's correction of d along q drops out of t). With e = q_v × p + d_v the two
-    parts share their cross products: p' = p + s (w e + q_v × e − d_w q_v), s = 2/|q|²."""
+    parts share their cross products: p' = p + s (w e + q_v × e − d_w q_v), s = 2/|q|².
+    ``into``/``add``: see ``_finish_rotation``."""
     x, y, z, w, dx, dy, dz, dw = b
     s = _inverse_norm2(x, y, z, w)
-    c = _cross_components(x, y, z, *p)
-    e = (c[0] + dx, c[1] + dy, c[2] + dz)
-    return _finish_rotation(x, y, z, w, s, e, p, dw)
+    e = _cross_components(x, y, z, *p)
+    for ei, di in zip(e, (dx, dy, dz)):
+        ei += di  # e is fresh: in place
+    return _finish_rotation(x, y, z, w, s, e, p, dw, into, add)
 
 
 def _in_frame_blocks(kernel, comps, v, out, *, add=False):
@@ -568,11 +575,7 @@ def _in_frame_blocks(kernel, comps, v, out, *, add=False):
     step = max(1, _KERNEL_ELEMENTS // max(count, 1))
     for start in range(0, frames, step):
         f = slice(start, start + step)
-        result = kernel(comps[:, f], v if v.shape[1] == 1 else v[:, f])
-        if add:
-            out[f] += result
-        else:
-            out[f] = result
+        kernel(comps[:, f], v if v.shape[1] == 1 else v[:, f], into=out[f], add=add)
 
 
 def _stretched(plan, p, stretch):
