@@ -21,7 +21,9 @@ from animkit.math.mesh import bounding_box
 
 from . import container, entropy, predict, quantize, traversal
 
-DEFAULT_LEVEL = 17
+#: zstd level: 16 (btopt) gave smaller files than 17 (btultra) on the shared horse and samba, at
+#: 1.2-2.4x its speed; 9-12 would be faster still but 1.5-2.5% larger (measured by stream).
+DEFAULT_LEVEL = 16
 DEFAULT_NORMAL_BITS = 12
 UV_BITS = 16
 #: The encoder scores predictors on at most this many motion frames of a group (evenly spaced).
@@ -85,7 +87,7 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
     picks = np.unique(np.linspace(1, n, min(n, SCORE_FRAMES)).round().astype(int)) - 1
     options = {}
     for k in k_candidates:
-        y = predict.temporal_forward(x, (k,) * 3)[:, picks]
+        y = predict.temporal_forward(x, (k,) * 3, picks)
         for mode in linear:
             options[(k, mode)] = entropy.estimated_bits(tables.residuals(y, (mode,) * 3))
     chosen, total = None, np.inf
@@ -95,7 +97,7 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
     rigid_errors = None
     if use_rigid:
         err = x - predict.RigidMotion(tables, x[:, 0]).predict_all(x)
-        rigid = {k: entropy.estimated_bits(predict.temporal_forward(err, (k,) * 3)[:, picks]) for k in k_candidates}
+        rigid = {k: entropy.estimated_bits(predict.temporal_forward(err, (k,) * 3, picks)) for k in k_candidates}
         best = [min(rigid, key=lambda k: (rigid[k][a], k)) for a in range(3)]
         if sum(rigid[k][a] for a, k in enumerate(best)) < total:
             chosen = [(k, predict.SPATIAL_RIGID) for k in best]

@@ -178,8 +178,23 @@ class SpatialTables:
         return z
 
 
-def temporal_forward(x, orders):
-    """Frames 1..n-1 of ``x`` (V, n, D) as temporal residual sources (V, n-1, D), per axis order."""
+def temporal_forward(x, orders, picks=None):
+    """Frames 1..n-1 of ``x`` (V, n, D) as temporal residual sources (V, n-1, D), per axis order;
+    with ``picks`` (sorted motion indices) only those columns, reading only the frames they need."""
+    if picks is not None:
+        picks = np.asarray(picks)
+        cur = x[:, picks]
+        motion = x[:, picks + 1] - cur
+        if all(k == 1 for k in orders):
+            return motion
+        before = cur - x[:, np.maximum(picks - 1, 0)]  # 0 where the pick is the first motion frame
+        out = np.empty(motion.shape, dtype=np.int64)
+        for axis, k in enumerate(orders):
+            out[..., axis] = (cur[..., axis] + motion[..., axis] if k == 0 else
+                              motion[..., axis] if k == 1 else motion[..., axis] - before[..., axis])
+        return out
+    if all(k == 1 for k in orders):
+        return np.diff(x, axis=1)
     out = np.empty((x.shape[0], x.shape[1] - 1, x.shape[2]), dtype=np.int64)
     for axis, k in enumerate(orders):
         xa = x[..., axis]
@@ -207,10 +222,6 @@ def temporal_inverse(first, y, orders):
             out[..., axis] = first[:, None, axis] + np.cumsum(np.cumsum(ya, axis=1), axis=1)
     return out
 
-
-# Cyclic component shifts for the cross product: (u x w)_i = u_(i+1) w_(i+2) - u_(i+2) w_(i+1).
-_NEXT = np.array([1, 2, 0])
-_AFTER = np.array([2, 0, 1])
 
 #: Rigid predictions are clamped to ±2^24 before conversion so a near-degenerate keyframe
 #: triangle (huge coefficients) can neither overflow nor produce non-integers.
@@ -259,48 +270,53 @@ class RigidMotion:
                               _dot(e1, _cross(e2, d)) / det], axis=-1)  # (E, 3)
         self.valid = valid
         self.all_valid = bool(valid.all())
-        self.valid_f = valid.astype(np.float64)[:, None, None]
+        self.valid_f = valid.astype(np.float64)[:, None]
         self.count = np.bincount(t.par_rank[valid], minlength=t.vertex_count)
         self.keyframe = keyframe
 
-    def _entries(self, xf, gather, a, b):
+    def _entries(self, xs, gather, a, b):
         """Rounded, clamped predictions (E, n, 3) int64 of parallelograms a:b (0 for unusable
-        triangles) from ``xf``, the frames in binary64; ``gather`` holds their ranks
-        (a..., b..., c...), so one gather reads every triangle. The spec's binary64 operations in
-        its order, fused into few passes."""
-        m_entries = b - a
-        g = xf[gather]                              # (3E, n, 3)
-        pa = g[:m_entries]
-        edges = g[m_entries:].reshape((2, m_entries) + g.shape[1:])
-        edges -= pa                                 # e1 = b - a, e2 = c - a
-        u, w = edges[..., _NEXT], edges[..., _AFTER]
-        m = u[0] * w[1]
-        m -= w[0] * u[1]                            # m = e1 x e2, component by component
-        sq = m * m
-        length = sq[..., 0] + sq[..., 1]
-        length += sq[..., 2]                        # m.m left to right
+        triangles). ``xs`` holds the frames in binary64, component-major (3, V, n), so every
+        coordinate below is one contiguous array; ``gather`` holds the entries' ranks
+        (a..., b..., c...), so one gather reads every triangle. The spec's binary64 operations
+        in its order."""
+        count = b - a
+        g = xs[:, gather]                           # (3, 3E, n)
+        pa = g[:, :count]
+        edges = g[:, count:].reshape(3, 2, count, g.shape[2])
+        edges -= pa[:, None]
+        e1, e2 = edges[:, 0], edges[:, 1]           # e1 = b - a, e2 = c - a
+        m = np.empty_like(pa)
+        for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+            np.multiply(e1[j], e2[k], out=m[i])
+            m[i] -= e1[k] * e2[j]                   # m = e1 x e2
+        length = m[0] * m[0]
+        length += m[1] * m[1]
+        length += m[2] * m[2]                       # m.m left to right
         np.sqrt(length, out=length)
         np.sqrt(length, out=length)
         # m.m is an integer (products of integers), so length > 0 means length >= 1.
         np.maximum(length, 1.0, out=length)
-        m /= length[..., None]                      # e3 (0 where m = 0)
-        c = self.coef[a:b, None, :]
-        p = c[..., 0:1] * edges[0]
+        m /= length                                 # e3 (0 where m = 0)
+        c = self.coef[a:b].T[:, :, None]            # alpha, beta, gamma: (3, E, 1)
+        p = c[0] * e1
         p += pa
-        np.multiply(c[..., 1:2], edges[1], out=sq)
-        p += sq
-        np.multiply(c[..., 2:3], m, out=sq)
-        p += sq                                     # ((a + alpha e1) + beta e2) + gamma e3
+        t = c[1] * e2
+        p += t
+        np.multiply(c[2], m, out=t)
+        p += t                                      # ((a + alpha e1) + beta e2) + gamma e3
         np.rint(p, out=p)
         np.clip(p, -RIGID_CLAMP, RIGID_CLAMP, out=p)
         if not self.all_valid:
             p *= self.valid_f[a:b]
-        return p.astype(np.int64)
+        out = np.empty(p.shape[1:] + (3,), dtype=np.int64)
+        out[...] = p.transpose(1, 2, 0)
+        return out
 
-    def _predict(self, x, xf, s, e, par, nbr, par_sum, gather):
+    def _predict(self, x, xs, s, e, par, nbr, par_sum, gather):
         """Predictions of ranks s:e in every frame of ``x`` (V, n, 3) from earlier levels."""
         count = self.count[s:e]
-        total = par_sum(self._entries(xf, gather, *par))
+        total = par_sum(self._entries(xs, gather, *par))
         if count.size and count.min() == count.max() == 1:
             return total  # one usable triangle each: the mean is the value itself
         pred = rounded_mean(total, np.maximum(count, 1)[:, None, None])
@@ -323,7 +339,8 @@ class RigidMotion:
 
     def predict_all(self, x):
         t, tables = self.tables.t, self.tables
-        return self._predict(x, x.astype(np.float64), 0, x.shape[0], (0, t.par_rank.size), (0, t.nbr_rank.size),
+        xs = np.ascontiguousarray(x.transpose(2, 0, 1), dtype=np.float64)
+        return self._predict(x, xs, 0, x.shape[0], (0, t.par_rank.size), (0, t.nbr_rank.size),
                              tables.parallelogram.segments, tables.rigid_gather(None))
 
     def reconstruct(self, y, orders):
@@ -331,9 +348,9 @@ class RigidMotion:
         t, tables = self.tables.t, self.tables
         x = np.empty((y.shape[0], y.shape[1] + 1, 3), dtype=np.int64)
         x[:, 0] = self.keyframe
-        # binary64 mirror of x, so each level gathers its triangles once, without conversions.
-        xf = np.empty(x.shape, dtype=np.float64)
-        xf[:, 0] = self.keyframe
+        # binary64 component-major mirror of x, read by the rigid kernel without conversions.
+        xs = np.empty((3,) + x.shape[:2], dtype=np.float64)
+        xs[:, :, 0] = self.keyframe.T
         # E_t - E_0 (orders 1, 2) or E_t (order 0) does not depend on the predictions: one pass.
         walked = temporal_inverse(np.zeros((y.shape[0], 3), dtype=np.int64), y, orders)
         anchored = np.array([k > 0 for k in orders])
@@ -341,12 +358,12 @@ class RigidMotion:
             s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
             par = (tables.parallelogram.level[level], tables.parallelogram.level[level + 1])
             nbr = (tables.average.level[level], tables.average.level[level + 1])
-            pred = self._predict(x, xf, s, e, par, nbr, tables.parallelogram.level_segments[level],
+            pred = self._predict(x, xs, s, e, par, nbr, tables.parallelogram.level_segments[level],
                                  tables.rigid_gather(level))
             # Only frames 1.. are unknown; frame 0's prediction error e_0 anchors the sums.
             e0 = self.keyframe[s:e] - pred[:, 0]
             out = x[s:e, 1:]
             np.add(pred[:, 1:], walked[s:e], out=out)
             out += np.where(anchored, e0, 0)[:, None, :]
-            xf[s:e, 1:] = out
+            xs[:, s:e, 1:] = out.transpose(2, 0, 1)
         return x
