@@ -8,8 +8,10 @@ serial one. A second table measures the peak resident memory of a fresh process 
 sequences of growing length streaming, against the whole-array encoder.
 """
 
+import contextlib
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -22,6 +24,8 @@ from animkit.bench import Table, median_time
 SOURCE = "samba.npz"
 FULL_FRAMES = 5000
 QUICK_FRAMES = 96
+ROUNDS_FULL = 3
+ROUNDS_QUICK = 1
 
 
 class RepeatedFrames:
@@ -36,6 +40,20 @@ class RepeatedFrames:
     def __getitem__(self, index):
         start, stop, step = index.indices(self.frame_count)
         return self.base[np.arange(start, stop, step) % len(self.base)]
+
+
+def _dask_client(stack, table):
+    """A client of a 2-worker LocalCluster on loopback, closed with ``stack``; None without Dask."""
+    try:
+        import dask.distributed as distributed
+    except ImportError:
+        table.notes.append("dask.distributed is not installed (pip install 'animkit[dask]'): no Dask row")
+        return None
+    cluster = stack.enter_context(distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, host="127.0.0.1"))
+    client = stack.enter_context(distributed.Client(cluster))
+    client.wait_for_workers(2, timeout=60)
+    return client
 
 
 def _load(data_dir):
@@ -63,45 +81,35 @@ def run(*, data_dir, quick, report):
     source = RepeatedFrames(base, frames)
     raw_mb = frames * base.shape[1] * 12 / 1e6
     whole = source[0:frames]
-    with tempfile.TemporaryDirectory(prefix="animkit-bench-parallel-") as tmp:
+    rounds = ROUNDS_QUICK if quick else ROUNDS_FULL
+    with tempfile.TemporaryDirectory(prefix="animkit-bench-parallel-") as tmp, \
+            contextlib.ExitStack() as stack:
         tmp = Path(tmp)
-        serial_path = tmp / "serial.akc"
-        runs = [
-            ("serial: cache.encode", lambda: cache.encode(serial_path, whole, faces)),
-            ("cache.encode threads=2 (threads)", lambda: cache.encode(tmp / "threads.akc", whole, faces, threads=2)),
-            ("encode_parallel workers=1 (streaming)",
-             lambda: parallel.encode_parallel(tmp / "stream.akc", source, faces, workers=1)),
-            ("encode_parallel workers=2 (processes)",
-             lambda: parallel.encode_parallel(tmp / "workers.akc", source, faces, workers=2)),
-        ]
-        repeat = 1
-        seconds = {}
-        for name, fn in runs:
-            seconds[name] = median_time(fn, repeat=repeat, warmup=0)
-        outputs = {"cache.encode threads=2 (threads)": "threads.akc",
-                   "encode_parallel workers=1 (streaming)": "stream.akc",
-                   "encode_parallel workers=2 (processes)": "workers.akc"}
-        dask_name = "encode_parallel on a 2-worker Dask LocalCluster"
-        try:
-            import dask.distributed as distributed
-        except ImportError:
-            timing.notes.append("dask.distributed is not installed (pip install 'animkit[dask]'): no Dask row")
-        else:
-            with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                          dashboard_address=None, host="127.0.0.1") as cluster, \
-                    distributed.Client(cluster) as client:
-                client.wait_for_workers(2, timeout=60)
-                seconds[dask_name] = median_time(
-                    lambda: parallel.encode_parallel(tmp / "dask.akc", source, faces, client=client),
-                    repeat=repeat, warmup=0)
-            outputs[dask_name] = "dask.akc"
-        expected = serial_path.read_bytes()
-        serial = seconds["serial: cache.encode"]
-        for name, value in seconds.items():
-            same = "yes" if name not in outputs else ("yes" if (tmp / outputs[name]).read_bytes() == expected else "NO")
+        runs = {
+            "serial: cache.encode": ("serial.akc", lambda out: cache.encode(out, whole, faces)),
+            "cache.encode threads=2 (threads)": ("threads.akc", lambda out: cache.encode(out, whole, faces, threads=2)),
+            "encode_parallel workers=1 (streaming)":
+                ("stream.akc", lambda out: parallel.encode_parallel(out, source, faces, workers=1)),
+            "encode_parallel workers=2 (processes)":
+                ("workers.akc", lambda out: parallel.encode_parallel(out, source, faces, workers=2)),
+        }
+        client = _dask_client(stack, timing)
+        if client is not None:
+            runs["encode_parallel on a 2-worker Dask LocalCluster"] = (
+                "dask.akc", lambda out: parallel.encode_parallel(out, source, faces, client=client))
+        # Rounds interleave the methods, so a change in the machine's load hits all of them alike.
+        samples = {name: [] for name in runs}
+        for _ in range(rounds):
+            for name, (file_name, fn) in runs.items():
+                samples[name].append(median_time(lambda: fn(tmp / file_name), repeat=1, warmup=0))
+        expected = (tmp / "serial.akc").read_bytes()
+        serial = statistics.median(samples["serial: cache.encode"])
+        for name, (file_name, _) in runs.items():
+            value = statistics.median(samples[name])
+            same = "yes" if (tmp / file_name).read_bytes() == expected else "NO"
             timing.add(name, frames, base.shape[1], value, raw_mb / value, serial / value, same)
     timing.notes.append(f"{SOURCE} ({base.shape[0]} frames) repeated to {frames} frames; 16 bits, keyframe "
-                        f"interval 32, zstd level of the codec's default; median of {repeat} run(s), "
+                        f"interval 32, zstd level of the codec's default; median of {rounds} interleaved round(s), "
                         f"Dask cluster start-up not timed")
     timing.notes.append("speed-up = serial seconds / method seconds, measured in this run on this machine")
     timing.notes.append(f"{os.cpu_count()} CPUs; 1-minute load average {load_before:.1f} before and "
