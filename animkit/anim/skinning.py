@@ -47,6 +47,7 @@ import dataclasses
 import functools
 import glob
 import hashlib
+import math
 import os
 import threading
 import zlib
@@ -388,7 +389,7 @@ def _scratch(name, shape, dtype):
     blocks of a few MB back to the OS, and the kernel zeroes them again on the next call):
     CesiumMan LBS, 48 frames, 7.5 ms of CPU time against 3.3 ms with them kept."""
     dtype = np.dtype(dtype)
-    size = int(np.prod(shape))
+    size = math.prod(shape)  # not np.prod: this runs on every call, and small calls count
     if size * dtype.itemsize > _SCRATCH_BYTES:
         return np.empty(shape, dtype)
     buf = getattr(_scratch_arrays, name, None)
