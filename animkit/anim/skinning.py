@@ -489,9 +489,15 @@ def _blend_by_pivot(plan, values):
     # Flip whole joints (q and -q are one motion) so joints sharing vertices sit in one
     # hemisphere: then one product blends every vertex, and only the pivot groups where a flip
     # against the pivot remains are redone.
-    for j, ref in plan.align:
-        opposite = np.einsum("fc,fc->f", values[:, j, :4], values[:, ref, :4]) < 0
-        values[opposite, j] *= -1
+    # All pairs' dot products in one call; the signs then follow the tree order (a joint's
+    # reference is aligned before it), on (F,) arrays only.
+    if plan.align:
+        joint, ref = np.array(plan.align).T
+        dots = np.einsum("fpc,fpc->fp", values[:, joint, :4], values[:, ref, :4])
+        sign = np.ones((frames, values.shape[1]), values.dtype)
+        for k, (j, r) in enumerate(plan.align):
+            sign[:, j] = np.where(sign[:, r] * dots[:, k] < 0, -1, 1)
+        values *= sign[..., None]
     by_component = np.ascontiguousarray(values.transpose(2, 0, 1))  # (C, F, Ju)
     vm = plan.multi.stop - plan.multi.start
     buf = (by_component.reshape(comps * frames, -1) @ plan.multi_weights_t.astype(values.dtype)).reshape(comps, frames, vm)
