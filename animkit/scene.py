@@ -106,8 +106,10 @@ class Skin:
 
     def __post_init__(self):
         infl = self.influences
-        # Computed once: the joints some point is bound to with a non-zero weight.
-        used = np.unique(infl.indices[infl.weights != 0])
+        # Computed once: the joints some point is bound to with a non-zero weight (sorted; a
+        # bincount of the validated, non-negative indices is ~10x faster than np.unique's hash).
+        bound = infl.indices[infl.weights != 0]
+        used = np.flatnonzero(np.bincount(bound.ravel())).astype(infl.indices.dtype) if bound.size else bound[:0].copy()
         used.flags.writeable = False
         object.__setattr__(self, "_used", used)
 
