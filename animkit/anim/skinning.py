@@ -34,6 +34,11 @@ products over all frames at once:
   Single-influence vertices move rigidly by their joint (one product, no blend, no
   normalization). Results are assembled in plan order and put in vertex order by one gather.
 
+The three functions run NumPy's OpenBLAS on one thread (``serial_blas``: these products are
+small, and threads that wait for each other on a busy machine cost 10x), keep their big
+temporaries in per-thread work arrays (``_scratch``: fresh multi-MB arrays page-fault on every
+call) and run the per-vertex rotations by cache-sized blocks of frames (``_in_frame_blocks``).
+
 ``animkit bench skin`` times these strategies against gathering the k influences per vertex
 (its "blend strategy" and "DQS per-vertex kernel" tables).
 """
