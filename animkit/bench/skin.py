@@ -13,7 +13,6 @@ read. Speed is measured here, never asserted in tests.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 
@@ -132,9 +131,8 @@ def run(*, data_dir, quick, report):
                             "All columns of a rig are timed in alternating rounds (median of round medians).")
     throughput.notes.append("CoR excludes its one-time precomputation (see the CoR precompute table).")
     throughput.notes.append(
-        f"BLAS threads: OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset (OpenBLAS default)')}. "
-        "animkit's blends are BLAS products; on a busy machine OpenBLAS's threads wait for each other, so "
-        "OPENBLAS_NUM_THREADS=1 gives the like-for-like figure against USD's serial column.")
+        "BLAS threads: animkit's skinning runs its (small) BLAS products on one thread by itself "
+        "(anim.skinning.serial_blas), so its column is single-threaded like USD's serial one.")
 
     _strategy_table(report, rigs, quick, repeat)
     _kernel_table(report, rigs, repeat)
