@@ -270,53 +270,51 @@ class RigidMotion:
                               _dot(e1, _cross(e2, d)) / det], axis=-1)  # (E, 3)
         self.valid = valid
         self.all_valid = bool(valid.all())
-        self.valid_f = valid.astype(np.float64)[:, None]
+        self.valid_f = valid.astype(np.float64)[:, None, None]
         self.count = np.bincount(t.par_rank[valid], minlength=t.vertex_count)
         self.keyframe = keyframe
 
-    def _entries(self, xs, gather, a, b):
+    def _entries(self, x, gather, a, b):
         """Rounded, clamped predictions (E, n, 3) int64 of parallelograms a:b (0 for unusable
-        triangles). ``xs`` holds the frames in binary64, component-major (3, V, n), so every
-        coordinate below is one contiguous array; ``gather`` holds the entries' ranks
-        (a..., b..., c...), so one gather reads every triangle. The spec's binary64 operations
-        in its order."""
+        triangles) from the frames ``x`` (V, n, 3); ``gather`` holds the entries' ranks
+        (a..., b..., c...), so one gather and one conversion read every triangle. The spec's
+        binary64 operations in its order, in place where possible."""
         count = b - a
-        g = xs[:, gather]                           # (3, 3E, n)
-        pa = g[:, :count]
-        edges = g[:, count:].reshape(3, 2, count, g.shape[2])
-        edges -= pa[:, None]
-        e1, e2 = edges[:, 0], edges[:, 1]           # e1 = b - a, e2 = c - a
+        # binary64 as the spec says: integer products would overflow (and differ) for big triangles.
+        g = x[gather].astype(np.float64)            # (3E, n, 3)
+        pa = g[:count]
+        edges = g[count:].reshape((2, count) + g.shape[1:])
+        edges -= pa
+        e1, e2 = edges[0], edges[1]                 # e1 = b - a, e2 = c - a
         m = np.empty_like(pa)
         for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-            np.multiply(e1[j], e2[k], out=m[i])
-            m[i] -= e1[k] * e2[j]                   # m = e1 x e2
-        length = m[0] * m[0]
-        length += m[1] * m[1]
-        length += m[2] * m[2]                       # m.m left to right
+            np.multiply(e1[..., j], e2[..., k], out=m[..., i])
+            m[..., i] -= e1[..., k] * e2[..., j]    # m = e1 x e2
+        length = m[..., 0] * m[..., 0]
+        length += m[..., 1] * m[..., 1]
+        length += m[..., 2] * m[..., 2]             # m.m left to right
         np.sqrt(length, out=length)
         np.sqrt(length, out=length)
         # m.m is an integer (products of integers), so length > 0 means length >= 1.
         np.maximum(length, 1.0, out=length)
-        m /= length                                 # e3 (0 where m = 0)
-        c = self.coef[a:b].T[:, :, None]            # alpha, beta, gamma: (3, E, 1)
-        p = c[0] * e1
+        m /= length[..., None]                      # e3 (0 where m = 0)
+        c = self.coef[a:b, None, :]                 # alpha, beta, gamma
+        p = c[..., 0:1] * e1
         p += pa
-        t = c[1] * e2
+        t = c[..., 1:2] * e2
         p += t
-        np.multiply(c[2], m, out=t)
+        np.multiply(c[..., 2:3], m, out=t)
         p += t                                      # ((a + alpha e1) + beta e2) + gamma e3
         np.rint(p, out=p)
         np.clip(p, -RIGID_CLAMP, RIGID_CLAMP, out=p)
         if not self.all_valid:
             p *= self.valid_f[a:b]
-        out = np.empty(p.shape[1:] + (3,), dtype=np.int64)
-        out[...] = p.transpose(1, 2, 0)
-        return out
+        return p.astype(np.int64)
 
-    def _predict(self, x, xs, s, e, par, nbr, par_sum, gather):
+    def _predict(self, x, s, e, par, nbr, par_sum, gather):
         """Predictions of ranks s:e in every frame of ``x`` (V, n, 3) from earlier levels."""
         count = self.count[s:e]
-        total = par_sum(self._entries(xs, gather, *par))
+        total = par_sum(self._entries(x, gather, *par))
         if count.size and count.min() == count.max() == 1:
             return total  # one usable triangle each: the mean is the value itself
         pred = rounded_mean(total, np.maximum(count, 1)[:, None, None])
@@ -339,8 +337,7 @@ class RigidMotion:
 
     def predict_all(self, x):
         t, tables = self.tables.t, self.tables
-        xs = np.ascontiguousarray(x.transpose(2, 0, 1), dtype=np.float64)
-        return self._predict(x, xs, 0, x.shape[0], (0, t.par_rank.size), (0, t.nbr_rank.size),
+        return self._predict(x, 0, x.shape[0], (0, t.par_rank.size), (0, t.nbr_rank.size),
                              tables.parallelogram.segments, tables.rigid_gather(None))
 
     def reconstruct(self, y, orders):
@@ -348,9 +345,6 @@ class RigidMotion:
         t, tables = self.tables.t, self.tables
         x = np.empty((y.shape[0], y.shape[1] + 1, 3), dtype=np.int64)
         x[:, 0] = self.keyframe
-        # binary64 component-major mirror of x, read by the rigid kernel without conversions.
-        xs = np.empty((3,) + x.shape[:2], dtype=np.float64)
-        xs[:, :, 0] = self.keyframe.T
         # E_t - E_0 (orders 1, 2) or E_t (order 0) does not depend on the predictions: one pass.
         walked = temporal_inverse(np.zeros((y.shape[0], 3), dtype=np.int64), y, orders)
         anchored = np.array([k > 0 for k in orders])
@@ -358,12 +352,11 @@ class RigidMotion:
             s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
             par = (tables.parallelogram.level[level], tables.parallelogram.level[level + 1])
             nbr = (tables.average.level[level], tables.average.level[level + 1])
-            pred = self._predict(x, xs, s, e, par, nbr, tables.parallelogram.level_segments[level],
+            pred = self._predict(x, s, e, par, nbr, tables.parallelogram.level_segments[level],
                                  tables.rigid_gather(level))
             # Only frames 1.. are unknown; frame 0's prediction error e_0 anchors the sums.
             e0 = self.keyframe[s:e] - pred[:, 0]
             out = x[s:e, 1:]
             np.add(pred[:, 1:], walked[s:e], out=out)
             out += np.where(anchored, e0, 0)[:, None, :]
-            xs[:, s:e, 1:] = out.transpose(2, 0, 1)
         return x
