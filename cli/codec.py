@@ -22,7 +22,7 @@ USD_SUFFIXES = (".usd", ".usda", ".usdc")
 @click.option("--keyframe-interval", type=click.IntRange(0, None), default=32, show_default=True,
               help="Frames per independently decodable group (0: one group).")
 @click.option("--level", type=click.IntRange(1, 22), default=None,
-              help="zstd level 1..22 (default 17; 3 encodes about twice as fast for ~4% larger files).")
+              help="zstd level 1..22 (default 16; 9 encodes about twice as fast for ~3% larger files).")
 @click.option("--normals/--no-normals", default=None,
               help="Store normals (the input's, or computed from the positions); default: when the input has them.")
 @click.option("--uvs/--no-uvs", default=None, help="Store UVs; default: when the input has them.")
