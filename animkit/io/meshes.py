@@ -8,6 +8,9 @@ vertices, breaking the fixed connectivity a vertex cache relies on).
 import glob
 import os
 
+import zipfile
+import zlib
+
 import numpy as np
 
 from animkit.errors import FormatError, InputError
@@ -56,10 +59,19 @@ def load_mesh(path):
 
 
 def _load_npz(path):
+    # A damaged archive fails in zipfile or zlib, at open or only when an array is read.
     try:
-        data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise FormatError(f"{path}: not a readable .npz file ({exc})") from None
+        return _read_npz(path)
+    except FormatError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise FormatError(f"{path}: not a readable .npz file ({type(exc).__name__}: {exc})") from None
+
+
+def _read_npz(path):
+    data = np.load(path, allow_pickle=False)
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise FormatError(f"{path}: a single .npy array, not an .npz archive with 'positions' and 'faces'")
     with data:
         names = set(data.files)
         points = "positions" if "positions" in names else "vertices" if "vertices" in names else None
