@@ -69,6 +69,11 @@ def _load_npz(path):
 
 
 def _read_npz(path):
+    with open(path, "rb") as handle:
+        magic = handle.read(6)
+    if not magic.startswith(b"PK") and not magic.startswith(b"\x93NUMPY"):
+        # np.load would call anything else a pickle, which misleads.
+        raise FormatError(f"{path}: not an .npz archive (no zip signature at the start)")
     data = np.load(path, allow_pickle=False)
     if not isinstance(data, np.lib.npyio.NpzFile):
         raise FormatError(f"{path}: a single .npy array, not an .npz archive with 'positions' and 'faces'")

@@ -33,3 +33,10 @@ def test_a_plain_npy_array_is_not_a_sequence(tmp_path):
 def test_good_npz_still_loads(tmp_path):
     seq = load_sequence(str(_good(tmp_path)))
     assert seq["positions"].shape == (2, 3, 3) and seq["positions"].dtype == np.float32
+
+
+def test_a_file_that_is_no_archive_says_so_not_pickle(tmp_path):
+    bad = tmp_path / "junk.npz"
+    bad.write_bytes(b"junk")
+    with pytest.raises(FormatError, match="no zip signature"):
+        load_sequence(str(bad))
