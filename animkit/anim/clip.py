@@ -9,6 +9,7 @@ aligned first, so interpolation never takes the long way round.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -103,16 +104,28 @@ class Clip:
     def sample(self, times, *, rotation="slerp") -> "Clip":
         """The clip evaluated at ``times`` (seconds, any order, 0-D or 1-D), as a Clip whose keys
         are those times. ``rotation`` is "slerp" or "squad"."""
+        t, translations, rotations, scales, weights = self.sample_arrays(times, rotation=rotation)
+        return self._with(t, translations, rotations, scales, weights)
+
+    def sample_arrays(self, times, *, rotation="slerp"):
+        """``(times (F,), translations (F, J, 3), rotations (F, J, 4), scales (F, J, 3),
+        blend_shape_weights (F, S))`` at ``times``: what :meth:`sample` returns, as bare arrays
+        (no Clip is built, so nothing is validated again; evaluation calls this)."""
         if rotation not in ROTATION_MODES:
             raise InputError(f"rotation: expected one of {ROTATION_MODES}, got {rotation!r}")
         t = np.atleast_1d(np.asarray(times, dtype=np.float64))
         if t.ndim != 1 or not np.isfinite(t).all():
             raise InputError(f"times: expected finite sample times of shape (F,), got shape {t.shape}")
         keys = self.times.shape[0]
-        rot = aligned_rotations(self.rotations)
+        rot = self._aligned_rotations
         if keys == 1:
             take = np.zeros(t.shape[0], dtype=np.int64)
-            return self._with(t, self.translations[take], rot[take], self.scales[take], self.blend_shape_weights[take])
+            return t, self.translations[take], rot[take], self.scales[take], self.blend_shape_weights[take]
+        exact = np.minimum(np.searchsorted(self.times, t), keys - 1)
+        if np.array_equal(self.times[exact], t):
+            # Every time is a key time (a bake at the clip's own time codes): both slerp and
+            # squad pass through their keys, so the keys are the exact answer; no interpolation.
+            return t, self.translations[exact], rot[exact], self.scales[exact], self.blend_shape_weights[exact]
         i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, keys - 2)
         s = np.clip((t - self.times[i]) / (self.times[i + 1] - self.times[i]), 0.0, 1.0)
 
@@ -127,8 +140,14 @@ class Clip:
             nxt = np.concatenate([rot[1:], rot[-1:]])
             tangents = quat.squad_tangent(prev, rot, nxt)
             r = quat.squad(rot[i], rot[i + 1], tangents[i], tangents[i + 1], s[:, None])
-        return self._with(t, lerp(self.translations, s3), r, lerp(self.scales, s3),
-                          lerp(self.blend_shape_weights, s[:, None]))
+        return t, lerp(self.translations, s3), r, lerp(self.scales, s3), lerp(self.blend_shape_weights, s[:, None])
+
+    @functools.cached_property
+    def _aligned_rotations(self):
+        # Keys are immutable: align their hemispheres once, not on every sample.
+        r = aligned_rotations(self.rotations)
+        r.flags.writeable = False
+        return r
 
     def _with(self, times, translations, rotations, scales, weights):
         return Clip(times, self.joint_names, translations, rotations, scales, self.blend_shape_names, weights)

@@ -9,6 +9,7 @@ posed world position.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -146,13 +147,20 @@ class Skeleton:
         Joints outside ``joints`` (when given) are left NaN: they influence no vertex.
         """
         world = np.asarray(world, dtype=np.float64)
-        inv_bind = xform.affine_inverse(self.bind_transforms)
+        inv_bind = self._inverse_bind
         if joints is None:
             return world @ inv_bind
         used = self._mask(joints)
         out = np.full(world.shape, np.nan)
         out[..., used, :, :] = world[..., used, :, :] @ inv_bind[used]
         return out
+
+    @functools.cached_property
+    def _inverse_bind(self):
+        # M_i⁻¹ is fixed per skeleton: invert once, not on every evaluation.
+        inv = xform.affine_inverse(self.bind_transforms)
+        inv.flags.writeable = False
+        return inv
 
     def ancestors_closure(self, joints=None) -> np.ndarray:
         """Boolean mask of ``joints`` (mask or indices; None = all) plus all their ancestors."""
@@ -181,12 +189,18 @@ class Skeleton:
         """Local transforms ``(F, J, 4, 4)`` of ``clip`` sampled at ``times`` (seconds; default
         its own key times). Joints are matched by name; joints the clip does not animate keep
         their rest transform."""
-        sample = clip if times is None else clip.sample(times, rotation=rotation)
-        frames = sample.times.shape[0]
+        if times is None:
+            t, translations, rotations, scales = clip.times, clip.translations, clip.rotations, clip.scales
+        else:
+            t, translations, rotations, scales, _ = clip.sample_arrays(times, rotation=rotation)
+        frames = t.shape[0]
+        where = np.array([self.index(n) for n in clip.joint_names], dtype=np.int64)
+        animated = xform.compose_trs(translations, rotations, scales)
+        if np.array_equal(where, np.arange(self.joint_count)):
+            return animated  # the clip drives every joint, in stored order: nothing stays at rest
         local = np.broadcast_to(self.rest_transforms, (frames, self.joint_count, 4, 4)).copy()
-        where = np.array([self.index(n) for n in sample.joint_names], dtype=np.int64)
         if where.size:
-            local[:, where] = xform.compose_trs(sample.translations, sample.rotations, sample.scales)
+            local[:, where] = animated
         return local
 
     def evaluate(self, clip, times=None, *, joints=None, rotation="slerp") -> np.ndarray:
