@@ -160,6 +160,27 @@ def _times_of(attrs):
     return sorted(times)
 
 
+def _values_at(attr, codes):
+    """``attr``'s values at the time codes ``codes`` (a sorted list), one per code.
+
+    When the attribute's only opinion is one spec's time samples keyed exactly at ``codes``
+    (stage time = layer time, no clips, no interpolation), the spec's sample dictionary is read
+    in one call (~7x faster than a Get per code); otherwise one resolved Get per code.
+    """
+    if attr.GetResolveInfo().GetSource() == Usd.ResolveInfoSourceTimeSamples:
+        stack = attr.GetPropertyStack(_FIRST)
+        if len(stack) == 1 and list(attr.GetTimeSamples()) == codes:
+            samples = stack[0].GetInfo("timeSamples")
+            if sorted(samples) == codes:
+                values = [samples[c] for c in codes]
+                kind = type(values[0]) if values else None
+                # A blocked sample or a value of another type takes the resolved path.
+                if kind is not None and kind.__module__.startswith("pxr") and all(type(v) is kind for v in values):
+                    return values
+    query = Usd.AttributeQuery(attr)  # resolves the value source once, not per Get (~2x faster)
+    return [query.Get(t) for t in codes]
+
+
 def _world_track(prim, tcps, up):
     """``prim``'s local-to-world transform over time (constant when no transform op of it or
     its ancestors is animated)."""
@@ -241,8 +262,7 @@ def _read_clip(anim_prim, skeleton, tcps):
         attr = attrs[field]
         if not attr.HasValue():
             return None
-        query = Usd.AttributeQuery(attr)  # resolves the value source once, not per Get (~2x faster)
-        values = [query.Get(t) for t in samples]
+        values = _values_at(attr, samples) if codes else [attr.Get(samples[0])]
         expected = count if field != "blendShapeWeights" else len(shapes)
         sizes = [0 if v is None else len(v) for v in values]
         if any(n != expected for n in sizes):
@@ -349,8 +369,7 @@ def _read_mesh(prim, tcps, up, rig_of):
     codes = list(points_attr.GetTimeSamples())
     point_samples = point_times = normal_samples = None
     if len(codes) > 1:
-        query = Usd.AttributeQuery(points_attr)  # value source resolved once, not per Get
-        frames = [query.Get(t) for t in codes]  # one pxr read per sample, one conversion
+        frames = _values_at(points_attr, codes)  # one pxr read per sample (or all at once), one conversion
         sizes = {0 if f is None else len(f) for f in frames}
         if len(sizes) != 1:
             raise FormatError(f"mesh {name}: 'points' changes its count over time ({sorted(sizes)}); animkit needs fixed connectivity")
