@@ -151,17 +151,9 @@ def _single_target(owner, rel, name, schema, kind):
     return target
 
 
-def _times_of(attrs):
-    """Sorted union of the attributes' time samples (time codes)."""
-    times = set()
-    for a in attrs:
-        if a is not None and a.HasAuthoredValue():
-            times.update(a.GetTimeSamples())
-    return sorted(times)
-
-
-def _values_at(attr, codes):
-    """``attr``'s values at the time codes ``codes`` (a sorted list), one per code.
+def _values_at(attr, codes, own_codes=None):
+    """``attr``'s values at the time codes ``codes`` (a sorted list), one per code;
+    ``own_codes``: the attribute's ``GetTimeSamples()`` when the caller has them already.
 
     When the attribute's only opinion is one spec's time samples keyed exactly at ``codes``
     (stage time = layer time, no clips, no interpolation), the spec's sample dictionary is read
@@ -169,7 +161,9 @@ def _values_at(attr, codes):
     """
     if attr.GetResolveInfo().GetSource() == Usd.ResolveInfoSourceTimeSamples:
         stack = attr.GetPropertyStack(_FIRST)
-        if len(stack) == 1 and list(attr.GetTimeSamples()) == codes:
+        if own_codes is None:
+            own_codes = list(attr.GetTimeSamples())
+        if len(stack) == 1 and own_codes == codes:
             samples = stack[0].GetInfo("timeSamples")
             if sorted(samples) == codes:
                 values = [samples[c] for c in codes]
@@ -250,7 +244,8 @@ def _read_clip(anim_prim, skeleton, tcps):
     if not needed:
         return None  # an animation that drives nothing: the rest pose
     used = [a for f, a in attrs.items() if f in needed or (f == "scales" and joints)]
-    codes = _times_of(used)
+    own_codes = {id(a): list(a.GetTimeSamples()) if a.HasAuthoredValue() else [] for a in used}
+    codes = sorted(set().union(*own_codes.values()))
     samples = codes or [Usd.TimeCode.Default()]
     known = set(skeleton.names)
     keep = np.array([j in known for j in joints], dtype=bool)  # joints the skeleton lacks are ignored, as UsdSkel does
@@ -262,8 +257,16 @@ def _read_clip(anim_prim, skeleton, tcps):
         attr = attrs[field]
         if not attr.HasValue():
             return None
-        values = _values_at(attr, samples) if codes else [attr.Get(samples[0])]
+        values = _values_at(attr, samples, own_codes[id(attr)]) if codes else [attr.Get(samples[0])]
         expected = count if field != "blendShapeWeights" else len(shapes)
+        # One conversion for every key; a ragged, short or missing key shows in the shape (or as
+        # a failed conversion) and is then named below.
+        try:
+            a = np.array(values, dtype=np.float64)
+        except (ValueError, TypeError):
+            a = None
+        if a is not None and a.shape[:2] == (len(samples), expected) and a.size == len(samples) * expected * width:
+            return a.reshape(len(samples), expected, width)
         sizes = [0 if v is None else len(v) for v in values]
         if any(n != expected for n in sizes):
             k = next(i for i, n in enumerate(sizes) if n != expected)
@@ -306,6 +309,10 @@ def triangulate(counts, indices):
     """
     counts = np.asarray(counts, dtype=np.int64)
     indices = np.asarray(indices, dtype=np.int64)
+    if counts.size and indices.size == 3 * counts.size and (counts == 3).all():
+        # Already triangles (most real assets): each face is its own triangle, corners in order.
+        order = np.arange(indices.size, dtype=np.int32).reshape(-1, 3)
+        return indices.reshape(-1, 3).astype(np.int32), np.arange(counts.size, dtype=np.int32), order
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]) if counts.size else np.zeros(0, np.int64)
     per_face = np.maximum(counts - 2, 0)
     triangle_face = np.repeat(np.arange(counts.size), per_face)
