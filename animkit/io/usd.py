@@ -169,21 +169,30 @@ def _values_at(attr, codes, own_codes=None):
                 values = [samples[c] for c in codes]
                 kind = type(values[0]) if values else None
                 # A blocked sample or a value of another type takes the resolved path.
-                if kind is not None and kind.__module__.startswith("pxr") and all(type(v) is kind for v in values):
+                if kind is not None and kind.__module__.startswith("pxr") and len(set(map(type, values))) == 1:
                     return values
     query = Usd.AttributeQuery(attr)  # resolves the value source once, not per Get (~2x faster)
     return [query.Get(t) for t in codes]
 
 
-def _world_track(prim, tcps, up):
+def _xform_times(prim, memo):
+    """Time samples of the transform ops of ``prim`` and its ancestors (a new set); ``memo``
+    (prim path → set) shares the ancestors' part between the prims of one load."""
+    path = prim.GetPath()
+    times = memo.get(path)
+    if times is None:
+        parent = prim.GetParent()
+        times = set() if not parent or parent.IsPseudoRoot() else _xform_times(parent, memo)
+        if prim.IsA(UsdGeom.Xformable):
+            times.update(UsdGeom.Xformable(prim).GetTimeSamples())
+        memo[path] = times
+    return set(times)
+
+
+def _world_track(prim, tcps, up, memo=None):
     """``prim``'s local-to-world transform over time (constant when no transform op of it or
-    its ancestors is animated)."""
-    times = set()
-    p = prim
-    while p and not p.IsPseudoRoot():
-        if p.IsA(UsdGeom.Xformable):
-            times.update(UsdGeom.Xformable(p).GetTimeSamples())
-        p = p.GetParent()
+    its ancestors is animated). ``memo``: see ``_xform_times``."""
+    times = _xform_times(prim, {} if memo is None else memo)
     xf = UsdGeom.Xformable(prim)
     if times:
         # Keyed at every authored sample and every whole time code between them, so that a bake
@@ -359,7 +368,7 @@ def _primvar_values(prim, names, attr_fallback=None):
     return None, None
 
 
-def _read_mesh(prim, tcps, up, rig_of):
+def _read_mesh(prim, tcps, up, rig_of, xform_times=None):
     mesh = UsdGeom.Mesh(prim)
     name = _Name(prim)
     counts = _array(mesh.GetFaceVertexCountsAttr().Get(_FIRST), np.int64)
@@ -420,7 +429,7 @@ def _read_mesh(prim, tcps, up, rig_of):
     blend_shapes = _read_blend_shapes(prim, count) if rig is not None else ()
     return Mesh(
         path=str(prim.GetPath()), points=points, faces=faces, triangle_face=triangle_face, corners=corners,
-        corner_points=corner_points.astype(np.int32), local_to_world=_world_track(prim, tcps, up),
+        corner_points=corner_points.astype(np.int32), local_to_world=_world_track(prim, tcps, up, xform_times),
         normals=normals, normals_interpolation=normals_interp or VERTEX, uvs=uvs,
         uvs_interpolation=uvs_interp or VERTEX, point_times=point_times, point_samples=point_samples,
         normal_samples=normal_samples, rig=rig, skin=skin, blend_shapes=blend_shapes,
@@ -479,6 +488,7 @@ class _Rigs:
         self.tcps, self.up = tcps, up
         self.index = {}
         self.rigs = []
+        self.xform_times = {}  # prim path → its transform chain's time samples, see _xform_times
 
     def get(self, skel_prim, anim_prim):
         key = (skel_prim.GetPath(), anim_prim.GetPath() if anim_prim else None)
@@ -486,7 +496,7 @@ class _Rigs:
             skeleton = _read_skeleton(skel_prim)
             clip = _read_clip(anim_prim, skeleton, self.tcps) if anim_prim else None
             self.index[key] = len(self.rigs)
-            self.rigs.append(Rig(str(skel_prim.GetPath()), skeleton, clip, _world_track(skel_prim, self.tcps, self.up)))
+            self.rigs.append(Rig(str(skel_prim.GetPath()), skeleton, clip, _world_track(skel_prim, self.tcps, self.up, self.xform_times)))
         return self.index[key]
 
     def binding(self, prim, count):
@@ -604,7 +614,7 @@ def load(path) -> Scene:
     meshes = []
     for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()):
         if prim.IsA(UsdGeom.Mesh):
-            meshes.append(_read_mesh(prim, tcps, up, rigs.binding))
+            meshes.append(_read_mesh(prim, tcps, up, rigs.binding, rigs.xform_times))
     start = end = None
     if stage.HasAuthoredTimeCodeRange():
         start, end = stage.GetStartTimeCode() / tcps, stage.GetEndTimeCode() / tcps
