@@ -135,11 +135,18 @@ class Skeleton:
         if local.shape[-3:] != (count, 4, 4):
             raise InputError(f"local: expected shape (..., {count}, 4, 4), got {local.shape}")
         needed = self.ancestors_closure(joints)
-        world = np.full(local.shape, np.nan)
-        for j in np.flatnonzero(needed):
-            p = self.parents[j]
-            world[..., j, :, :] = local[..., j, :, :] if p < 0 else world[..., p, :, :] @ local[..., j, :, :]
-        return world
+        # Joint-major work arrays: each joint's (..., 4, 4) block is contiguous, so every product
+        # writes in place (matmul out=) instead of allocating and then copying a strided slice.
+        local_j = np.moveaxis(local, -3, 0)
+        world = np.full(local_j.shape, np.nan)
+        parents = self.parents.tolist()
+        for j in np.flatnonzero(needed).tolist():
+            p = parents[j]
+            if p < 0:
+                world[j] = local_j[j]
+            else:
+                np.matmul(world[p], local_j[j], out=world[j])
+        return np.moveaxis(world, 0, -3)
 
     def skinning_transforms(self, world, *, joints=None) -> np.ndarray:
         """``B_i(t) M_i⁻¹`` (eq. 4.59) from world transforms ``(..., J, 4, 4)``.
