@@ -371,24 +371,13 @@ def _take(a, rows):
 
 
 def _skin_frames(fn, pts, nrm, idx, w, xf, centers):
-    """Skin points ``(F, N, 3)`` (and normals) with ``xf (F, J, 4, 4)``: one call for all frames
-    when the points are the same every frame (the common case: no blend shapes, no point
-    samples); else one call per frame, as the skinning functions take one point set."""
+    """Skin points ``(F, N, 3)`` (and normals) with ``xf (F, J, 4, 4)`` in one call: points and
+    normals the same every frame (the common case: no blend shapes, no point samples) go in as
+    one ``(N, 3)`` set (the skinning functions' static fast path), per-frame ones as they are."""
     p0, n0 = _static(pts), _static(nrm)
-    if p0 is not None and (nrm is None or n0 is not None):
-        kw = {} if nrm is None else {"normals": n0}
-        result = fn(p0, idx, w, xf, centers=centers, **kw)
-        return result if nrm is not None else (result, None)
-    out_p = np.empty(pts.shape, np.float32)
-    out_n = None if nrm is None else np.empty(nrm.shape, np.float32)
-    for f in range(pts.shape[0]):  # per-frame point sets: the skinning API skins one at a time
-        kw = {} if nrm is None else {"normals": nrm[f]}
-        result = fn(pts[f], idx, w, xf[f], centers=centers, **kw)
-        if nrm is None:
-            out_p[f] = result
-        else:
-            out_p[f], out_n[f] = result
-    return out_p, out_n
+    kw = {} if nrm is None else {"normals": nrm if n0 is None else n0}
+    result = fn(pts if p0 is None else p0, idx, w, xf, centers=centers, **kw)
+    return result if nrm is not None else (result, None)
 
 
 def _to_bind_space(matrix, a, *, normals=False):

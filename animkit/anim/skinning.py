@@ -4,14 +4,17 @@ center-of-rotation (Le & Hodgins 2016) skinning, as pure functions of arrays.
 Shared contract of ``lbs``, ``dqs`` and ``cor``:
 
 - ``points`` (V, 3) in the bind pose (world space of the bind transforms; for USD: the mesh
-  points after geomBindTransform), ``indices``/``weights`` (V, k), ``skin_xforms`` (J, 4, 4) or
-  (F, J, 4, 4) column-vector skinning transforms B_i(t) M_i⁻¹.
-- Result (V, 3) or (F, V, 3) in the points' dtype (float32 stays float32). With ``normals``
-  (V, 3) the result is a tuple ``(points, normals)``, the normals unit length.
+  points after geomBindTransform), or (F, V, 3) points that differ per frame (blend shapes,
+  point samples): frame f's points are skinned by frame f's transforms. ``indices``/``weights``
+  (V, k), ``skin_xforms`` (J, 4, 4) or (F, J, 4, 4) column-vector skinning transforms
+  B_i(t) M_i⁻¹ (one (J, 4, 4) set serves every frame of (F, V, 3) points).
+- Result (V, 3) when both points and transforms are one frame, else (F, V, 3), in the points'
+  dtype (float32 stays float32). With ``normals`` (V, 3) or (F, V, 3) the result is a tuple
+  ``(points, normals)``, the normals unit length.
 - Weights are used as given, like UsdSkel (no renormalization, negative weights allowed);
   ``normalize_weights=True`` rescales each vertex's weights to sum to 1 first.
 - Bad input raises InputError naming the offending vertex (indices out of range, NaN weights,
-  shape mismatches).
+  shape mismatches) or argument (frame counts of points, normals and transforms that differ).
 
 How the work is organised: a *plan* of the influences is built once and memoized (keyed by a
 cheap checksum of indices, weights and joint count, confirmed by comparing the arrays). Joints
@@ -26,6 +29,10 @@ products over all frames at once:
   dense product ``(V, 4·J) @ (4·J, 3·F)`` over all vertices (a single-influence vertex is then
   one sparse row; a separate path would cost more than the row); with many, one product per
   block, which skips the zeros.
+- Per-frame points (F, V, 3) have no features to reuse, so LBS blends the joints' 3×4
+  matrices per vertex instead (``_linear_per_frame``: the dense weights times the joints'
+  (Ju, 12·F) matrices, or one product per block with many joints) and applies them with one
+  elementwise pass per frame chunk.
 - DQS and CoR multiply each pivot group's weights with its joints' (dual) quaternions (made by
   ``animkit.math.quat`` / ``animkit.math.dualquat``), flipped into the pivot joint's hemisphere,
   into structure-of-arrays buffers; the per-vertex rotation then runs on those component arrays
@@ -154,12 +161,14 @@ def _serial(fn):
 
 def _points(points, name="points"):
     p = np.asarray(points)
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise InputError(f"{name}: expected shape (V, 3), got {p.shape}")
+    if p.ndim not in (2, 3) or p.shape[-1] != 3:
+        raise InputError(f"{name}: expected shape (V, 3) or (F, V, 3), got {p.shape}")
     if p.dtype not in (np.float32, np.float64):
         p = p.astype(np.float64)
     if not np.isfinite(p).all():
-        raise InputError(f"{name}: vertex {int(np.argwhere(~np.isfinite(p))[0, 0])} is not finite")
+        bad = np.argwhere(~np.isfinite(p))[0]
+        where = f"vertex {int(bad[0])}" if p.ndim == 2 else f"frame {int(bad[0])}, vertex {int(bad[1])}"
+        raise InputError(f"{name}: {where} is not finite")
     return p
 
 
@@ -174,9 +183,23 @@ def _normals(normals, count, dtype):
     if normals is None:
         return None
     n = np.asarray(normals, dtype=dtype)
-    if n.shape != (count, 3):
-        raise InputError(f"normals: expected shape ({count}, 3) (one per point), got {n.shape}")
+    if n.ndim not in (2, 3) or n.shape[-2:] != (count, 3):
+        raise InputError(f"normals: expected shape ({count}, 3) or (F, {count}, 3) (one per point), got {n.shape}")
     return n
+
+
+def _frame_count(m, p, n):
+    """The frame count F of the call, checking that per-frame points, normals and transforms
+    agree on it; None when all three are one frame."""
+    counts = [(name, a.shape[0]) for name, a, ndim in (("skin_xforms", m, 4), ("points", p, 3), ("normals", n, 3))
+              if a is not None and a.ndim == ndim]
+    if not counts:
+        return None
+    name, frames = counts[0]
+    for other, count in counts[1:]:
+        if count != frames:
+            raise InputError(f"{other}: {count} frames, expected {frames} (the frame count of {name})")
+    return frames
 
 
 # ---------------------------------------------------------------------------------------------
@@ -330,13 +353,16 @@ def _alignment_tree(w):
 
 
 def _prepare(points, indices, weights, skin_xforms, normals, normalize_weights):
+    """Validated (points, transforms (F, Ju, 4, 4) of the used joints, plan, normals,
+    single_frame); points and normals stay (V, 3) when the same for every frame."""
     p = _points(points)
     m = _xforms(skin_xforms)
-    plan = skin_plan(indices, weights, m.shape[-3], normalize_weights=normalize_weights, vertex_count=p.shape[0])
-    n = _normals(normals, p.shape[0], p.dtype)
-    single_frame = m.ndim == 3
-    m = m[None] if single_frame else m
-    return p, m[:, plan.joints], plan, n, single_frame
+    plan = skin_plan(indices, weights, m.shape[-3], normalize_weights=normalize_weights, vertex_count=p.shape[-2])
+    n = _normals(normals, p.shape[-2], p.dtype)
+    frames = _frame_count(m, p, n)
+    single_frame = frames is None
+    m = m[:, plan.joints] if m.ndim == 4 else np.broadcast_to(m[plan.joints], (frames or 1,) + m[plan.joints].shape)
+    return p, m, plan, n, single_frame
 
 
 def _chunks(frames, per_frame, budget=None):
@@ -424,7 +450,9 @@ def _to_vertex_order(plan, out):
 def _linear(plan, p, mats, *, plan_order=False, out=None):
     """Σ_j w_vj (A_j p_v [+ t_j]) for every vertex and frame, ``(F, V, 3)`` in p's dtype (into
     ``out`` if given), in vertex order or (``plan_order``) in plan order; ``mats`` (F, Ju, 3, 4)
-    with translations or (F, Ju, 3, 3) without."""
+    with translations or (F, Ju, 3, 3) without; ``p`` (V, 3), or (F, V, 3) per frame."""
+    if p.ndim == 3:
+        return _linear_per_frame(plan, p, mats, plan_order=plan_order, out=out)
     frames, joints, _, width = mats.shape
     dtype = p.dtype
     dense = joints <= DENSE_JOINTS
@@ -452,6 +480,59 @@ def _linear(plan, p, mats, *, plan_order=False, out=None):
             ordered = _scratch("linear_plan_order", out[chunk].shape, dtype)
             _frames_first(u, ordered)
             out[chunk][:, plan.perm] = ordered
+    return out
+
+
+def _blended_matrices(plan, x, dense):
+    """Per vertex Σ_j w_vj X_j for ``x`` (Ju, C) (C = the F·c·3 entries of the joints'
+    matrices): ``(V, C)`` in vertex order from one dense product, or (many joints) in plan
+    order from one product per pivot group (single-influence vertices scale their joint's)."""
+    if dense:
+        return plan.dense.astype(x.dtype) @ x
+    out = _scratch("blended", (plan.vertex_count, x.shape[1]), x.dtype)
+    out[plan.multi.stop:] = 0  # weightless vertices
+    for j in range(plan.joints.size):
+        a, b = plan.single_bounds[j], plan.single_bounds[j + 1]
+        if b > a:
+            np.multiply(plan.single_weight[a:b, None].astype(x.dtype), x[j], out=out[a:b])
+    base = plan.multi.start
+    for (a, b, _, cols), w in zip(plan.groups, plan.group_weights):
+        np.matmul(w.astype(x.dtype), x[cols], out=out[base + a:base + b])
+    return out
+
+
+def _linear_per_frame(plan, p, mats, *, plan_order=False, out=None):
+    """``_linear`` of per-frame points ``p`` (F, V, 3): the joints' matrices are blended per
+    vertex and frame (``_blended_matrices``), then applied to each frame's points in one
+    elementwise pass per frame chunk (a 3×4 product per vertex-frame; NumPy's matmul on tiny
+    matrices is slower than four multiply-adds over whole arrays)."""
+    frames, joints, _, width = mats.shape
+    dtype = p.dtype
+    dense = joints <= DENSE_JOINTS
+    if out is None:
+        out = np.empty((frames, plan.vertex_count, 3), dtype)
+    # The blocked product leaves its result in plan order: read the points in that order too.
+    order = plan.perm if not dense else None
+    for chunk in _chunks(frames, plan.vertex_count * 3 * (width + 2)):
+        f = chunk.stop - chunk.start
+        # (Ju, F, c, 3): entry [j, f, k, i] is A_j(f)[i, k], so the blend's columns group by frame.
+        x = np.ascontiguousarray(mats[chunk].transpose(1, 0, 3, 2), dtype=dtype).reshape(joints, -1)
+        blended = _blended_matrices(plan, x, dense).reshape(plan.vertex_count, f, width, 3)
+        pts = p[chunk] if order is None else p[chunk][:, order]
+        pts = pts.transpose(1, 0, 2)  # (V, F, 3), as the blend
+        u = _scratch("linear_per_frame", (plan.vertex_count, f, 3), dtype)
+        np.multiply(blended[:, :, 0], pts[:, :, 0, None], out=u)
+        for k in (1, 2):
+            u += blended[:, :, k] * pts[:, :, k, None]
+        if width == 4:
+            u += blended[:, :, 3]
+        in_plan_order = order is not None
+        if in_plan_order == plan_order:
+            out[chunk] = u.transpose(1, 0, 2)
+        elif plan_order:  # vertex order → plan order
+            out[chunk] = u[plan.perm].transpose(1, 0, 2)
+        else:  # plan order → vertex order
+            out[chunk] = u[plan.inverse].transpose(1, 0, 2)
     return out
 
 
@@ -596,9 +677,12 @@ def _stretched(plan, p, stretch):
 
 
 def _stretch_normals(plan, n, stretch):
-    """Normals through the blended stretch: S_v⁻¹ n (S symmetric: its own inverse transpose)."""
+    """Normals ``n`` ((V, 3) or (F, V, 3)) through the blended stretch: S_v⁻¹ n (S symmetric:
+    its own inverse transpose)."""
     s = np.einsum("vj,fjc->fvc", plan.dense, stretch.reshape(stretch.shape[:2] + (9,)))
-    return np.einsum("fvik,vk->fvi", xform.normal_matrix(s.reshape(s.shape[:2] + (3, 3))), n).astype(n.dtype)
+    s[:, plan.weightless] = np.eye(3).reshape(9)  # their zero blend has no inverse; they stay put
+    subscripts = "fvik,vk->fvi" if n.ndim == 2 else "fvik,fvk->fvi"
+    return np.einsum(subscripts, xform.normal_matrix(s.reshape(s.shape[:2] + (3, 3))), n).astype(n.dtype)
 
 
 def _components(a, rows):
@@ -655,20 +739,22 @@ def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
     rows = plan.multi_vertices
     for chunk in _chunks(frames, plan.vertex_count * 40):
         mc = m[chunk]
+        pc = p if p.ndim == 2 else p[chunk]  # per-frame points: this chunk's frames
         rot, stretch = _joint_rotations(mc)
-        src = p if stretch is None else _stretched(plan, p, stretch)
+        src = pc if stretch is None else _stretched(plan, pc, stretch)
         translation = mc[..., :3, 3]
         out[chunk, singles] = _rigid_singles(plan, np.concatenate([rot, translation[..., None]], -1), src)
-        out[chunk, rest] = p[plan.weightless]  # no influence: stays put, as in UsdSkel
+        out[chunk, rest] = pc[..., plan.weightless, :]  # no influence: stays put, as in UsdSkel
         blended = None
         if rows.size:
             dq = dualquat.from_rigid(quat.from_matrix(rot), translation).astype(dtype)  # (F, Ju, 8)
             blended = _blend_by_pivot(plan, dq)  # (8, F, Vm)
             _in_frame_blocks(_dual_quaternion_components, blended, _components(src, rows), out[chunk, plan.multi])
         if n is not None:
-            nsrc = n if stretch is None else _stretch_normals(plan, n, stretch)
+            nc = n if n.ndim == 2 else n[chunk]
+            nsrc = nc if stretch is None else _stretch_normals(plan, nc, stretch)
             out_n[chunk, singles] = _rigid_singles(plan, rot, nsrc)
-            out_n[chunk, rest] = n[plan.weightless]
+            out_n[chunk, rest] = nc[..., plan.weightless, :]
             if blended is not None:
                 _in_frame_blocks(_rotate_components, blended[:4], _components(nsrc, rows), out_n[chunk, plan.multi])
     out = _to_vertex_order(plan, out)
@@ -700,30 +786,34 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
     vertices, vertices whose weights match no triangle) is skinned by LBS. Normals rotate by
     R(q) (LBS normals where LBS is used). See the module docstring for the shared contract."""
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
-    c = _check_centers(centers, p.shape[0])
+    c = _check_centers(centers, p.shape[-2])
     dtype = p.dtype
     rows = plan.multi_vertices
     has_center = np.isfinite(c[rows]).all(axis=1)
     # LBS(p*) for CoR vertices and LBS(v) for the others is one LBS of the substituted points;
     # vertices without a center get a zero offset, so rotating it adds nothing.
     q_points = p.copy()
-    q_points[rows[has_center]] = c[rows[has_center]]
-    offsets = (p[rows] - q_points[rows]).T[:, None, :].astype(dtype)  # (3, 1, Vm) components
+    q_points[..., rows[has_center], :] = c[rows[has_center]]
+    offsets = (_components(p, rows) - _components(q_points, rows)).astype(dtype)  # (3, 1 or F, Vm)
     shape = (m.shape[0], plan.vertex_count, 3)
     out = _linear(plan, q_points, m[..., :3, :], plan_order=True, out=_scratch("plan_order", shape, dtype))
     out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m), plan_order=True,
                                            out=_scratch("plan_order_normals", shape, dtype))
     if rows.size:
         block = out[:, plan.multi]
-        normal_rows = None if n is None else n[rows].T[:, None, :]
+        normal_rows = None if n is None else _components(n, rows)  # (3, 1 or F, Vm)
+
+        def frames_of(v, chunk):  # per-frame components: this chunk's frames
+            return v if v.shape[1] == 1 else v[:, chunk]
+
         for chunk in _chunks(m.shape[0], plan.vertex_count * 16):
             rot, _ = _joint_rotations(m[chunk])
             q = _blend_by_pivot(plan, quat.from_matrix(rot).astype(dtype))  # (4, F, Vm)
             # A zero blend (weights that cancel) leaves the offset unrotated: _rotate_components.
-            _in_frame_blocks(_rotate_components, q, offsets, block[chunk], add=True)
+            _in_frame_blocks(_rotate_components, q, frames_of(offsets, chunk), block[chunk], add=True)
             if n is not None:
                 rotated = np.empty(block[chunk].shape, dtype)
-                _in_frame_blocks(_rotate_components, q, normal_rows, rotated)
+                _in_frame_blocks(_rotate_components, q, frames_of(normal_rows, chunk), rotated)
                 out_n[chunk, plan.multi] = np.where(has_center[:, None], rotated, out_n[chunk, plan.multi])
     out = _to_vertex_order(plan, out)
     out_n = None if out_n is None else _to_vertex_order(plan, out_n)
