@@ -540,7 +540,9 @@ def _linear_per_frame(plan, p, mats, *, plan_order=False, out=None):
 def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False):
     """Linear blend skinning, eq. 4.59: u = Σ wᵢ Bᵢ(t) Mᵢ⁻¹ p (see the module docstring for the
     shared contract). Normals are blended with each joint's inverse-transpose 3×3 (equal to the
-    rotation for rigid joints, correct for scaled or sheared ones, §4.1.7) and renormalized."""
+    rotation for rigid joints, correct for scaled or sheared ones, §4.1.7) and renormalized.
+    ``points`` and ``normals`` are (V, 3), or (F, V, 3) when they differ per frame (then with
+    ``skin_xforms`` (F, J, 4, 4) of the same F, or one (J, 4, 4) set for every frame)."""
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     out = _linear(plan, p, m[..., :3, :])
     out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m))
@@ -727,7 +729,9 @@ def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
     normalized blend of the joints' rigid dual quaternions (R, t), each flipped into the
     hemisphere of the vertex's largest-weight joint. Normals: S⁻¹ first, then the rotation.
     A vertex without any non-zero weight stays where it is (as in UsdSkel). See the module
-    docstring for the shared contract."""
+    docstring for the shared contract.
+    ``points`` and ``normals`` are (V, 3), or (F, V, 3) when they differ per frame (then with
+    ``skin_xforms`` (F, J, 4, 4) of the same F, or one (J, 4, 4) set for every frame)."""
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     dtype = p.dtype
     frames = m.shape[0]
@@ -784,7 +788,9 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
     largest-weight joint (its norm does not matter: the rotation is exact for any non-zero q).
     ``centers`` (V, 3) from ``animkit.anim.cor.centers_of_rotation``; a NaN row (single-joint
     vertices, vertices whose weights match no triangle) is skinned by LBS. Normals rotate by
-    R(q) (LBS normals where LBS is used). See the module docstring for the shared contract."""
+    R(q) (LBS normals where LBS is used). See the module docstring for the shared contract.
+    ``points`` and ``normals`` are (V, 3), or (F, V, 3) when they differ per frame (then with
+    ``skin_xforms`` (F, J, 4, 4) of the same F, or one (J, 4, 4) set for every frame)."""
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     c = _check_centers(centers, p.shape[-2])
     dtype = p.dtype
