@@ -64,7 +64,7 @@ def _encode_one(input_path, output, bits, max_error, keyframe_interval, level, n
 
     from animkit import cache
     from animkit.cache.codec import DEFAULT_LEVEL
-    from animkit.cache.parallel import _sequence_arguments
+    from animkit.cache.parallel import stored_attributes
     from animkit.io.meshes import load_sequence
 
     if output.suffix.lower() != ".akc":
@@ -72,7 +72,7 @@ def _encode_one(input_path, output, bits, max_error, keyframe_interval, level, n
     seq = load_sequence(input_path)
     positions, faces = seq["positions"], seq["faces"]
     # One rule for which normals/UVs to store, shared with the many-input path.
-    stored_normals, stored_uvs = _sequence_arguments(seq, normals, uvs, str(input_path))
+    stored_normals, stored_uvs = stored_attributes(seq, normals, uvs, str(input_path))
     start = time.perf_counter()
     with progressbar(positions.shape[0], "encoding", quiet=quiet) as bar:
         stats = cache.encode(output, positions, faces, bits=16 if bits is None else bits,

@@ -309,6 +309,12 @@ def _check_positions(positions, what="positions"):
     return positions
 
 
+def rank_major(frames, tables):
+    """(n, V, D) frames in vertex order → (V, n, D) in traversal rank order, the layout
+    ``encode_group`` takes (every encoder, serial or parallel, hands groups over this way)."""
+    return frames[:, tables.t.order].transpose(1, 0, 2)
+
+
 class Encoder:
     """Streaming encoder: ``write_frames`` any number of times, then ``finish``.
 
@@ -384,12 +390,11 @@ class Encoder:
         full = q.shape[0] // size * size
         cut = full if complete_only else q.shape[0]
         starts = list(range(0, cut, size))
-        order = self.tables.t.order
         base = self.frames_written
 
         def one(start):
-            part = q[start:start + size][:, order].transpose(1, 0, 2)
-            nrm = oct_q[start:start + size][:, order].transpose(1, 0, 2) if oct_q is not None else None
+            part = rank_major(q[start:start + size], self.tables)
+            nrm = rank_major(oct_q[start:start + size], self.tables) if oct_q is not None else None
             return encode_group(part, base + start, self.tables, level=self.level,
                                 normals=nrm, spatial=self.spatial, temporal=self.temporal), part.shape[1]
 

@@ -80,15 +80,9 @@ def encode_group_task(plan, first_frame, positions, normals=None):
     if plan.normal_bits:
         normals = np.asarray(normals)
         quantize.first_non_finite(normals, "normals", first_frame)
-        oct_q = _rank_major(quantize.octahedral_encode(normals, plan.normal_bits), tables)
-    return codec.encode_group(_rank_major(q, tables), first_frame, tables, level=plan.level,
+        oct_q = codec.rank_major(quantize.octahedral_encode(normals, plan.normal_bits), tables)
+    return codec.encode_group(codec.rank_major(q, tables), first_frame, tables, level=plan.level,
                               normals=oct_q, spatial=plan.spatial, temporal=plan.temporal)
-
-
-def _rank_major(frames, tables):
-    # (n, V, D) in vertex order → (V, n, D) in traversal rank order, as Encoder hands groups to
-    # encode_group (codec.Encoder._flush).
-    return frames[:, tables.t.order].transpose(1, 0, 2)
 
 
 class _FrameSource:
@@ -431,7 +425,7 @@ def _outputs(inputs, out_dir):
     return outputs
 
 
-def _sequence_arguments(seq, normals, uvs, what):
+def stored_attributes(seq, normals, uvs, what):
     # Which normals/UVs to store, as `animkit encode` decides it (None: when the input has them).
     from animkit.math.mesh import vertex_normals
 
@@ -472,7 +466,7 @@ def encode_file(input, output, options, *, workers=1, client=None, retries=DEFAU
     normals, uvs = options.pop("normals", None), options.pop("uvs", None)
     try:
         seq = load_input(input)
-        stored_normals, stored_uvs = _sequence_arguments(seq, normals, uvs, input)
+        stored_normals, stored_uvs = stored_attributes(seq, normals, uvs, input)
         positions = seq["positions"]
         if workers == 1 and client is None:
             stats = codec.encode(output, positions, seq["faces"], normals=stored_normals, uvs=stored_uvs,
