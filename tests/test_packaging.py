@@ -34,12 +34,15 @@ def test_missing_dependency_names_the_extra():
         errors.require("surely_not_an_installed_module_xyz", feature="the Dask scheduler", extra="dask")
 
 
-def test_math_imports_nothing_of_animkit_but_errors():
-    for path in (ROOT / "animkit" / "math").glob("*.py"):
-        for line in path.read_text().splitlines():
-            line = line.strip()
-            if line.startswith(("import animkit", "from animkit")):
-                assert line.startswith("from animkit.errors import"), f"{path.name}: {line}"
+def test_math_imports_nothing_of_animkit_but_errors_and_native():
+    """The math core stands alone: only the error classes and the compiled-kernel loader."""
+    for folder in ("math", "native"):
+        for path in (ROOT / "animkit" / folder).glob("*.py"):
+            for line in path.read_text().splitlines():
+                line = line.strip()
+                if line.startswith(("import animkit", "from animkit")):
+                    allowed = ("from animkit.errors import", "from animkit import native")
+                    assert line.startswith(allowed), f"{path.name}: {line}"
 
 
 @pytest.mark.parametrize(

@@ -20,6 +20,7 @@ from animkit.errors import FormatError, InputError
 from animkit.math.mesh import bounding_box
 
 from . import container, entropy, predict, quantize, traversal
+from .faces import encode_faces
 
 #: zstd level: 16 (btopt) gave smaller files than 17 (btultra) on the shared horse and samba, at
 #: 1.2-2.4x its speed; 9-12 would be faster still but 1.5-2.5% larger (measured by stream).
@@ -255,25 +256,6 @@ def decode_group(payload, header, tables, expected_first, expected_count):
     return DecodedGroup(first, x, normals, tables.t.order, choice, sizes)
 
 
-def faces_payload(faces, level):
-    """FACE payload: the flattened indices as zigzagged differences, byte planes, zstd."""
-    flat = faces.reshape(1, -1, 1).astype(np.int64)
-    data, planes = entropy.to_planes(np.diff(flat, axis=1, prepend=0)[0])
-    return bytes([planes]) + entropy.compress(data, level)
-
-
-def read_faces(payload, header):
-    t, v = header.triangle_count, header.vertex_count
-    if len(payload) < 1 or not 1 <= payload[0] <= entropy.MAX_PLANES:
-        raise FormatError("FACE: missing or invalid byte plane count")
-    planes = payload[0]
-    raw = entropy.decompress(payload[1:], planes * 3 * t, "FACE")
-    faces = np.cumsum(entropy.from_planes(raw, planes, (3 * t, 1)).reshape(-1))
-    if faces.size and (faces.min() < 0 or faces.max() >= v):
-        raise FormatError(f"FACE: vertex index outside 0..{v - 1}")
-    return faces.reshape(t, 3).astype(np.int32)
-
-
 def uvs_payload(uvs, tables, level):
     """UVS_ payload: UVs on their own 16-bit grid, parallelogram-predicted along the traversal."""
     grid = quantize.grid_for(uvs.min(0), uvs.max(0), UV_BITS)
@@ -356,7 +338,7 @@ class Encoder:
                 raise InputError(f"uvs: expected shape ({self.vertex_count}, 2) (one UV per vertex), got {uvs.shape}")
             quantize.first_non_finite(uvs[None], "uvs")
             uv_bytes = uvs_payload(uvs, self.tables, self.level)
-        self.writer = container.ContainerWriter(handle, header, faces_payload(self.faces, self.level), uv_bytes)
+        self.writer = container.ContainerWriter(handle, header, encode_faces(self.faces, self.level), uv_bytes)
         self._pending = []    # buffered (positions, normals) chunks of the group being filled
         self._pending_frames = 0
         self.frames_written = 0

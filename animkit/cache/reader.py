@@ -13,6 +13,7 @@ from animkit.errors import FormatError, InputError
 from animkit.math.mesh import vertex_normals
 
 from . import codec, container, predict, quantize, traversal
+from .faces import decode_faces
 
 
 class CacheReader:
@@ -31,7 +32,7 @@ class CacheReader:
             self._file_size = size
             h = self._layout.header
             self.header = h
-            self.faces = codec.read_faces(self._layout.faces_payload, h)
+            self.faces = decode_faces(self._layout.faces_payload, h)
             self._tables = predict.SpatialTables(traversal.build(self.faces, h.vertex_count))
             self.grid = quantize.Grid(np.array(h.lo), np.array(h.hi), h.step, h.bits)
             self.uvs = codec.read_uvs(self._layout.uvs_payload, self._tables) if self._layout.uvs_payload else None

@@ -12,7 +12,12 @@ the elements they touch and nowhere else.
 
 import numpy as np
 
+from animkit import native
 from animkit.errors import InputError
+
+_native = native.load("_quat")
+#: Below this many quaternions the NumPy path is as fast (the compiled call has a fixed cost).
+NATIVE_MIN = 16
 
 __all__ = [
     "multiply", "conjugate", "inverse", "normalize", "from_axis_angle", "to_axis_angle",
@@ -352,7 +357,15 @@ def _to_matrix_kernel(m, q, at):
 def to_matrix(q):
     """3×3 rotation matrix of ``q`` (eq. 4.45 with ``s = 2/n(q)²``; eq. 4.46 when unit)."""
     q = _quat(q, "q", result_dtype(q))
-    return _blocked(_to_matrix_kernel, q.shape[:-1], (3, 3), q.dtype, (q, 1))
+    if _native is None or q.size < 4 * NATIVE_MIN:
+        return _blocked(_to_matrix_kernel, q.shape[:-1], (3, 3), q.dtype, (q, 1))
+    # One compiled pass, the same arithmetic in the same order as _to_matrix_kernel (bit-equal).
+    q = np.ascontiguousarray(q)
+    out = np.empty(q.shape[:-1] + (3, 3), q.dtype)
+    bad = _native.to_matrix(q, out, q.dtype == np.float64)
+    if bad >= 0:
+        raise_where(np.arange(q.size // 4).reshape(q.shape[:-1]) == bad, "q", "zero quaternion is not a rotation")
+    return out
 
 
 def _from_matrix_kernel(out, m, at):

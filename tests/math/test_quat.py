@@ -4,10 +4,13 @@ Tolerances: see ``reference.tolerance`` (f64 1e-12, f32 2e-6 radians) unless a t
 otherwise next to its assertion.
 """
 
+import re
+
 import numpy as np
 import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation, Slerp
 
 from animkit.errors import InputError
@@ -202,6 +205,43 @@ def test_to_matrix_matches_the_book_and_scipy_for_any_norm(dtype, q, scale):
     # Entries are sums of products of order 1: 4 eps per entry → 1e-12 leaves margin (f64).
     np.testing.assert_allclose(m, exact, atol=tolerance(dtype))
     np.testing.assert_allclose(m, Rotation.from_quat(q).as_matrix(), atol=tolerance(dtype))
+
+
+def numpy_to_matrix(q):
+    """The NumPy path of to_matrix, whatever the batch size."""
+    return quat._blocked(quat._to_matrix_kernel, q.shape[:-1], (3, 3), q.dtype, (q, 1))
+
+
+@pytest.mark.skipif(quat._native is None, reason="compiled kernels not built (or ANIMKIT_NO_NATIVE=1)")
+@dtypes
+@given(q=arrays(np.float64, st.tuples(st.integers(17, 300), st.just(4)),
+                elements=st.floats(allow_nan=True, allow_infinity=True, width=32)))
+def test_compiled_to_matrix_is_bit_equal_to_the_numpy_path(dtype, q):
+    # The compiled kernel does the NumPy path's arithmetic in the same order (no FMA): every
+    # entry, NaN and inf included, must be the same bits, at any norm.
+    q = q.astype(dtype)
+    with np.errstate(all="ignore"):
+        try:
+            expected = numpy_to_matrix(q)
+        except InputError as e:  # a norm that underflows to 0 in this dtype: the same error
+            with pytest.raises(InputError, match=re.escape(str(e))):
+                quat.to_matrix(q)
+            return
+        np.testing.assert_array_equal(quat.to_matrix(q), expected)
+
+
+@pytest.mark.skipif(quat._native is None, reason="compiled kernels not built (or ANIMKIT_NO_NATIVE=1)")
+def test_compiled_to_matrix_names_the_batch_index_of_a_zero_quaternion():
+    q = np.tile(np.array([0.1, 0.2, 0.3, 0.9]), (4, 25, 1))
+    q[2, 7] = 0
+    with pytest.raises(InputError, match=r"^q: zero quaternion is not a rotation at index \(2, 7\)"):
+        quat.to_matrix(q)
+
+
+@pytest.mark.skipif(quat._native is None, reason="compiled kernels not built (or ANIMKIT_NO_NATIVE=1)")
+def test_compiled_to_matrix_takes_strided_and_integer_input():
+    q = np.arange(400, dtype=np.int64).reshape(50, 8)[:, ::2]  # non-contiguous, integers → float64
+    np.testing.assert_array_equal(quat.to_matrix(q), numpy_to_matrix(q.astype(np.float64)))
 
 
 @dtypes

@@ -1,0 +1,31 @@
+"""Compiled kernels for the hot loops NumPy cannot fuse (one C file per concept, built by pip).
+
+Each kernel has a NumPy twin that is the reference: tests run both and require equal results
+(bit-equal where the codec needs it). ``load(name)`` returns the compiled module, or None when it
+was not built (no C compiler at install time) or when ANIMKIT_NO_NATIVE=1 asks for the NumPy
+path, so a caller does ``_native = native.load("_quat")`` once and branches on it.
+"""
+
+import importlib
+import os
+
+#: Set ANIMKIT_NO_NATIVE=1 to run every kernel's NumPy path (for comparison or debugging).
+DISABLED = os.environ.get("ANIMKIT_NO_NATIVE", "") not in ("", "0")
+
+
+def load(name):
+    """The compiled module ``animkit.native.<name>``, or None (not built, or disabled)."""
+    if DISABLED:
+        return None
+    try:
+        return importlib.import_module(f"{__name__}.{name}")
+    except ImportError:
+        return None
+
+
+def status():
+    """{module name: True if compiled and loadable} for every kernel module this package ships."""
+    here = os.path.dirname(__file__)
+    names = sorted({f.split(".")[0] for f in os.listdir(here) if f.startswith("_") and f != "__init__.py"
+                    and (f.endswith(".c") or f.endswith(".so") or f.endswith(".pyd"))})
+    return {n: load(n) is not None for n in names}
