@@ -22,7 +22,10 @@ TRAILER_MAGIC = b"AKCTAIL\x00"
 TRAILER = struct.Struct("<Q8s")
 CHUNK_HEAD = struct.Struct("<4sQ")
 CRC = struct.Struct("<I")
-VERSION = (1, 0)
+#: Written by this version. 2.0 added the FACE chunk's cache method (data_formats/akc.md §FACE);
+#: its files are otherwise laid out as 1.0's, so this reader decodes both majors.
+VERSION = (2, 0)
+READABLE_MAJORS = (1, 2)
 
 # HEAD payload: version major, minor, V, T, keyframe interval, bits, flags, normal bits, reserved,
 # lo[3], hi[3], step, error bound.
@@ -60,8 +63,9 @@ class Header:
             raise FormatError(f"HEAD: expected {HEADER.size} bytes, got {len(payload)}")
         (major, minor, v, t, g, bits, flags, nbits, reserved, *rest) = HEADER.unpack(payload)
         lo, hi, step, bound = tuple(rest[0:3]), tuple(rest[3:6]), rest[6], rest[7]
-        if major != VERSION[0]:
-            raise FormatError(f"HEAD: version {major}.{minor} is not supported (this reader: {VERSION[0]}.x)")
+        if major not in READABLE_MAJORS:
+            raise FormatError(f"HEAD: version {major}.{minor} is not supported (this reader: "
+                              f"{' or '.join(f'{m}.x' for m in READABLE_MAJORS)})")
         if v < 1:
             raise FormatError("HEAD: vertex_count must be at least 1")
         if not 1 <= bits <= 16:
@@ -179,6 +183,10 @@ def read_layout(handle, file_size):
     if group_count != (len(index) - INDEX_HEAD.size) // INDEX_ENTRY.size:
         raise FormatError(f"INDX: says {group_count} groups but holds {(len(index) - 8) // 16}")
     groups = tuple(INDEX_ENTRY.iter_unpack(index[INDEX_HEAD.size:]))
+    if not groups:
+        # Writers never make empty files, and the group check below is what bounds V by the
+        # file size before the FACE decoder and the traversal allocate per-vertex tables.
+        raise FormatError("INDX: the file holds no group (at least one frame is required)")
     expect_offset, expect_frame = first_group, 0
     for i, (offset, first, count) in enumerate(groups):
         # Groups are contiguous chunks: the next one starts where this one's chunk header says it ends.

@@ -1,4 +1,4 @@
-"""A slow reference decoder of .akc version 1, written from data_formats/akc.md alone.
+"""A slow reference decoder of .akc versions 1.0 and 2.0, written from data_formats/akc.md alone.
 
 Plain Python integers and loops over vertices and frames, no NumPy in the decoding logic and no
 code shared with the fast decoder (codec.py, predict.py, traversal.py), so that a test comparing
@@ -49,6 +49,70 @@ def _values(raw, count, planes, axes):
                 z |= raw[(axis * planes + p) * count + i] << (8 * p)
             column.append(-(z >> 1) - 1 if z & 1 else z >> 1)
         out.append(column)
+    return out
+
+
+def _faces_cache_method(payload, t, v):
+    """§FACE, cache method: the 3T corner indices, corner by corner."""
+    planes, count = payload[1], struct.unpack_from("<I", payload, 2)[0]
+    raw = _unzstd(payload[6:], 3 * t + planes * count)
+    symbols = raw[:3 * t]
+    residuals = _values(raw[3 * t:], count, planes, 1)[0] if count else []
+    history = {}            # vertex → every neighbour entry so far, oldest first
+    first_seen = set()
+    recent = []             # most recently used vertices, newest first, at most 8
+    newest, explicit, taken = -1, 0, 0
+    out = []
+
+    def neighbours(u):
+        entries = history.get(u, [])
+        window = entries[len(entries) - 32:] if len(entries) > 32 else entries
+        distinct = []
+        for w in window[::-1]:
+            if w not in distinct:
+                distinct.append(w)
+        return distinct
+
+    for j in range(3 * t):
+        corner, s = j % 3, symbols[j]
+        if s == 0:
+            vertex = newest + 1
+        elif 1 <= s <= 8:
+            if s > len(recent):
+                raise FormatError("reference: empty cache slot")
+            vertex = recent[s - 1]
+        elif 9 <= s <= 72:
+            source = out[j - 1] if s <= 40 else out[j - 2]
+            if corner == 0 or (s > 40 and corner != 2):
+                raise FormatError("reference: neighbour symbol at the wrong corner")
+            listed = neighbours(source)
+            if (s - 9) % 32 >= len(listed):
+                raise FormatError("reference: neighbour index past the list")
+            vertex = listed[(s - 9) % 32]
+        elif s == 255:
+            if taken == count:
+                raise FormatError("reference: too few residuals")
+            vertex = (explicit + residuals[taken]) % 2**32
+            explicit = vertex
+            taken += 1
+        else:
+            raise FormatError("reference: unknown corner symbol")
+        if vertex >= v:
+            raise FormatError("reference: face index out of range")
+        out.append(vertex)
+        if vertex not in first_seen:
+            first_seen.add(vertex)
+            newest = vertex
+        recent = [vertex] + [u for u in recent if u != vertex][:7]
+        if corner == 2:
+            tri = out[-3:]
+            for k in range(3):
+                a, b = tri[k], tri[(k + 1) % 3]
+                if a != b:
+                    history.setdefault(a, []).append(b)
+                    history.setdefault(b, []).append(a)
+    if taken != count:
+        raise FormatError("reference: residuals left over")
     return out
 
 
@@ -221,12 +285,17 @@ def decode(path):
     lo = struct.unpack_from("<3d", head, 20)
     (step,) = struct.unpack_from("<d", head, 68)
     face_payload, at = _chunk(data, at, b"FACE")
-    planes = face_payload[0]
-    deltas = _values(_unzstd(face_payload[1:], planes * 3 * t), 3 * t, planes, 1)[0]
-    flat, running = [], 0
-    for d in deltas:
-        running += d
-        flat.append(running)
+    if major >= 2 and face_payload[0] == 0x81:
+        flat = _faces_cache_method(face_payload, t, v)
+    else:
+        planes = face_payload[0]
+        deltas = _values(_unzstd(face_payload[1:], planes * 3 * t), 3 * t, planes, 1)[0]
+        flat, running = [], 0
+        for d in deltas:
+            running += d
+            flat.append(running)
+    if any(not 0 <= i < v for i in flat):
+        raise FormatError("reference: face index out of range")
     faces = [tuple(flat[3 * i:3 * i + 3]) for i in range(t)]
     order, lower, pars = traversal(faces, v)
     index_at = struct.unpack_from("<Q", data, len(data) - 16)[0]
