@@ -174,7 +174,9 @@ def run(*, data_dir, quick, report):
             lambda mats=mats, ref=ref: rotation_angle_error(quat.from_matrix(mats[s]), ref[s]).max(),
             (lambda mats=mats, ref=ref: rotation_angle_error(Rotation.from_matrix(mats[s]).as_quat(), ref[s]).max()) if sp else None,
         )
-    m_exact = ld_to_matrix(q_ref[s])
+    # The exact rotation each float64 input represents (eq. 4.46 of the longdouble-normalized q):
+    # eq. 4.46 on the input itself would favour formulas that skip normalization.
+    m_exact = ld_to_matrix(ld_normalize(q_ref[s]))
     add(
         "to_matrix", "random unit quaternions (SciPy: prebuilt Rotation.as_matrix)",
         lambda: quat.to_matrix(q), (lambda: r_q.as_matrix()) if sp else None,

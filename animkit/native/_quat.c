@@ -7,7 +7,8 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
-/* to_matrix: eq. 4.45 with s = 2 / n(q)^2, rows written as the 9 entries of a 3x3 matrix.
+/* to_matrix: eq. 4.45, the diagonal in its homogeneous form (w^2 + x^2 - y^2 - z^2) / n^2 and
+ * the off-diagonals as s (q_i q_j -/+ q_w q_k), s = 2 / n^2 (see _to_matrix_kernel in quat.py).
  * Returns the index of the first zero quaternion, or -1. */
 #define TO_MATRIX(T)                                                                      \
     static Py_ssize_t to_matrix_##T(const T *q, T *m, Py_ssize_t n)                        \
@@ -15,16 +16,17 @@
         Py_ssize_t bad = -1;                                                              \
         for (Py_ssize_t i = 0; i < n; i++, q += 4, m += 9) {                              \
             const T x = q[0], y = q[1], z = q[2], w = q[3];                               \
-            const T n2 = x * x + y * y + z * z + w * w;                                   \
+            const T xx = x * x, yy = y * y, zz = z * z, ww = w * w;                       \
+            const T n2 = xx + yy + zz + ww;                                               \
             if (n2 == 0 && bad < 0) bad = i;                                              \
-            const T s = (T)2 / n2;                                                        \
-            const T xs = x * s, ys = y * s, zs = z * s;                                   \
-            const T xx = x * xs, yy = y * ys, zz = z * zs;                                \
-            const T xy = x * ys, xz = x * zs, yz = y * zs;                                \
-            const T wx = w * xs, wy = w * ys, wz = w * zs;                                \
-            m[0] = 1 - (yy + zz); m[1] = xy - wz;        m[2] = xz + wy;                  \
-            m[3] = xy + wz;       m[4] = 1 - (xx + zz);  m[5] = yz - wx;                  \
-            m[6] = xz - wy;       m[7] = yz + wx;        m[8] = 1 - (xx + yy);            \
+            const T s = (T)2 / n2, h = s * (T)0.5;                                        \
+            const T xy = x * y, wz = w * z, xz = x * z, wy = w * y, yz = y * z, wx = w * x; \
+            m[0] = h * ((ww + xx) - (yy + zz));                                           \
+            m[4] = h * ((ww + yy) - (xx + zz));                                           \
+            m[8] = h * ((ww + zz) - (xx + yy));                                           \
+            m[1] = s * (xy - wz); m[3] = s * (xy + wz);                                   \
+            m[6] = s * (xz - wy); m[2] = s * (xz + wy);                                   \
+            m[5] = s * (yz - wx); m[7] = s * (yz + wx);                                   \
         }                                                                                 \
         return bad;                                                                       \
     }
