@@ -107,9 +107,11 @@ class Skin:
     def __post_init__(self):
         infl = self.influences
         # Computed once: the joints some point is bound to with a non-zero weight (sorted; a
-        # bincount of the validated, non-negative indices is ~10x faster than np.unique's hash).
-        bound = infl.indices[infl.weights != 0]
-        used = np.flatnonzero(np.bincount(bound.ravel())).astype(infl.indices.dtype) if bound.size else bound[:0].copy()
+        # bincount of the validated, non-negative indices, counting only non-zero weights, is
+        # ~10x faster than np.unique's hash and ~2x faster than selecting those slots first).
+        idx = infl.indices.ravel()
+        counts = np.bincount(idx, weights=(infl.weights.ravel() != 0)) if idx.size else np.zeros(0)
+        used = np.flatnonzero(counts).astype(infl.indices.dtype)
         used.flags.writeable = False
         object.__setattr__(self, "_used", used)
 
@@ -401,22 +403,26 @@ def _skin(scene, mesh, t, pts, nrm, method):
     method = method or skin.method
     used = skin.used_joints()
     skeleton = rig.skeleton
-    if rig.clip is None:
-        local = skeleton.rest_transforms[None]
-        xf = skeleton.skinning_transforms(skeleton.world_transforms(local, joints=used), joints=used)
-        xf = np.broadcast_to(xf, (t.shape[0],) + xf.shape[1:])
-    else:
-        xf = skeleton.evaluate(rig.clip, t, joints=used)
-    # Joints no vertex uses are NaN by design; any finite matrix keeps them inert (weight 0).
-    xf = np.where(np.isnan(xf), np.eye(4), xf)
-    skel_to_world = rig.local_to_world.at(t)
+    track = rig.local_to_world
+    skel_to_world = track.at(t)
     # world = skelLocalToWorld · skinned. Folded into the joints' transforms (J matrices instead
     # of V points per frame) where that is exact: always for LBS (linear in the transforms); for
     # DQS/CoR when the skeleton's world transform is rigid (a rotation maps the blended unit
     # dual quaternion of the joints onto that of the rotated joints).
-    fold = method == "lbs" or _is_rigid(skel_to_world)
-    if fold:
-        xf = skel_to_world[:, None] @ xf
+    fold = method == "lbs" or _is_rigid(track.matrices if track.is_constant else skel_to_world)
+    to_world = None
+    if fold and not (track.is_constant and (track.matrices[0] == np.eye(4)).all()):
+        to_world = track.matrices[0] if track.is_constant else skel_to_world
+    if rig.clip is None:
+        local = skeleton.rest_transforms[None]
+        xf = skeleton.skinning_transforms(skeleton.world_transforms(local, joints=used), joints=used)
+        xf = np.where(np.isnan(xf), np.eye(4), xf)
+        if to_world is not None:
+            xf = (to_world if to_world.ndim == 2 else to_world[:, None]) @ xf
+        xf = np.broadcast_to(xf, (t.shape[0],) + xf.shape[1:])
+    else:
+        # Joints no vertex uses get the identity: any finite matrix keeps them inert (weight 0).
+        xf = skeleton.evaluate(rig.clip, t, joints=used, to_world=to_world, fill=np.eye(4))
     # geomBindTransform first: mesh space → skeleton space at bind time.
     bound = _to_bind_space(skin.geom_bind, pts)
     bound_n = None if nrm is None else _to_bind_space(skin.geom_bind, nrm, normals=True)

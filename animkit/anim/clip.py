@@ -73,7 +73,7 @@ class Clip:
         for field, a in (("translations", t), ("rotations", r), ("scales", s)):
             if a.shape[1] != len(names):
                 raise InputError(f"{field}: {a.shape[1]} joints but joint_names has {len(names)}")
-        norm = np.linalg.norm(r, axis=-1)
+        norm = np.sqrt(np.einsum("...i,...i->...", r, r))  # np.linalg.norm's generic path costs 4x
         if (norm == 0).any():
             k, j = (int(i) for i in np.argwhere(norm == 0)[0])
             raise InputError(f"rotations: key {k}, joint {j} is the zero quaternion")
@@ -113,18 +113,11 @@ class Clip:
         (no Clip is built, so nothing is validated again; evaluation calls this)."""
         if rotation not in ROTATION_MODES:
             raise InputError(f"rotation: expected one of {ROTATION_MODES}, got {rotation!r}")
-        t = np.atleast_1d(np.asarray(times, dtype=np.float64))
-        if t.ndim != 1 or not np.isfinite(t).all():
-            raise InputError(f"times: expected finite sample times of shape (F,), got shape {t.shape}")
+        t = _sample_times(times)
         keys = self.times.shape[0]
         rot = self._aligned_rotations
-        if keys == 1:
-            take = np.zeros(t.shape[0], dtype=np.int64)
-            return t, self.translations[take], rot[take], self.scales[take], self.blend_shape_weights[take]
-        exact = np.minimum(np.searchsorted(self.times, t), keys - 1)
-        if np.array_equal(self.times[exact], t):
-            # Every time is a key time (a bake at the clip's own time codes): both slerp and
-            # squad pass through their keys, so the keys are the exact answer; no interpolation.
+        exact = self._key_rows(t)
+        if exact is not None:
             return t, self.translations[exact], rot[exact], self.scales[exact], self.blend_shape_weights[exact]
         i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, keys - 2)
         s = np.clip((t - self.times[i]) / (self.times[i + 1] - self.times[i]), 0.0, 1.0)
@@ -142,6 +135,22 @@ class Clip:
             r = quat.squad(rot[i], rot[i + 1], tangents[i], tangents[i + 1], s[:, None])
         return t, lerp(self.translations, s3), r, lerp(self.scales, s3), lerp(self.blend_shape_weights, s[:, None])
 
+    def key_indices(self, times):
+        """``(F,)`` int64 index of the key at each of ``times`` (seconds) when the clip's value
+        there is a key's exactly — every time is a key time, or the clip has one key — else None.
+
+        Both slerp and squad pass through their keys, so a bake at the clip's own time codes
+        needs no interpolation: evaluation then reads the keys (or :meth:`sample_arrays`
+        gathers them)."""
+        return self._key_rows(_sample_times(times))
+
+    def _key_rows(self, t):
+        keys = self.times.shape[0]
+        if keys == 1:
+            return np.zeros(t.shape[0], dtype=np.int64)
+        exact = np.minimum(np.searchsorted(self.times, t), keys - 1)
+        return exact if np.array_equal(self.times[exact], t) else None
+
     @functools.cached_property
     def _aligned_rotations(self):
         # Keys are immutable: align their hemispheres once, not on every sample.
@@ -151,6 +160,13 @@ class Clip:
 
     def _with(self, times, translations, rotations, scales, weights):
         return Clip(times, self.joint_names, translations, rotations, scales, self.blend_shape_names, weights)
+
+
+def _sample_times(times):
+    t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    if t.ndim != 1 or not np.isfinite(t).all():
+        raise InputError(f"times: expected finite sample times of shape (F,), got shape {t.shape}")
+    return t
 
 
 def aligned_rotations(rotations) -> np.ndarray:

@@ -13,8 +13,12 @@ import functools
 
 import numpy as np
 
+from animkit import native
+from animkit.anim.clip import ROTATION_MODES
 from animkit.errors import InputError
 from animkit.math import xform
+
+_native = native.load("_pose")
 
 
 def _matrices(name, value, count):
@@ -42,6 +46,15 @@ def topological_order(parents) -> np.ndarray:
             f"parents: joint {j} has parent {int(parents[j])}; expected -1 (root) or another joint "
             f"index in [0, {count})"
         )
+    listed = parents.tolist()
+    if all(p < j for j, p in enumerate(listed)):
+        # Parents already precede their children (UsdSkel requires it of every valid asset): one
+        # pass over the joints gives each depth, and there can be no cycle.
+        depth = [0] * count
+        for j, p in enumerate(listed):
+            if p >= 0:
+                depth[j] = depth[p] + 1
+        return np.argsort(np.array(depth, dtype=np.int64), kind="stable")
     # Depth by repeated parent lookup, one vectorized step per level: a joint whose ancestor
     # chain is longer than the joint count sits on a cycle.
     depth = np.zeros(count, dtype=np.int64)
@@ -105,8 +118,9 @@ class Skeleton:
         set_ = object.__setattr__
         set_(self, "names", tuple(names[i] for i in order))
         set_(self, "parents", parents)
-        set_(self, "bind_transforms", bind[order])
-        set_(self, "rest_transforms", rest[order])
+        # C order whatever the input's layout (USD's matrices arrive as transposed views).
+        set_(self, "bind_transforms", np.ascontiguousarray(bind[order]))
+        set_(self, "rest_transforms", np.ascontiguousarray(rest[order]))
         set_(self, "order", order.astype(np.int64))
         set_(self, "input_to_sorted", input_to_sorted)
         for a in (self.parents, self.bind_transforms, self.rest_transforms, self.order, self.input_to_sorted):
@@ -119,9 +133,14 @@ class Skeleton:
     def index(self, name) -> int:
         """Stored index of the joint called ``name`` (InputError if there is none)."""
         try:
-            return self.names.index(name)
-        except ValueError:
+            return self._index_of[name]
+        except KeyError:
             raise InputError(f"joint name: {name!r} is not a joint of this skeleton") from None
+
+    @functools.cached_property
+    def _index_of(self):
+        # name → stored index, built once (a clip's joints are looked up on every evaluation).
+        return {n: i for i, n in enumerate(self.names)}
 
     def world_transforms(self, local, *, joints=None) -> np.ndarray:
         """World transforms ``(..., J, 4, 4)`` from local ones ``(..., J, 4, 4)`` (stored order).
@@ -171,11 +190,12 @@ class Skeleton:
 
     def ancestors_closure(self, joints=None) -> np.ndarray:
         """Boolean mask of ``joints`` (mask or indices; None = all) plus all their ancestors."""
-        needed = self._mask(joints).copy()
+        needed = self._mask(joints).tolist()  # Python lists: this loop indexes single entries
+        parents = self.parents.tolist()
         for j in range(self.joint_count - 1, -1, -1):  # children come after parents
-            if needed[j] and self.parents[j] >= 0:
-                needed[self.parents[j]] = True
-        return needed
+            if needed[j] and parents[j] >= 0:
+                needed[parents[j]] = True
+        return np.array(needed, dtype=bool)
 
     def _mask(self, joints):
         count = self.joint_count
@@ -201,7 +221,7 @@ class Skeleton:
         else:
             t, translations, rotations, scales, _ = clip.sample_arrays(times, rotation=rotation)
         frames = t.shape[0]
-        where = np.array([self.index(n) for n in clip.joint_names], dtype=np.int64)
+        where = self._clip_joints(clip)
         animated = xform.compose_trs(translations, rotations, scales)
         if np.array_equal(where, np.arange(self.joint_count)):
             return animated  # the clip drives every joint, in stored order: nothing stays at rest
@@ -210,11 +230,61 @@ class Skeleton:
             local[:, where] = animated
         return local
 
-    def evaluate(self, clip, times=None, *, joints=None, rotation="slerp") -> np.ndarray:
+    def evaluate(self, clip, times=None, *, joints=None, rotation="slerp", to_world=None, fill=None) -> np.ndarray:
         """Skinning transforms ``(F, J, 4, 4)`` of ``clip`` at ``times`` for every frame at once.
 
         ``joints`` limits the work to the joints that influence vertices (and their ancestors);
-        the rest are NaN.
+        the others get ``fill`` (a (4, 4) matrix; default NaN everywhere, so that using them by
+        mistake shows). ``to_world`` ``(4, 4)`` or ``(F, 4, 4)``: the skeleton's space → world,
+        multiplied on the left of every skinning transform (which then takes bind-pose points
+        to posed world points).
         """
+        if rotation not in ROTATION_MODES:
+            raise InputError(f"rotation: expected one of {ROTATION_MODES}, got {rotation!r}")
+        count = self.joint_count
+        fill = np.full((4, 4), np.nan) if fill is None else np.asarray(fill, dtype=np.float64)
+        if fill.shape != (4, 4):
+            raise InputError(f"fill: expected a (4, 4) matrix, got shape {fill.shape}")
+        if to_world is not None:
+            to_world = np.asarray(to_world, dtype=np.float64)
+            if to_world.shape[-2:] != (4, 4) or to_world.ndim not in (2, 3):
+                raise InputError(f"to_world: expected shape (4, 4) or (F, 4, 4), got {to_world.shape}")
+        if _native is None:
+            return self._evaluate_numpy(clip, times, joints, rotation, to_world, fill)
+        where = self._clip_joints(clip)
+        rows = clip.key_indices(clip.times if times is None else times)
+        if rows is None:
+            # Times between keys: NumPy interpolates the keys, the kernel takes one row per frame.
+            _, translations, rotations, scales, _ = clip.sample_arrays(times, rotation=rotation)
+            rows = np.arange(translations.shape[0])
+        else:
+            translations, rotations, scales = clip.translations, clip.rotations, clip.scales
+        frames = rows.shape[0]
+        if to_world is not None and to_world.ndim == 3 and to_world.shape[0] != frames:
+            raise InputError(f"to_world: expected {frames} matrices (one per time), got {to_world.shape[0]}")
+        mode = self.ancestors_closure(joints).astype(np.uint8) + self._mask(joints)
+        out = np.empty((frames, count, 4, 4))
+        _native.skinning_transforms(
+            *(np.ascontiguousarray(a, dtype=np.float64) for a in (translations, rotations, scales)),
+            np.ascontiguousarray(rows, dtype=np.int64), where, self.rest_transforms, np.ascontiguousarray(self.parents),
+            mode, np.ascontiguousarray(self._inverse_bind), np.zeros(0) if to_world is None else np.ascontiguousarray(to_world),
+            np.ascontiguousarray(fill), out,
+            translations.shape[0], where.shape[0],
+        )
+        return out
+
+    def _clip_joints(self, clip):
+        """(A,) int64 stored index of each joint ``clip`` drives (InputError for unknown names)."""
+        return np.array([self.index(n) for n in clip.joint_names], dtype=np.int64)
+
+    def _evaluate_numpy(self, clip, times, joints, rotation, to_world, fill):
+        """The reference twin of the compiled path (and the fallback without it)."""
         local = self.local_transforms(clip, times, rotation=rotation)
-        return self.skinning_transforms(self.world_transforms(local, joints=joints), joints=joints)
+        xf = self.skinning_transforms(self.world_transforms(local, joints=joints), joints=joints)
+        if to_world is not None:
+            if to_world.ndim == 3 and to_world.shape[0] != xf.shape[0]:
+                raise InputError(f"to_world: expected {xf.shape[0]} matrices (one per time), got {to_world.shape[0]}")
+            xf = (to_world if to_world.ndim == 2 else to_world[:, None]) @ xf
+        if joints is not None:
+            xf[:, ~self._mask(joints)] = fill
+        return xf

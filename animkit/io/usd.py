@@ -184,7 +184,11 @@ def _xform_times(prim, memo):
         parent = prim.GetParent()
         times = set() if not parent or parent.IsPseudoRoot() else _xform_times(parent, memo)
         if prim.IsA(UsdGeom.Xformable):
-            times.update(UsdGeom.Xformable(prim).GetTimeSamples())
+            xf = UsdGeom.Xformable(prim)
+            # A transform with at most one sample per op is constant: only varying ones are
+            # asked for their samples (a cheap check; GetTimeSamples resolves every op).
+            if xf.TransformMightBeTimeVarying():
+                times.update(xf.GetTimeSamples())
         memo[path] = times
     return set(times)
 
@@ -545,7 +549,7 @@ def _read_skin(prim, count, inherited, skeleton):
     k = idx_pv.GetElementSize()
     if w_pv.GetElementSize() != k:
         raise FormatError(f"mesh {name}: elementSize of jointIndices ({k}) and jointWeights ({w_pv.GetElementSize()}) differ")
-    idx = _array(idx_pv.ComputeFlattened(_FIRST), np.int64)
+    idx = _array(idx_pv.ComputeFlattened(_FIRST), np.int32)  # Vt int[] is int32: no copy
     w = _array(w_pv.ComputeFlattened(_FIRST), np.float32)
     if idx is None or w is None:
         raise FormatError(f"mesh {name}: jointIndices/jointWeights have no value")
@@ -574,10 +578,10 @@ def _read_skin(prim, count, inherited, skeleton):
         missing = [j for j in own if j not in skeleton.names]
         if missing:
             raise FormatError(f"mesh {name}: 'skel:joints' names {missing[0]!r}, which is not a joint of the bound skeleton")
-        mapping = np.array([skeleton.index(j) for j in own], dtype=np.int64)
+        mapping = np.array([skeleton.index(j) for j in own], dtype=np.int32)
         field = "primvars:skel:jointIndices (indexing skel:joints)"
     else:
-        mapping = skeleton.input_to_sorted
+        mapping = skeleton.input_to_sorted.astype(np.int32)
         field = "primvars:skel:jointIndices"
     bad = (idx < 0) | (idx >= mapping.shape[0])
     if bad.any():
@@ -593,7 +597,9 @@ def _read_skin(prim, count, inherited, skeleton):
     method_token = "classicLinear" if method_attr is None else str(method_attr.Get(_FIRST))
     if method_token not in _METHODS:
         raise FormatError(f"mesh {name}: 'primvars:skel:skinningMethod' is {method_token!r}, expected classicLinear or dualQuaternion")
-    return Skin(Influences(mapping[idx], w), geom, _METHODS[method_token])
+    # Joints stored in file order (the usual case) need no remapping of the indices.
+    identity = np.array_equal(mapping, np.arange(mapping.shape[0]))
+    return Skin(Influences(idx if identity else mapping[idx], w), geom, _METHODS[method_token])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -91,3 +91,15 @@ def test_bad_clips_raise_input_error():
         Clip([0], ["a"], np.zeros((2, 1, 3)), np.tile([0, 0, 0, 1.0], (1, 1, 1)))
     with pytest.raises(InputError, match="rotation"):
         _clip(3).sample([0.0], rotation="cubic")
+
+
+def test_key_indices_name_the_key_at_each_key_time_and_nothing_between():
+    clip = _clip(4)
+    picks = np.array([3, 0, 5, 5, 1])
+    np.testing.assert_array_equal(clip.key_indices(clip.times[picks]), picks)
+    assert clip.key_indices(np.append(clip.times[:2], clip.times[2] + 1e-9)) is None
+    one = Clip([0.5], ["j"], [[[1.0, 2, 3]]], [[[0, 0, 0, 1.0]]])
+    # A single key holds everywhere: every time reads it.
+    np.testing.assert_array_equal(one.key_indices([-3.0, 0.5, 7.0]), [0, 0, 0])
+    with pytest.raises(InputError, match="times"):
+        clip.key_indices([0.0, np.nan])

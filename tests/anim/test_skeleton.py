@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from animkit.anim.clip import Clip
-from animkit.anim.skeleton import Skeleton
+from animkit.anim.skeleton import Skeleton, topological_order
 from animkit.errors import InputError
 from animkit.math import quat, xform
 
@@ -122,3 +122,98 @@ def test_only_needed_joints_are_evaluated():
     for name in "abc":
         assert np.isfinite(world[skel.index(name)]).all()
     assert np.isnan(world[skel.index("d")]).all()
+
+
+def _posed_rig(seed, count=14, keys=6):
+    """A shuffled random tree (bind = rest pose) with a clip over part of its joints (in its
+    own order, with scales), for the evaluation paths."""
+    parents, local, rng = _random_tree(seed, count)
+    names = [f"j{i}" for i in range(count)]
+    skel = Skeleton(names, parents, _world_by_recursion(parents, local), local)
+    driven = [names[i] for i in rng.permutation(count)[: count - 3]]
+    clip = Clip(np.cumsum(rng.uniform(0.1, 0.5, keys)), driven, rng.normal(size=(keys, len(driven), 3)),
+                quat.normalize(rng.normal(size=(keys, len(driven), 4))), rng.uniform(0.5, 2, (keys, len(driven), 3)))
+    return skel, clip, rng
+
+
+def _times(clip, where):
+    # At the keys (the kernel reads them directly) or between and beyond them (sampled first).
+    return clip.times if where == "keys" else np.linspace(clip.times[0] - 0.1, clip.times[-1] + 0.1, 9)
+
+
+@pytest.mark.parametrize("path", ["compiled", "numpy"])
+@pytest.mark.parametrize("where", ["keys", "between"])
+def test_evaluate_to_world_and_fill_follow_their_definitions(monkeypatch, path, where):
+    from animkit.anim import skeleton as module
+
+    if path == "compiled" and module._native is None:
+        pytest.skip("animkit.native._pose is not built")
+    if path == "numpy":
+        monkeypatch.setattr(module, "_native", None)
+    skel, clip, rng = _posed_rig(3)
+    t = _times(clip, where)
+    used = np.array([2, 5, 11])
+    to_world = xform.compose_trs(rng.normal(size=(t.size, 3)), quat.normalize(rng.normal(size=(t.size, 4))),
+                                 rng.uniform(0.5, 2, (t.size, 3)))
+    fill = np.arange(16.0).reshape(4, 4)
+    got = skel.evaluate(clip, t, joints=used, to_world=to_world, fill=fill)
+    local = skel.local_transforms(clip, t)
+    world = np.stack([_world_by_recursion(skel.parents, m) for m in local])
+    expected = to_world[:, None] @ world @ np.linalg.inv(skel.bind_transforms)
+    # Products of ~10 well-scaled 4x4 matrices (entries O(10)) in float64: rounding is ~1e-14.
+    np.testing.assert_allclose(got[:, used], expected[:, used], atol=1e-10)
+    others = np.setdiff1d(np.arange(skel.joint_count), used)
+    assert (got[:, others] == fill).all()
+    one = skel.evaluate(clip, t, to_world=to_world[0])  # one matrix for every frame; no fill
+    np.testing.assert_allclose(one, to_world[0] @ world @ np.linalg.inv(skel.bind_transforms), atol=1e-10)
+
+
+@pytest.mark.parametrize("where", ["keys", "between"])
+@given(seed=st.integers(0, 10_000))
+def test_compiled_evaluate_equals_its_numpy_twin(where, seed):
+    from animkit.anim import skeleton as module
+
+    if module._native is None:
+        pytest.skip("animkit.native._pose is not built")
+    skel, clip, rng = _posed_rig(seed, count=1 + seed % 20)
+    t = _times(clip, where)
+    used = np.flatnonzero(rng.random(skel.joint_count) < 0.5)
+    to_world = xform.compose_trs(rng.normal(size=3), quat.normalize(rng.normal(size=4)))
+    got = skel.evaluate(clip, t, joints=used, to_world=to_world, fill=np.eye(4))
+    ref = skel._evaluate_numpy(clip, t, used, "slerp", to_world, np.eye(4))
+    # Same formulas (the TRS composition is quat.to_matrix's arithmetic in its order); only the
+    # 4x4 products may round differently (NumPy's matmul may call BLAS, which may fuse or
+    # reorder the 4-term sums): a few ulps per product, compounded down chains of <= 20 joints.
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * max(1.0, np.abs(ref).max()))
+
+
+def test_compiled_pose_kernel_rejects_inconsistent_buffers():
+    from animkit.anim import skeleton as module
+
+    if module._native is None:
+        pytest.skip("animkit.native._pose is not built")
+    eye = np.tile(np.eye(4), (2, 1, 1))
+    good = dict(trans=np.zeros((1, 2, 3)), rot=np.tile([0, 0, 0, 1.0], (1, 2, 1)), scale=np.ones((1, 2, 3)),
+                keys=np.zeros(3, np.int64), where=np.array([0, 1]), rest=eye, parents=np.array([-1, 0]),
+                mode=np.array([2, 2], np.uint8), inv_bind=eye, to_world=np.zeros(0), fill=np.eye(4),
+                out=np.empty((3, 2, 4, 4)))
+
+    def call(**change):
+        a = {**good, **change}
+        module._native.skinning_transforms(*a.values(), 1, 2)
+
+    call()  # the consistent set runs
+    for change in (dict(keys=np.array([0, 1, 0])), dict(where=np.array([0, 2])), dict(parents=np.array([1, -1])),
+                   dict(parents=np.array([-1, 1])), dict(mode=np.array([0, 2], np.uint8)), dict(out=np.empty((2, 2, 4, 4))),
+                   dict(trans=np.zeros((1, 1, 3))), dict(to_world=np.zeros((2, 4, 4)))):
+        with pytest.raises(ValueError):
+            call(**change)
+
+
+def test_parents_given_first_are_ordered_by_depth_keeping_input_order():
+    # Already parent-first (the UsdSkel case, taken by a one-pass shortcut): roots first, then
+    # each level in input order, as for any other input.
+    parents = np.array([-1, 0, 1, -1, 3, 0, 2])
+    depth = np.array([0, 1, 2, 0, 1, 1, 3])
+    order = topological_order(parents)
+    np.testing.assert_array_equal(order, np.lexsort((np.arange(7), depth)))

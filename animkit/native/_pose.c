@@ -1,0 +1,165 @@
+/* Skeleton posing of animkit.anim.skeleton.Skeleton.evaluate in one pass over frames and joints:
+ * a clip's TRS keys -> local matrices -> world matrices down the parent chain -> skinning
+ * transforms B_i(t) M_i^-1 (RTR4 eq. 4.59), optionally premultiplied by the skeleton's own
+ * world transform. NumPy does this as ~10 passes over (F, J, 4, 4) arrays plus one small
+ * matmul call per joint; here every matrix stays in cache.
+ *
+ * The TRS composition repeats animkit.math.quat.to_matrix's arithmetic in its order (eq. 4.45,
+ * s = 2 / n(q)^2) and scales the rotation's columns as xform.compose_trs does; the 4x4 products
+ * are full (not assumed affine) and summed in k order. The Python wrapper checks shapes and
+ * dtypes; this file re-checks every buffer length and every index it follows.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <string.h>
+
+/* c = a @ b for row-major 4x4 matrices (c must not alias a or b). */
+static void mul4(const double *a, const double *b, double *c)
+{
+    for (int i = 0; i < 4; i++)
+        for (int j = 0; j < 4; j++)
+            c[4 * i + j] = a[4 * i] * b[j] + a[4 * i + 1] * b[4 + j] + a[4 * i + 2] * b[8 + j] + a[4 * i + 3] * b[12 + j];
+}
+
+/* m = T R S from translation t (3), quaternion q (x, y, z, w) and scale s (3). */
+static void compose(const double *t, const double *q, const double *s, double *m)
+{
+    const double x = q[0], y = q[1], z = q[2], w = q[3];
+    const double n2 = x * x + y * y + z * z + w * w;
+    const double f = 2.0 / n2;
+    const double xs = x * f, ys = y * f, zs = z * f;
+    const double xx = x * xs, yy = y * ys, zz = z * zs;
+    const double xy = x * ys, xz = x * zs, yz = y * zs;
+    const double wx = w * xs, wy = w * ys, wz = w * zs;
+    const double r[9] = {1 - (yy + zz), xy - wz, xz + wy,
+                         xy + wz, 1 - (xx + zz), yz - wx,
+                         xz - wy, yz + wx, 1 - (xx + yy)};
+    for (int i = 0; i < 3; i++) {
+        m[4 * i] = r[3 * i] * s[0];
+        m[4 * i + 1] = r[3 * i + 1] * s[1];
+        m[4 * i + 2] = r[3 * i + 2] * s[2];
+        m[4 * i + 3] = t[i];
+    }
+    m[12] = 0.0; m[13] = 0.0; m[14] = 0.0; m[15] = 1.0;
+}
+
+/* mode[j]: 0 = not evaluated (output = fill), 1 = evaluated for its descendants only (output =
+ * fill), 2 = evaluated and output. anim_of[j]: the clip joint driving joint j, or -1 (rest). */
+static void pose(const double *trans, const double *rot, const double *scale, const long long *keys,
+                 const Py_ssize_t *anim_of, const double *rest, const long long *parents,
+                 const unsigned char *mode, const double *inv_bind, const double *to_world,
+                 Py_ssize_t world_step, const double *fill, double *out, double *world,
+                 Py_ssize_t frames, Py_ssize_t joints, Py_ssize_t animated)
+{
+    double local[16], skin[16];
+    for (Py_ssize_t f = 0; f < frames; f++) {
+        const Py_ssize_t row = (Py_ssize_t)keys[f] * animated;
+        double *dst = out + f * joints * 16;
+        for (Py_ssize_t j = 0; j < joints; j++) {
+            if (mode[j] == 0) continue;
+            const Py_ssize_t a = anim_of[j];
+            const double *l = rest + 16 * j;
+            if (a >= 0) {
+                compose(trans + 3 * (row + a), rot + 4 * (row + a), scale + 3 * (row + a), local);
+                l = local;
+            }
+            if (parents[j] < 0)
+                memcpy(world + 16 * j, l, sizeof local);
+            else
+                mul4(world + 16 * parents[j], l, world + 16 * j);
+        }
+        for (Py_ssize_t j = 0; j < joints; j++) {
+            if (mode[j] != 2) {
+                memcpy(dst + 16 * j, fill, sizeof local);
+            } else if (to_world == NULL) {
+                mul4(world + 16 * j, inv_bind + 16 * j, dst + 16 * j);
+            } else {
+                mul4(world + 16 * j, inv_bind + 16 * j, skin);
+                mul4(to_world + f * world_step, skin, dst + 16 * j);
+            }
+        }
+    }
+}
+
+static PyObject *fail(Py_buffer *views, int count, const char *message)
+{
+    for (int i = 0; i < count; i++) PyBuffer_Release(&views[i]);
+    PyErr_SetString(PyExc_ValueError, message);
+    return NULL;
+}
+
+/* skinning_transforms(trans, rot, scale, keys, where, rest, parents, mode, inv_bind, to_world,
+ *                     fill, out, keys_count, animated) -> None
+ * trans/scale (K, A, 3), rot (K, A, 4) float64; keys (F,) int64 in [0, K); where (A,) int64
+ * stored joint of each clip joint; rest/inv_bind (J, 4, 4); parents (J,) int64 with
+ * parents[j] < j; mode (J,) uint8; to_world empty, (4, 4) or (F, 4, 4); fill (4, 4);
+ * out (F, J, 4, 4). */
+static PyObject *py_skinning_transforms(PyObject *self, PyObject *args)
+{
+    (void)self;
+    enum { TRANS, ROT, SCALE, KEYS, WHERE, REST, PARENTS, MODE, INV_BIND, TO_WORLD, FILL, OUT, N };
+    Py_buffer v[N];
+    Py_ssize_t key_count, animated;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*y*y*y*y*y*w*nn", &v[TRANS], &v[ROT], &v[SCALE], &v[KEYS],
+                          &v[WHERE], &v[REST], &v[PARENTS], &v[MODE], &v[INV_BIND], &v[TO_WORLD],
+                          &v[FILL], &v[OUT], &key_count, &animated))
+        return NULL;
+    const Py_ssize_t d = sizeof(double), joints = v[PARENTS].len / (Py_ssize_t)sizeof(long long);
+    const Py_ssize_t frames = v[KEYS].len / (Py_ssize_t)sizeof(long long);
+    if (key_count < 1 || animated < 0 || v[TRANS].len != key_count * animated * 3 * d ||
+        v[SCALE].len != v[TRANS].len || v[ROT].len != key_count * animated * 4 * d ||
+        v[KEYS].len != frames * (Py_ssize_t)sizeof(long long) ||
+        v[WHERE].len != animated * (Py_ssize_t)sizeof(long long) ||
+        v[PARENTS].len != joints * (Py_ssize_t)sizeof(long long) || v[MODE].len != joints ||
+        v[REST].len != joints * 16 * d || v[INV_BIND].len != joints * 16 * d || v[FILL].len != 16 * d ||
+        v[OUT].len != frames * joints * 16 * d ||
+        (v[TO_WORLD].len != 0 && v[TO_WORLD].len != 16 * d && v[TO_WORLD].len != frames * 16 * d))
+        return fail(v, N, "skinning_transforms: buffer sizes do not match the key, joint and frame counts");
+    const long long *keys = v[KEYS].buf, *where = v[WHERE].buf, *parents = v[PARENTS].buf;
+    const unsigned char *mode = v[MODE].buf;
+    for (Py_ssize_t f = 0; f < frames; f++)
+        if (keys[f] < 0 || keys[f] >= key_count) return fail(v, N, "skinning_transforms: key index out of range");
+    for (Py_ssize_t j = 0; j < joints; j++) {
+        /* A joint read for the chain must have its parent evaluated before it. */
+        if (mode[j] > 2 || parents[j] < -1 || parents[j] >= j || (mode[j] && parents[j] >= 0 && !mode[parents[j]]))
+            return fail(v, N, "skinning_transforms: parents must precede their children and be evaluated");
+    }
+    Py_ssize_t *anim_of = PyMem_Malloc((size_t)(joints ? joints : 1) * sizeof(Py_ssize_t));
+    double *world = PyMem_Malloc((size_t)(joints ? joints : 1) * 16 * sizeof(double));
+    if (anim_of == NULL || world == NULL) {
+        PyMem_Free(anim_of);
+        PyMem_Free(world);
+        for (int i = 0; i < N; i++) PyBuffer_Release(&v[i]);
+        return PyErr_NoMemory();
+    }
+    for (Py_ssize_t j = 0; j < joints; j++) anim_of[j] = -1;
+    for (Py_ssize_t a = 0; a < animated; a++) {
+        if (where[a] < 0 || where[a] >= joints) {
+            PyMem_Free(anim_of);
+            PyMem_Free(world);
+            return fail(v, N, "skinning_transforms: clip joint index out of range");
+        }
+        anim_of[where[a]] = a; /* a joint named twice takes the last, as NumPy's assignment does */
+    }
+    const double *to_world = v[TO_WORLD].len ? v[TO_WORLD].buf : NULL;
+    const Py_ssize_t world_step = v[TO_WORLD].len == 16 * d ? 0 : 16;
+    Py_BEGIN_ALLOW_THREADS
+    pose(v[TRANS].buf, v[ROT].buf, v[SCALE].buf, keys, anim_of, v[REST].buf, parents, mode, v[INV_BIND].buf,
+         to_world, world_step, v[FILL].buf, v[OUT].buf, world, frames, joints, animated);
+    Py_END_ALLOW_THREADS
+    PyMem_Free(anim_of);
+    PyMem_Free(world);
+    for (int i = 0; i < N; i++) PyBuffer_Release(&v[i]);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"skinning_transforms", py_skinning_transforms, METH_VARARGS,
+     "skinning_transforms(trans, rot, scale, keys, where, rest, parents, mode, inv_bind, to_world, fill, out,"
+     " key_count, animated) -> None"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_pose", NULL, -1, methods, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__pose(void) { return PyModule_Create(&module); }
