@@ -6,9 +6,9 @@ Two methods (data_formats/akc.md §FACE), told apart by the payload's first byte
   indices as zigzagged differences, byte planes, zstd. About 15 bits per triangle on the
   shared meshes.
 - *cache* (version 2.0, first byte 0x81): every corner coded against what the decoder already
-  knows: the next never-seen vertex, the 8 most recently used vertices, the recent neighbours of
+  knows: the next never-seen vertex, the 4 most recently used vertices, the recent neighbours of
   the previous corner (or of corner 0), else an explicit difference from the last explicit
-  vertex. Triangle order and corner order are the caller's, so the decoded list is exactly the
+  vertex at the same corner position. Triangle order and corner order are the caller's, so the decoded list is exactly the
   input. About 10 bits per triangle on the horse, 20 on samba's scattered order.
 
 The encoder writes the cache method (1.5 to 2 times smaller on the shared meshes, never more
@@ -30,8 +30,8 @@ _native = native.load("_faces")
 
 CACHE_METHOD = 0x81
 CACHE_HEAD = struct.Struct("<BBI")   # method, residual planes P, explicit count E
-CACHE = 8
-WINDOW = 32
+CACHE = 4
+WINDOW = 16
 SYM_NEW, SYM_CACHE, SYM_NEAR_PREV, SYM_NEAR_FIRST, SYM_END = 0, 1, 1 + CACHE, 1 + CACHE + WINDOW, 1 + CACHE + 2 * WINDOW
 SYM_EXPLICIT = 255
 #: Decoder error codes of the kernel and the twin → what went wrong.
@@ -117,7 +117,7 @@ class _State:
         self.seen = set()
         self.cache = []       # most recent first, at most CACHE
         self.last_new = -1
-        self.last_explicit = 0
+        self.last_explicit = [0, 0, 0]   # per corner position
 
     def candidates(self, u):
         """Distinct neighbours among u's WINDOW most recent adjacency entries, most recent first."""
@@ -159,9 +159,9 @@ def _cache_encode_py(faces, vertex_count):
                 sym = SYM_NEAR_FIRST + near.index(v)
             else:
                 sym = SYM_EXPLICIT
-                r = (v - s.last_explicit) & 0xFFFFFFFF
+                r = (v - s.last_explicit[k]) & 0xFFFFFFFF
                 residuals.append(r - (1 << 32) if r >= 1 << 31 else r)   # wraps mod 2^32
-                s.last_explicit = v
+                s.last_explicit[k] = v
             symbols.append(sym)
             s.touch(v)
         s.add_edges(tri)
@@ -195,8 +195,8 @@ def _cache_decode_py(symbols, residuals, vertex_count):
             used += 1
             if not -(1 << 31) <= r < 1 << 31:
                 return np.array(faces, np.uint32), -3, at
-            v = (s.last_explicit + r) & 0xFFFFFFFF
-            s.last_explicit = v
+            v = (s.last_explicit[k] + r) & 0xFFFFFFFF
+            s.last_explicit[k] = v
         else:
             return np.array(faces, np.uint32), -4, at
         if v < 0:

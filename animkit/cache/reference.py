@@ -60,13 +60,14 @@ def _faces_cache_method(payload, t, v):
     residuals = _values(raw[3 * t:], count, planes, 1)[0] if count else []
     history = {}            # vertex → every neighbour entry so far, oldest first
     first_seen = set()
-    recent = []             # most recently used vertices, newest first, at most 8
-    newest, explicit, taken = -1, 0, 0
+    recent = []             # most recently used vertices, newest first, at most 4
+    newest, taken = -1, 0
+    explicit = [0, 0, 0]    # the last explicit vertex of each corner position
     out = []
 
     def neighbours(u):
         entries = history.get(u, [])
-        window = entries[len(entries) - 32:] if len(entries) > 32 else entries
+        window = entries[len(entries) - 16:] if len(entries) > 16 else entries
         distinct = []
         for w in window[::-1]:
             if w not in distinct:
@@ -77,23 +78,23 @@ def _faces_cache_method(payload, t, v):
         corner, s = j % 3, symbols[j]
         if s == 0:
             vertex = newest + 1
-        elif 1 <= s <= 8:
+        elif 1 <= s <= 4:
             if s > len(recent):
                 raise FormatError("reference: empty cache slot")
             vertex = recent[s - 1]
-        elif 9 <= s <= 72:
-            source = out[j - 1] if s <= 40 else out[j - 2]
-            if corner == 0 or (s > 40 and corner != 2):
+        elif 5 <= s <= 36:
+            source = out[j - 1] if s <= 20 else out[j - 2]
+            if corner == 0 or (s > 20 and corner != 2):
                 raise FormatError("reference: neighbour symbol at the wrong corner")
             listed = neighbours(source)
-            if (s - 9) % 32 >= len(listed):
+            if (s - 5) % 16 >= len(listed):
                 raise FormatError("reference: neighbour index past the list")
-            vertex = listed[(s - 9) % 32]
+            vertex = listed[(s - 5) % 16]
         elif s == 255:
             if taken == count:
                 raise FormatError("reference: too few residuals")
-            vertex = (explicit + residuals[taken]) % 2**32
-            explicit = vertex
+            vertex = (explicit[corner] + residuals[taken]) % 2**32
+            explicit[corner] = vertex
             taken += 1
         else:
             raise FormatError("reference: unknown corner symbol")
@@ -103,7 +104,7 @@ def _faces_cache_method(payload, t, v):
         if vertex not in first_seen:
             first_seen.add(vertex)
             newest = vertex
-        recent = [vertex] + [u for u in recent if u != vertex][:7]
+        recent = [vertex] + [u for u in recent if u != vertex][:3]
         if corner == 2:
             tri = out[-3:]
             for k in range(3):

@@ -1,9 +1,9 @@
 /* The FACE chunk's "cache" method (data_formats/akc.md §FACE): each triangle corner coded
  * relative to what the decoder already knows, in the caller's triangle order and corner order.
  *
- * A corner's vertex is the next never-seen index, one of the 8 most recently used vertices, a
+ * A corner's vertex is the next never-seen index, one of the 4 most recently used vertices, a
  * recent neighbour of the previous corner (or of corner 0), or an explicit difference from the
- * last explicit vertex. The algorithm is sequential per corner, hence C; the pure-Python twin
+ * last explicit vertex at the same corner position (0, 1, 2). The algorithm is sequential per corner, hence C; the pure-Python twin
  * in animkit/cache/faces.py is the reference and a test requires both to be equal.
  *
  * Every index read from a payload is bounds-checked here (the decoder's input comes from files).
@@ -13,12 +13,12 @@
 #include <stdint.h>
 #include <stdlib.h>
 
-#define CACHE 8
-#define WINDOW 32
+#define CACHE 4
+#define WINDOW 16
 #define SYM_NEW 0
-#define SYM_CACHE 1                          /* 1..8: cache slot (0 = most recent) */
-#define SYM_NEAR_PREV (SYM_CACHE + CACHE)    /* 9..40: neighbour of the previous corner */
-#define SYM_NEAR_FIRST (SYM_NEAR_PREV + WINDOW) /* 41..72: neighbour of corner 0 (corner 2 only) */
+#define SYM_CACHE 1                          /* 1..4: cache slot (0 = most recent) */
+#define SYM_NEAR_PREV (SYM_CACHE + CACHE)    /* 5..20: neighbour of the previous corner */
+#define SYM_NEAR_FIRST (SYM_NEAR_PREV + WINDOW) /* 21..36: neighbour of corner 0 (corner 2 only) */
 #define SYM_END (SYM_NEAR_FIRST + WINDOW)
 #define SYM_EXPLICIT 255
 
@@ -31,7 +31,7 @@ typedef struct {
     uint32_t cache[CACHE];
     int cached;
     int64_t last_new;   /* the vertex most recently seen for the first time; -1 before any */
-    uint32_t last_explicit;
+    uint32_t last_explicit[3];  /* per corner position */
 } State;
 
 static int state_init(State *s, Py_ssize_t vertices, Py_ssize_t triangles)
@@ -45,7 +45,7 @@ static int state_init(State *s, Py_ssize_t vertices, Py_ssize_t triangles)
     s->entries = 0;
     s->cached = 0;
     s->last_new = -1;
-    s->last_explicit = 0;
+    s->last_explicit[0] = s->last_explicit[1] = s->last_explicit[2] = 0;
     return 0;
 }
 
@@ -130,8 +130,8 @@ static Py_ssize_t encode(const int64_t *faces, Py_ssize_t triangles, State *s, u
             else if (k == 2 && (j = find(near, candidates(s, tri[0], near), v)) >= 0) sym = SYM_NEAR_FIRST + j;
             if (sym < 0) {
                 sym = SYM_EXPLICIT;
-                residuals[explicit++] = (int64_t)(int32_t)(v - s->last_explicit);  /* wraps mod 2^32 */
-                s->last_explicit = v;
+                residuals[explicit++] = (int64_t)(int32_t)(v - s->last_explicit[k]);  /* wraps mod 2^32 */
+                s->last_explicit[k] = v;
             }
             symbols[3 * t + k] = (uint8_t)sym;
             touch(s, v);
@@ -165,8 +165,8 @@ static int decode(const uint8_t *symbols, Py_ssize_t triangles, const int64_t *r
                 if (used >= explicit) return -2;
                 const int64_t r = residuals[used++];
                 if (r < INT32_MIN || r > INT32_MAX) return -3;
-                v = (uint32_t)(s->last_explicit + (uint32_t)r);
-                s->last_explicit = (uint32_t)v;
+                v = (uint32_t)(s->last_explicit[k] + (uint32_t)r);
+                s->last_explicit[k] = (uint32_t)v;
             } else {
                 return -4;
             }
