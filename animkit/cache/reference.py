@@ -275,29 +275,45 @@ def _decode_rigid(group, stream, key_modes, motion, order, lower, pars, n, v):
                 group[f][vert][i] = pred[i] + e
 
 
-def decode(path):
-    """Every frame of an .akc file as float32 (F, V, 3), the slow way."""
+def _read_fixed(path):
+    """(file bytes, HEAD fields, triangles) of a file: signature, HEAD and FACE by the spec."""
     with open(path, "rb") as handle:
         data = handle.read()
     if data[:8] != b"\x89AKC\r\n\x1a\n":
         raise FormatError("reference: bad signature")
     head, at = _chunk(data, 8, b"HEAD")
-    major, _, v, t, _, bits, flags, _, _ = struct.unpack_from("<HHIIIBBBB", head)
-    lo = struct.unpack_from("<3d", head, 20)
-    (step,) = struct.unpack_from("<d", head, 68)
+    major, _, v, t = struct.unpack_from("<HHII", head)
+    if major not in (1, 2):
+        raise FormatError("reference: unknown version")
     face_payload, at = _chunk(data, at, b"FACE")
     if major >= 2 and face_payload[0] == 0x81:
         flat = _faces_cache_method(face_payload, t, v)
-    else:
+    elif 1 <= face_payload[0] <= 4:
         planes = face_payload[0]
         deltas = _values(_unzstd(face_payload[1:], planes * 3 * t), 3 * t, planes, 1)[0]
         flat, running = [], 0
         for d in deltas:
             running += d
             flat.append(running)
+    else:
+        raise FormatError("reference: unknown FACE method")
     if any(not 0 <= i < v for i in flat):
         raise FormatError("reference: face index out of range")
-    faces = [tuple(flat[3 * i:3 * i + 3]) for i in range(t)]
+    return data, head, [tuple(flat[3 * i:3 * i + 3]) for i in range(t)]
+
+
+def faces(path):
+    """The triangles of an .akc file as int32 (T, 3), the slow way."""
+    _, _, tris = _read_fixed(path)
+    return np.array(tris, dtype=np.int32).reshape(-1, 3)
+
+
+def decode(path):
+    """Every frame of an .akc file as float32 (F, V, 3), the slow way."""
+    data, head, faces = _read_fixed(path)
+    _, _, v, _, _, bits = struct.unpack_from("<HHIIIB", head)
+    lo = struct.unpack_from("<3d", head, 20)
+    (step,) = struct.unpack_from("<d", head, 68)
     order, lower, pars = traversal(faces, v)
     index_at = struct.unpack_from("<Q", data, len(data) - 16)[0]
     index, _ = _chunk(data, index_at, b"INDX")

@@ -1,7 +1,9 @@
-"""How the version-1.0 conformance files were made.
+"""How the conformance files were made (version 1.0 by animkit 0.1.0, then version 2.0).
 
-Run by animkit 0.1.0 (python data_formats/conformance/make_conformance.py); the files it wrote
-are committed and never rewritten: the script only writes files that do not exist yet. Each NAME.akc has NAME.expected.npz with the
+Run as python data_formats/conformance/make_conformance.py; the files it wrote are committed and
+never rewritten: the script only writes files that do not exist yet, and only the cases of the
+version the library now writes (``cases_2_0``). ``cases_1_0`` records how the 1.0 files were made;
+this version cannot remake them (it writes 2.0), so a missing 1.0 file is an error. Each NAME.akc has NAME.expected.npz with the
 decoded `positions` (F, V, 3) float32 (computed by the slow reference decoder
 animkit/cache/reference.py, and equal to the encoder's own reconstruction), `faces`, and
 `normals`/`uvs` where the file stores them. Inputs are made here from fixed formulas (no data
@@ -36,7 +38,16 @@ def wave(rest, frames):
     return out.astype(np.float32)
 
 
-def cases():
+def fan_with_isolated_vertex():
+    """A non-manifold fan (5 triangles on edge 0-1), an isolated vertex (7) and a degenerate triangle."""
+    fan = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [1, 0, 5], [0, 1, 6], [2, 2, 3]])
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1], [0.5, 0, -1],
+                    [0.5, 0.7, 0.7], [3, 3, 3]], np.float64)
+    moving = np.stack([pts + [0.1 * k, 0.05 * k * k, 0] for k in range(6)]).astype(np.float32)
+    return moving, fan
+
+
+def cases_1_0():
     rest, faces = grid_mesh(6)
     yield "quad_4bit", dict(
         positions=np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]],
@@ -47,11 +58,7 @@ def cases():
                                                   keyframe_interval=0, temporal="extrapolate", bits=12)
     yield "grid_wave_average_intra", dict(positions=wave(rest, 5), faces=faces, spatial="average",
                                           temporal="intra", bits=10)
-    # A non-manifold fan (5 triangles on edge 0-1), an isolated vertex (7) and a degenerate triangle.
-    fan = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4], [1, 0, 5], [0, 1, 6], [2, 2, 3]])
-    pts = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1], [0.5, 0, -1],
-                    [0.5, 0.7, 0.7], [3, 3, 3]], np.float64)
-    moving = np.stack([pts + [0.1 * k, 0.05 * k * k, 0] for k in range(6)]).astype(np.float32)
+    moving, fan = fan_with_isolated_vertex()
     yield "fan_isolated_k3", dict(positions=moving, faces=fan, keyframe_interval=3)
     normals = np.broadcast_to(np.float32([0, 0.6, 0.8]), (4,) + rest.shape).copy()
     uvs = rest[:, [0, 2]].astype(np.float32)
@@ -63,8 +70,36 @@ def cases():
                                        faces=np.zeros((0, 3), np.int64))
 
 
+def cases_2_0():
+    """Version 2.0: the FACE chunk's cache method, every symbol kind, on the shapes of 1.0's files."""
+    rest, faces = grid_mesh(6)
+    yield "v2_quad_4bit", dict(
+        positions=np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]],
+                            [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]]], np.float32),
+        faces=np.array([[0, 1, 2], [2, 1, 3]]), bits=4)
+    # Grid order: symbols new, cache, neighbour of corner 0 and explicit.
+    yield "v2_grid_wave_k4", dict(positions=wave(rest, 10), faces=faces, keyframe_interval=4)
+    # Triangles shuffled and their corners rotated (a fixed permutation written out below, so
+    # the script does not depend on a random generator): mostly explicit corners with negative
+    # residuals, and neighbours of the previous corner.
+    order = (np.arange(len(faces)) * 19) % len(faces)
+    shuffled = np.array([np.roll(faces[i], -(i % 3)) for i in order])
+    yield "v2_grid_shuffled_rigid", dict(positions=wave(rest, 6), faces=shuffled, spatial="rigid",
+                                          temporal="previous", bits=12)
+    moving, fan = fan_with_isolated_vertex()
+    yield "v2_fan_isolated_k3", dict(positions=moving, faces=fan, keyframe_interval=3)
+    normals = np.broadcast_to(np.float32([0, 0.6, 0.8]), (4,) + rest.shape).copy()
+    yield "v2_grid_normals_uvs", dict(positions=wave(rest, 4), faces=faces, normals=normals,
+                                      uvs=rest[:, [0, 2]].astype(np.float32))
+    yield "v2_one_vertex_one_frame", dict(positions=np.float32([[[1.5, -2.0, 3.25]]]),
+                                          faces=np.zeros((0, 3), np.int64))
+
+
 def main():
-    for name, kwargs in cases():
+    for name, _ in cases_1_0():
+        if not (HERE / f"{name}.akc").exists():
+            raise SystemExit(f"{name}.akc (version 1.0) is missing: restore it from git, it cannot be remade")
+    for name, kwargs in cases_2_0():
         path = HERE / f"{name}.akc"
         if path.exists():
             continue  # committed conformance files are never rewritten
