@@ -35,6 +35,14 @@ def test_small_file_decodes(tmp_path, small_file):
     decode_bytes(tmp_path, small_file)
 
 
+def test_small_file_covers_the_version_2_face_chunk(small_file):
+    # The truncation and mutation tests below run over this file: it must hold the 2.0 format's
+    # cache-method FACE chunk (first payload byte 0x81 after HEAD), so those tests cover it.
+    face_at = 8 + 12 + 84 + 4
+    assert struct.unpack_from("<HH", small_file, 20) == (2, 0)
+    assert small_file[face_at:face_at + 4] == b"FACE" and small_file[face_at + 12] == 0x81
+
+
 def test_truncation_at_every_byte_offset_raises_format_error(tmp_path, small_file):
     for cut in range(len(small_file)):
         with pytest.raises(FormatError):
@@ -65,6 +73,46 @@ def rewrite_chunk(data, tag, edit):
             crc = struct.pack("<I", zlib.crc32(bytes(payload), zlib.crc32(head)))
             return data[:at] + head + bytes(payload) + crc + data[at + 16 + length:]
         at += 16 + length
+
+
+def test_forged_face_payload_mutations_raise_format_error_or_decode_valid_faces(tmp_path, small_file):
+    # With the FACE CRC recomputed (a forger), a mutated payload must still end in FormatError,
+    # or decode to some triangle list within 0..V-1 (the file stays self-consistent).
+    rng = np.random.default_rng(77)
+    for _ in range(300):
+        flips = [(int(rng.integers(0, 64)), int(rng.integers(1, 256))) for _ in range(rng.integers(1, 3))]
+
+        def mutate(payload):
+            for at, bit in flips:
+                payload[at % len(payload)] ^= bit
+
+        try:
+            reader = decode_bytes(tmp_path, rewrite_chunk(small_file, b"FACE", mutate))
+        except FormatError:
+            continue
+        assert reader.faces.min() >= 0 and reader.faces.max() < 16
+
+
+def test_forged_face_method_of_version_2_in_a_version_1_file_is_rejected(tmp_path, small_file):
+    def version_1(payload):
+        payload[0:2] = struct.pack("<H", 1)
+
+    with pytest.raises(FormatError, match="method"):
+        decode_bytes(tmp_path, rewrite_chunk(small_file, b"HEAD", version_1))
+
+
+def test_file_without_groups_is_rejected(tmp_path):
+    import io
+
+    from animkit.math.mesh import bounding_box
+
+    rest, faces = grid_mesh(3)
+    p = wave(rest, 2)
+    buf = io.BytesIO()
+    enc = cache.Encoder(buf, faces, p.shape[1], bounding_box(p))
+    enc.writer.finish()    # the index of zero groups that Encoder.finish refuses to write
+    with pytest.raises(FormatError, match="no group"):
+        decode_bytes(tmp_path, buf.getvalue())
 
 
 def test_forged_huge_vertex_count_is_rejected_before_allocating(tmp_path, small_file):
