@@ -9,6 +9,7 @@ USD's bake (max over frames and points, as a fraction of the bounding-box diagon
 """
 
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
@@ -22,11 +23,32 @@ GOAL_SPEEDUP = 2.0
 GOAL_MIN_POINTS = 1000
 
 
+#: The synthetic character written for every run: animkit.anim.synthetic.joint_chain's tube
+#: (35,042 points, 20 joints, 4 influences), its clip sampled at every one of SYNTHETIC_FRAMES
+#: time codes at SYNTHETIC_FPS (its 2 s swing), once per skinning method UsdSkel stores.
+SYNTHETIC_FRAMES = 100
+SYNTHETIC_FPS = 50.0
+
+
 def _assets(data_dir):
     folder = Path(data_dir) / "usd"
     if not folder.is_dir():
         return []
     return sorted(p for p in folder.iterdir() if p.suffix in (".usd", ".usda", ".usdc", ".usdz"))
+
+
+def _synthetic_assets(folder):
+    """UsdSkel files (LBS and DQS) of a character bigger than the shared ones, authored through
+    pxr into ``folder``, so that the goal is checked beyond CesiumMan's 3,273 points."""
+    from animkit.anim.synthetic import joint_chain
+    from animkit.io import usd
+
+    rig, clip = joint_chain()
+    keyed = clip.sample(np.arange(SYNTHETIC_FRAMES) / SYNTHETIC_FPS)
+    return [usd.write_skinned_mesh(Path(folder) / f"synthetic_chain_{method}.usdc", rig.points, rig.faces,
+                                   rig.skeleton, rig.indices, rig.weights, keyed, method=method,
+                                   frames_per_second=SYNTHETIC_FPS)
+            for method in ("lbs", "dqs")]
 
 
 def _interleaved_medians(fns, repeat):
@@ -53,47 +75,58 @@ def _bake_scene(scene, seconds):
 
 
 def run(*, data_dir, quick, report):
-    from animkit.io import usd
-
     table = report.add(Table(
         "USD: animkit load + bake vs UsdSkel.BakeSkinning",
         ["asset", "meshes", "points", "frames", "load ms", "bake ms", "load+bake ms",
          "BakeSkinning ms", "speed-up", "max err / diag"],
     ))
-    assets = _assets(data_dir)
-    if not assets:
-        table.notes.append(f"no USD assets under {Path(data_dir) / 'usd'}: nothing measured")
-        return
-    repeat = 3 if quick else 21
+    shared = _assets(data_dir)
+    if not shared:
+        table.notes.append(f"no USD assets under {Path(data_dir) / 'usd'}: only the synthetic ones measured")
     misses = []
-    for path in assets:
-        scene = usd.load(path)
-        codes = usd.time_codes(scene)
-        seconds = codes / scene.frames_per_second
-        points = sum(m.vertex_count for m in scene.meshes)
-        t_load, t_bake, t_total, t_usd = _interleaved_medians([
-            lambda: usd.load(path),
-            lambda: _bake_scene(scene, seconds),
-            lambda: usd.bake(path, codes),
-            lambda: usd.usdskel_bake_stage(path, codes),
-        ], repeat)
-        ours = _bake_scene(scene, seconds)
-        reference = usd.usdskel_bake(path, codes)
-        err = 0.0
-        for name, (ref, _, baked) in reference.items():
-            flat = ref[baked].reshape(-1, 3)
-            diag = float(np.linalg.norm(flat.max(0) - flat.min(0))) or 1.0
-            err = max(err, float(np.abs(ours[name][baked] - ref[baked]).max()) / diag)
-        speedup = t_usd / t_total
-        table.add(path.name, len(scene.meshes), points, codes.size, 1e3 * t_load, 1e3 * t_bake,
-                  1e3 * t_total, 1e3 * t_usd, speedup, err)
-        if points > GOAL_MIN_POINTS and speedup < GOAL_SPEEDUP:
-            misses.append(f"{path.name} ({speedup:.2f}×)")
+    with tempfile.TemporaryDirectory(prefix="animkit-bench-usd-") as folder:
+        for path in shared + _synthetic_assets(folder):
+            _measure(path, quick, table, misses)
     table.notes.append(
         "load+bake = usd.bake(path) end to end (open, read, evaluate); BakeSkinning = open a stage "
         "over the asset + UsdSkel.BakeSkinning over the range, results left in USD's layer"
     )
     table.notes.append(
+        f"synthetic_chain_*: animkit.anim.synthetic.joint_chain ({SYNTHETIC_FRAMES} frames at "
+        f"{SYNTHETIC_FPS:g} fps, every frame keyed), written by usd.write_skinned_mesh into a temporary folder"
+    )
+    table.notes.append(
         f"goal: speed-up ≥ {GOAL_SPEEDUP:g}× for assets with > {GOAL_MIN_POINTS} points: "
         + ("met" if not misses else "missed on " + ", ".join(misses))
     )
+
+
+def _measure(path, quick, table, misses):
+    """One row of ``table``: interleaved medians of animkit's load, bake and load + bake and of
+    USD's BakeSkinning on ``path``, animkit's deviation from USD, and a miss of the goal."""
+    from animkit.io import usd
+
+    scene = usd.load(path)
+    codes = usd.time_codes(scene)
+    seconds = codes / scene.frames_per_second
+    points = sum(m.vertex_count for m in scene.meshes)
+    # Big assets take 0.1-1 s a round: fewer rounds give as stable a median there.
+    repeat = 3 if quick else (21 if points * codes.size < 1e6 else 7)
+    t_load, t_bake, t_total, t_usd = _interleaved_medians([
+        lambda: usd.load(path),
+        lambda: _bake_scene(scene, seconds),
+        lambda: usd.bake(path, codes),
+        lambda: usd.usdskel_bake_stage(path, codes),
+    ], repeat)
+    ours = _bake_scene(scene, seconds)
+    reference = usd.usdskel_bake(path, codes)
+    err = 0.0
+    for name, (ref, _, baked) in reference.items():
+        flat = ref[baked].reshape(-1, 3)
+        diag = float(np.linalg.norm(flat.max(0) - flat.min(0))) or 1.0
+        err = max(err, float(np.abs(ours[name][baked] - ref[baked]).max()) / diag)
+    speedup = t_usd / t_total
+    table.add(path.name, len(scene.meshes), points, codes.size, 1e3 * t_load, 1e3 * t_bake,
+              1e3 * t_total, 1e3 * t_usd, speedup, err)
+    if points > GOAL_MIN_POINTS and speedup < GOAL_SPEEDUP:
+        misses.append(f"{path.name} ({speedup:.2f}×)")

@@ -653,7 +653,16 @@ def bake(path, times=None, method=None, *, progress=None) -> dict:
 def usdskel_bake_stage(path, codes, *, skinning_method=None):
     """A stage over ``path`` (an anonymous root layer sublayering it) after
     ``UsdSkel.BakeSkinning`` over the time codes ``codes``; see ``usdskel_bake``."""
+    asset = Sdf.Layer.FindOrOpen(str(path))
+    if asset is None:
+        raise FormatError(f"{path}: not a readable USD layer")
     layer = Sdf.Layer.CreateAnonymous(".usda")
+    # The root layer's rate decides how the sublayer's time codes map (USD scales a sublayer of
+    # another rate): take the asset's, so that its samples stay at their own time codes.
+    if asset.HasTimeCodesPerSecond():
+        layer.timeCodesPerSecond = asset.timeCodesPerSecond
+    if asset.HasFramesPerSecond():  # USD's fallback for an unauthored timeCodesPerSecond
+        layer.framesPerSecond = asset.framesPerSecond
     layer.subLayerPaths.append(str(path))
     stage = Usd.Stage.Open(layer)
     if skinning_method is not None:
@@ -815,5 +824,103 @@ def write_point_cache(path, meshes, times, *, faces, normals=None, frames_per_se
                         normals_attr.Set(Vt.Vec3fArray.FromNumpy(n[i]), code)
                 if progress is not None:
                     progress(1)
+        layer.Save()
+    return path
+
+
+def _joint_paths(skeleton):
+    """UsdSkel joint paths of ``skeleton``'s joints (stored order): UsdSkel reads the hierarchy
+    from the paths ("a/b" is a child of "a"), so a name that is not already its parent's path
+    plus one component becomes that (made a valid identifier)."""
+    paths = []
+    for name, parent in zip(skeleton.names, skeleton.parents.tolist()):
+        prefix = "" if parent < 0 else paths[parent] + "/"
+        own = name.rsplit("/", 1)[-1]
+        paths.append(name if name == prefix + own and Sdf.Path.IsValidIdentifier(own)
+                     else prefix + (Tf.MakeValidIdentifier(own) or "joint"))
+    if len(set(paths)) != len(paths):
+        raise InputError("skeleton: joint names do not give distinct UsdSkel joint paths (siblings of one name)")
+    return paths
+
+
+def write_skinned_mesh(path, points, faces, skeleton, indices, weights, clip=None, *, method="lbs",
+                       frames_per_second=24.0, meters_per_unit=0.01):
+    """Write one skinned mesh with its skeleton (and animation) as a UsdSkel asset that
+    ``load`` — and usdview, ``UsdSkel.BakeSkinning`` — read back.
+
+    ``points (V, 3)`` bind-pose points (they are the skeleton space's: the geomBindTransform is
+    the identity), ``faces (T, 3)`` triangles, ``skeleton`` an animkit Skeleton (written in its
+    stored order; joint paths follow its parents), ``indices``/``weights (V, k)`` influences in
+    that order, ``clip`` an animkit Clip (keys written at time codes ``times · frames_per_second``)
+    or None for the rest pose. ``method`` "lbs" or "dqs" becomes
+    ``primvars:skel:skinningMethod``. Layout: SkelRoot ``/Root`` with ``Skeleton``,
+    ``Skeleton/Animation`` and ``Mesh``; y up. The file appears complete or not at all.
+    """
+    from animkit.anim.influences import check_influences
+
+    path = Path(path)
+    if path.suffix.lower() not in (".usda", ".usdc", ".usd"):
+        raise InputError(f"path: {str(path)!r}: expected a .usda, .usdc or .usd file name")
+    if method not in ("lbs", "dqs"):
+        raise InputError(f"method: expected 'lbs' or 'dqs' (what UsdSkel can store), got {method!r}")
+    p = np.asarray(points, dtype=np.float32)
+    if p.ndim != 2 or p.shape[1] != 3 or not np.isfinite(p).all():
+        raise InputError(f"points: expected finite (V, 3) bind-pose points, got shape {p.shape}")
+    f = np.asarray(faces)
+    if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu" or (f.size and (f.min() < 0 or f.max() >= p.shape[0])):
+        raise InputError(f"faces: expected (T, 3) integer triangles indexing the {p.shape[0]} points")
+    idx, w = check_influences(indices, weights, joint_count=skeleton.joint_count, vertex_count=p.shape[0])
+    joints = _joint_paths(skeleton)
+    if clip is not None:
+        missing = [n for n in clip.joint_names if n not in set(skeleton.names)]
+        if missing:
+            raise InputError(f"clip: joint {missing[0]!r} is not a joint of the skeleton")
+    fps = float(frames_per_second)
+    with atomic_path(path) as tmp:
+        layer = Sdf.Layer.CreateNew(str(tmp))
+        if layer is None:
+            raise InputError(f"path: cannot create a USD layer at {str(path)!r}")
+        stage = Usd.Stage.Open(layer)
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
+        stage.SetTimeCodesPerSecond(fps)
+        stage.SetFramesPerSecond(fps)
+        root = UsdSkel.Root.Define(stage, "/Root")
+        stage.SetDefaultPrim(root.GetPrim())
+        skel = UsdSkel.Skeleton.Define(stage, "/Root/Skeleton")
+        skel.CreateJointsAttr(Vt.TokenArray(joints))
+        row_vectors = lambda m: Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(m, -1, -2)))  # noqa: E731
+        skel.CreateBindTransformsAttr(row_vectors(skeleton.bind_transforms))
+        skel.CreateRestTransformsAttr(row_vectors(skeleton.rest_transforms))
+        if clip is not None:
+            codes = clip.times * fps
+            stage.SetStartTimeCode(float(codes[0]))
+            stage.SetEndTimeCode(float(codes[-1]))
+            anim = UsdSkel.Animation.Define(stage, "/Root/Skeleton/Animation")
+            anim.CreateJointsAttr(Vt.TokenArray([joints[skeleton.index(n)] for n in clip.joint_names]))
+            quats = clip.rotations if _QUAT_BUFFER_IS_XYZW else clip.rotations[..., [3, 0, 1, 2]]
+            channels = [(anim.CreateTranslationsAttr(), Vt.Vec3fArray, clip.translations.astype(np.float32)),
+                        (anim.CreateRotationsAttr(), Vt.QuatfArray, np.ascontiguousarray(quats, dtype=np.float32)),
+                        (anim.CreateScalesAttr(), Vt.Vec3hArray, clip.scales.astype(np.float16))]
+            with Sdf.ChangeBlock():
+                # USD has no bulk time-sample setter: one Set per key and channel.
+                for i, code in enumerate(codes.tolist()):
+                    for attr, kind, values in channels:
+                        attr.Set(kind.FromNumpy(values[i]), code)
+            UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
+        mesh = UsdGeom.Mesh.Define(stage, "/Root/Mesh")
+        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(p))
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(f.shape[0], 3, np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(f, dtype=np.int32).reshape(-1)))
+        binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+        k = idx.shape[1]
+        binding.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(np.ascontiguousarray(idx).reshape(-1)))
+        binding.CreateJointWeightsPrimvar(False, k).Set(
+            Vt.FloatArray.FromNumpy(np.ascontiguousarray(w, dtype=np.float32).reshape(-1)))
+        binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
+        if method == "dqs":
+            binding.CreateSkinningMethodAttr().Set(UsdSkel.Tokens.dualQuaternion)
         layer.Save()
     return path

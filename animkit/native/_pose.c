@@ -4,10 +4,10 @@
  * world transform. NumPy does this as ~10 passes over (F, J, 4, 4) arrays plus one small
  * matmul call per joint; here every matrix stays in cache.
  *
- * The TRS composition repeats animkit.math.quat.to_matrix's arithmetic in its order (eq. 4.45,
- * s = 2 / n(q)^2) and scales the rotation's columns as xform.compose_trs does; the 4x4 products
- * are full (not assumed affine) and summed in k order. The Python wrapper checks shapes and
- * dtypes; this file re-checks every buffer length and every index it follows.
+ * The TRS composition repeats animkit.math.quat.to_matrix's arithmetic in its order and scales
+ * the rotation's columns as xform.compose_trs does (bit-equal to it); the 4x4 products are full
+ * (not assumed affine) and summed in k order. The Python wrapper checks shapes and dtypes; this
+ * file re-checks every buffer length and every index it follows.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -21,19 +21,19 @@ static void mul4(const double *a, const double *b, double *c)
             c[4 * i + j] = a[4 * i] * b[j] + a[4 * i + 1] * b[4 + j] + a[4 * i + 2] * b[8 + j] + a[4 * i + 3] * b[12 + j];
 }
 
-/* m = T R S from translation t (3), quaternion q (x, y, z, w) and scale s (3). */
+/* m = T R S from translation t (3), quaternion q (x, y, z, w) and scale s (3); the rotation is
+ * quat.to_matrix's (eq. 4.45: homogeneous diagonal over n(q)^2, off-diagonals s (q_i q_j -/+
+ * q_w q_k), s = 2 / n(q)^2), in the order _quat.c computes it. */
 static void compose(const double *t, const double *q, const double *s, double *m)
 {
     const double x = q[0], y = q[1], z = q[2], w = q[3];
-    const double n2 = x * x + y * y + z * z + w * w;
-    const double f = 2.0 / n2;
-    const double xs = x * f, ys = y * f, zs = z * f;
-    const double xx = x * xs, yy = y * ys, zz = z * zs;
-    const double xy = x * ys, xz = x * zs, yz = y * zs;
-    const double wx = w * xs, wy = w * ys, wz = w * zs;
-    const double r[9] = {1 - (yy + zz), xy - wz, xz + wy,
-                         xy + wz, 1 - (xx + zz), yz - wx,
-                         xz - wy, yz + wx, 1 - (xx + yy)};
+    const double xx = x * x, yy = y * y, zz = z * z, ww = w * w;
+    const double n2 = xx + yy + zz + ww;
+    const double f = 2.0 / n2, h = f * 0.5;
+    const double xy = x * y, wz = w * z, xz = x * z, wy = w * y, yz = y * z, wx = w * x;
+    const double r[9] = {h * ((ww + xx) - (yy + zz)), f * (xy - wz), f * (xz + wy),
+                         f * (xy + wz), h * ((ww + yy) - (xx + zz)), f * (yz - wx),
+                         f * (xz - wy), f * (yz + wx), h * ((ww + zz) - (xx + yy))};
     for (int i = 0; i < 3; i++) {
         m[4 * i] = r[3 * i] * s[0];
         m[4 * i + 1] = r[3 * i + 1] * s[1];

@@ -217,3 +217,19 @@ def test_parents_given_first_are_ordered_by_depth_keeping_input_order():
     depth = np.array([0, 1, 2, 0, 1, 1, 3])
     order = topological_order(parents)
     np.testing.assert_array_equal(order, np.lexsort((np.arange(7), depth)))
+
+
+def test_compiled_trs_composition_is_bit_equal_to_compose_trs():
+    from animkit.anim import skeleton as module
+
+    if module._native is None:
+        pytest.skip("animkit.native._pose is not built")
+    # Root joints with identity bind transforms: each skinning transform is the composed local
+    # TRS times identities (exact), so any difference would be in the composition itself.
+    rng = np.random.default_rng(7)
+    count, keys = 9, 4
+    eye = np.tile(np.eye(4), (count, 1, 1))
+    skel = Skeleton([f"r{i}" for i in range(count)], -np.ones(count, np.int64), eye, eye)
+    t, r, s = rng.normal(size=(keys, count, 3)), quat.normalize(rng.normal(size=(keys, count, 4))), rng.uniform(0.5, 2, (keys, count, 3))
+    clip = Clip(np.arange(keys) / 24.0, skel.names, t, r, s)
+    np.testing.assert_array_equal(skel.evaluate(clip), xform.compose_trs(clip.translations, clip.rotations, clip.scales))
