@@ -47,12 +47,26 @@ def fan_with_isolated_vertex():
     return moving, fan
 
 
+def quad_4bit():
+    """The worked example of akc.md: a unit quad whose vertex 3 moves, on a 4-bit grid."""
+    return dict(positions=np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]],
+                                    [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]]], np.float32),
+                faces=np.array([[0, 1, 2], [2, 1, 3]]), bits=4)
+
+
+def grid_normals_uvs(rest, faces):
+    """Four wave frames with constant stored normals and the grid's own UVs."""
+    normals = np.broadcast_to(np.float32([0, 0.6, 0.8]), (4,) + rest.shape).copy()
+    return dict(positions=wave(rest, 4), faces=faces, normals=normals, uvs=rest[:, [0, 2]].astype(np.float32))
+
+
+def one_vertex_one_frame():
+    return dict(positions=np.float32([[[1.5, -2.0, 3.25]]]), faces=np.zeros((0, 3), np.int64))
+
+
 def cases_1_0():
     rest, faces = grid_mesh(6)
-    yield "quad_4bit", dict(
-        positions=np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]],
-                            [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]]], np.float32),
-        faces=np.array([[0, 1, 2], [2, 1, 3]]), bits=4)
+    yield "quad_4bit", quad_4bit()
     yield "grid_wave_k4", dict(positions=wave(rest, 10), faces=faces, keyframe_interval=4)
     yield "grid_wave_one_group_extrapolate", dict(positions=wave(rest, 7), faces=faces,
                                                   keyframe_interval=0, temporal="extrapolate", bits=12)
@@ -60,23 +74,17 @@ def cases_1_0():
                                           temporal="intra", bits=10)
     moving, fan = fan_with_isolated_vertex()
     yield "fan_isolated_k3", dict(positions=moving, faces=fan, keyframe_interval=3)
-    normals = np.broadcast_to(np.float32([0, 0.6, 0.8]), (4,) + rest.shape).copy()
-    uvs = rest[:, [0, 2]].astype(np.float32)
-    yield "grid_normals_uvs", dict(positions=wave(rest, 4), faces=faces, normals=normals, uvs=uvs)
+    yield "grid_normals_uvs", grid_normals_uvs(rest, faces)
     # Added with motion mode 3 (rigid), same version 1.0.
     yield "grid_wave_rigid", dict(positions=wave(rest, 9), faces=faces, keyframe_interval=5,
                                   spatial="rigid", temporal="previous")
-    yield "one_vertex_one_frame", dict(positions=np.float32([[[1.5, -2.0, 3.25]]]),
-                                       faces=np.zeros((0, 3), np.int64))
+    yield "one_vertex_one_frame", one_vertex_one_frame()
 
 
 def cases_2_0():
     """Version 2.0: the FACE chunk's cache method, every symbol kind, on the shapes of 1.0's files."""
     rest, faces = grid_mesh(6)
-    yield "v2_quad_4bit", dict(
-        positions=np.array([[[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]],
-                            [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]]], np.float32),
-        faces=np.array([[0, 1, 2], [2, 1, 3]]), bits=4)
+    yield "v2_quad_4bit", quad_4bit()
     # Grid order: symbols new, cache, neighbour of corner 0 and explicit.
     yield "v2_grid_wave_k4", dict(positions=wave(rest, 10), faces=faces, keyframe_interval=4)
     # Triangles shuffled and their corners rotated (a fixed permutation written out below, so
@@ -88,11 +96,8 @@ def cases_2_0():
                                           temporal="previous", bits=12)
     moving, fan = fan_with_isolated_vertex()
     yield "v2_fan_isolated_k3", dict(positions=moving, faces=fan, keyframe_interval=3)
-    normals = np.broadcast_to(np.float32([0, 0.6, 0.8]), (4,) + rest.shape).copy()
-    yield "v2_grid_normals_uvs", dict(positions=wave(rest, 4), faces=faces, normals=normals,
-                                      uvs=rest[:, [0, 2]].astype(np.float32))
-    yield "v2_one_vertex_one_frame", dict(positions=np.float32([[[1.5, -2.0, 3.25]]]),
-                                          faces=np.zeros((0, 3), np.int64))
+    yield "v2_grid_normals_uvs", grid_normals_uvs(rest, faces)
+    yield "v2_one_vertex_one_frame", one_vertex_one_frame()
 
 
 def main():
