@@ -3,18 +3,18 @@
 Two methods (data_formats/akc.md §FACE), told apart by the payload's first byte:
 
 - *delta* (the only one of version 1.0; first byte 1..4 = its plane count): the flattened
-  indices as zigzagged differences, byte planes, zstd. About 15 bits per triangle on the
-  shared meshes.
+  indices as zigzagged differences, byte planes, zstd. 14.7 bits per triangle on the horse,
+  25.9 on samba.
 - *cache* (version 2.0, first byte 0x81): every corner coded against what the decoder already
-  knows: the next never-seen vertex, the 4 most recently used vertices, the recent neighbours of
-  the previous corner (or of corner 0), else an explicit difference from the last explicit
-  vertex at the same corner position. Triangle order and corner order are the caller's, so the decoded list is exactly the
-  input. About 10 bits per triangle on the horse, 20 on samba's scattered order.
+  knows: the next never-seen vertex, the 4 most recently used vertices, the recent neighbours
+  of the previous corner (or of corner 0), else an explicit difference from the last explicit
+  vertex at the same corner position. Triangle order and corner order are the caller's, so the
+  decoded list is exactly the input. 9.5 bits per triangle on the horse, 19.4 on samba (whose
+  triangle order is scattered: what remains is mostly the information of that order).
 
-The encoder writes the cache method (1.5 to 2 times smaller on the shared meshes, never more
-than a few bytes larger); readers decode both. The cache method is sequential per corner: it runs in
-the compiled kernel animkit/native/_faces.c; the pure-Python twins below are the reference and
-the fallback (a test requires both to be equal).
+The encoder writes the cache method; readers decode both. The cache method is sequential per
+corner: it runs in the compiled kernel animkit/native/_faces.c; the pure-Python twins below are
+the reference and the fallback (a test requires both to be equal).
 """
 
 import struct
