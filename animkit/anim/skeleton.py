@@ -72,6 +72,18 @@ def topological_order(parents) -> np.ndarray:
     return np.argsort(depth, kind="stable")
 
 
+class _BoundedMemo(dict):
+    """A dict that forgets everything once it holds ``limit`` entries (callers that pass ever
+    new ``joints`` must not grow it without bound)."""
+
+    limit = 64
+
+    def __setitem__(self, key, value):
+        if len(self) >= self.limit:
+            self.clear()
+        super().__setitem__(key, value)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Skeleton:
     """A joint hierarchy, sorted so that every parent precedes its children.
@@ -221,7 +233,7 @@ class Skeleton:
         else:
             t, translations, rotations, scales, _ = clip.sample_arrays(times, rotation=rotation)
         frames = t.shape[0]
-        where = self._clip_joints(clip)
+        where = self._clip_joints(clip.joint_names)
         animated = xform.compose_trs(translations, rotations, scales)
         if np.array_equal(where, np.arange(self.joint_count)):
             return animated  # the clip drives every joint, in stored order: nothing stays at rest
@@ -251,7 +263,7 @@ class Skeleton:
                 raise InputError(f"to_world: expected shape (4, 4) or (F, 4, 4), got {to_world.shape}")
         if _native is None:
             return self._evaluate_numpy(clip, times, joints, rotation, to_world, fill)
-        where = self._clip_joints(clip)
+        where = self._clip_joints(clip.joint_names)
         rows = clip.key_indices(clip.times if times is None else times)
         if rows is None:
             # Times between keys: NumPy interpolates the keys, the kernel takes one row per frame.
@@ -262,7 +274,7 @@ class Skeleton:
         frames = rows.shape[0]
         if to_world is not None and to_world.ndim == 3 and to_world.shape[0] != frames:
             raise InputError(f"to_world: expected {frames} matrices (one per time), got {to_world.shape[0]}")
-        mode = self.ancestors_closure(joints).astype(np.uint8) + self._mask(joints)
+        mode = self._joint_modes(joints)
         out = np.empty((frames, count, 4, 4))
         _native.skinning_transforms(
             *(np.ascontiguousarray(a, dtype=np.float64) for a in (translations, rotations, scales)),
@@ -273,9 +285,32 @@ class Skeleton:
         )
         return out
 
-    def _clip_joints(self, clip):
-        """(A,) int64 stored index of each joint ``clip`` drives (InputError for unknown names)."""
-        return np.array([self.index(n) for n in clip.joint_names], dtype=np.int64)
+    def _clip_joints(self, joint_names):
+        """(A,) int64 stored index of each of a clip's ``joint_names`` (InputError for unknown
+        names); memoized per names, as a rig evaluates the same clip again and again."""
+        memo = self._memo
+        key = ("clip", joint_names)
+        if key not in memo:
+            where = np.array([self.index(n) for n in joint_names], dtype=np.int64)
+            where.flags.writeable = False
+            memo[key] = where
+        return memo[key]
+
+    def _joint_modes(self, joints):
+        """(J,) uint8 per joint for the compiled path: 0 not evaluated, 1 evaluated as an
+        ancestor of ``joints`` only, 2 in ``joints`` (all 2 for None); memoized per ``joints``."""
+        a = None if joints is None else np.asarray(joints)
+        key = ("modes", None if a is None else (a.dtype.str, a.shape, a.tobytes()))
+        memo = self._memo
+        if key not in memo:
+            mode = self.ancestors_closure(a).astype(np.uint8) + self._mask(a)
+            mode.flags.writeable = False
+            memo[key] = mode
+        return memo[key]
+
+    @functools.cached_property
+    def _memo(self):
+        return _BoundedMemo()
 
     def _evaluate_numpy(self, clip, times, joints, rotation, to_world, fill):
         """The reference twin of the compiled path (and the fallback without it)."""

@@ -75,6 +75,8 @@ def _bake_scene(scene, seconds):
 
 
 def run(*, data_dir, quick, report):
+    from animkit.io import usd
+
     table = report.add(Table(
         "USD: animkit load + bake vs UsdSkel.BakeSkinning",
         ["asset", "meshes", "points", "frames", "load ms", "bake ms", "load+bake ms",
@@ -90,6 +92,11 @@ def run(*, data_dir, quick, report):
     table.notes.append(
         "load+bake = usd.bake(path) end to end (open, read, evaluate); BakeSkinning = open a stage "
         "over the asset + UsdSkel.BakeSkinning over the range, results left in USD's layer"
+    )
+    table.notes.append(
+        "both sides open the file cold in every run (no stage or layer outlives a run); one warm-up "
+        f"run each, then {'3' if quick else '21 (7 for > 1e6 point-frames)'} interleaved rounds, medians; "
+        f"USD ran its skinning on {usd.usd_worker_threads()} worker threads (Work's limit), animkit on one"
     )
     table.notes.append(
         f"synthetic_chain_*: animkit.anim.synthetic.joint_chain ({SYNTHETIC_FRAMES} frames at "

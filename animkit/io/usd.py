@@ -675,6 +675,14 @@ def usdskel_bake_stage(path, codes, *, skinning_method=None):
     return stage
 
 
+def usd_worker_threads() -> int:
+    """Threads USD's parallel loops (BakeSkinning skins its meshes' points in them) may use:
+    Work's concurrency limit, every core unless ``PXR_WORK_THREAD_LIMIT`` sets fewer."""
+    from pxr import Work
+
+    return int(Work.GetConcurrencyLimit())
+
+
 def usdskel_bake(path, times=None, *, skinning_method=None):
     """USD's own evaluation of an asset, the anchor of tests and ``animkit bench usd``:
     ``UsdSkel.BakeSkinning`` on an anonymous layer that sublayers the asset (the file is never
