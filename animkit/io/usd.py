@@ -94,6 +94,11 @@ def _column_matrices(value):
     return np.asarray(value, dtype=np.float64).reshape(-1, 4, 4).transpose(0, 2, 1)
 
 
+def _row_matrices(m):
+    """Column-vector ``(N, 4, 4)`` → USD's row-vector Vt matrices (``_column_matrices`` undone)."""
+    return Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(m, -1, -2), dtype=np.float64))
+
+
 class _Name:
     """A prim's name for error messages, formatted only when a message is (most loads raise
     nothing, and formatting a path costs more than the read it describes)."""
@@ -730,8 +735,7 @@ def usdskel_skin_points(method, points, indices, weights, skin_xforms, *, serial
     token = UsdSkel.Tokens.dualQuaternion if method == "dqs" else UsdSkel.Tokens.classicLinear
     idx = Vt.IntArray.FromNumpy(np.ascontiguousarray(indices, dtype=np.int32).ravel())
     w = Vt.FloatArray.FromNumpy(np.ascontiguousarray(weights, dtype=np.float32).ravel())
-    frames = [Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(m, -1, -2), dtype=np.float64))
-              for m in skin_xforms]
+    frames = [_row_matrices(m) for m in skin_xforms]
     pts = np.ascontiguousarray(points, dtype=np.float32)
     identity, k = Gf.Matrix4d(1), int(np.shape(indices)[1])
 
@@ -754,6 +758,26 @@ def _prim_path(name):
     return Sdf.Path("/Root").AppendChild(ident)
 
 
+def _writable_usd_path(path):
+    path = Path(path)
+    if path.suffix.lower() not in (".usda", ".usdc", ".usd"):
+        raise InputError(f"path: {str(path)!r}: expected a .usda, .usdc or .usd file name")
+    return path
+
+
+def _new_stage(tmp, path, frames_per_second, meters_per_unit):
+    """(layer, stage) of a new y-up layer at ``tmp`` (the atomic stand-in for ``path``)."""
+    layer = Sdf.Layer.CreateNew(str(tmp))
+    if layer is None:
+        raise InputError(f"path: cannot create a USD layer at {str(path)!r}")
+    stage = Usd.Stage.Open(layer)
+    stage.SetTimeCodesPerSecond(float(frames_per_second))
+    stage.SetFramesPerSecond(float(frames_per_second))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
+    return layer, stage
+
+
 def write_point_cache(path, meshes, times, *, faces, normals=None, frames_per_second=24.0,
                       meters_per_unit=0.01, progress=None):
     """Write meshes with time-sampled points (and normals) as a USD stage usdview opens.
@@ -768,9 +792,7 @@ def write_point_cache(path, meshes, times, *, faces, normals=None, frames_per_se
     (.usda text, .usdc/.usd crate); the file appears complete or not at all. ``progress`` is
     called with 1 per frame written.
     """
-    path = Path(path)
-    if path.suffix.lower() not in (".usda", ".usdc", ".usd"):
-        raise InputError(f"path: {str(path)!r}: expected a .usda, .usdc or .usd file name")
+    path = _writable_usd_path(path)
     t = np.atleast_1d(np.asarray(times, dtype=np.float64))
     if t.ndim != 1 or not np.isfinite(t).all():
         raise InputError(f"times: expected finite seconds of shape (F,), got shape {t.shape}")
@@ -796,16 +818,9 @@ def write_point_cache(path, meshes, times, *, faces, normals=None, frames_per_se
             raise InputError(f"meshes[{name!r}]: positions are not all finite")
         items.append((_prim_path(name), p, f.astype(np.int32), n))
     with atomic_path(path) as tmp:
-        layer = Sdf.Layer.CreateNew(str(tmp))
-        if layer is None:
-            raise InputError(f"path: cannot create a USD layer at {str(path)!r}")
-        stage = Usd.Stage.Open(layer)
-        stage.SetTimeCodesPerSecond(float(frames_per_second))
-        stage.SetFramesPerSecond(float(frames_per_second))
+        layer, stage = _new_stage(tmp, path, frames_per_second, meters_per_unit)
         stage.SetStartTimeCode(float(codes[0]))
         stage.SetEndTimeCode(float(codes[-1]))
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-        UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
         written = []
         for prim_path, p, f, n in items:
             for ancestor in reversed(list(prim_path.GetParentPath().GetPrefixes())):
@@ -866,9 +881,7 @@ def write_skinned_mesh(path, points, faces, skeleton, indices, weights, clip=Non
     """
     from animkit.anim.influences import check_influences
 
-    path = Path(path)
-    if path.suffix.lower() not in (".usda", ".usdc", ".usd"):
-        raise InputError(f"path: {str(path)!r}: expected a .usda, .usdc or .usd file name")
+    path = _writable_usd_path(path)
     if method not in ("lbs", "dqs"):
         raise InputError(f"method: expected 'lbs' or 'dqs' (what UsdSkel can store), got {method!r}")
     p = np.asarray(points, dtype=np.float32)
@@ -885,21 +898,13 @@ def write_skinned_mesh(path, points, faces, skeleton, indices, weights, clip=Non
             raise InputError(f"clip: joint {missing[0]!r} is not a joint of the skeleton")
     fps = float(frames_per_second)
     with atomic_path(path) as tmp:
-        layer = Sdf.Layer.CreateNew(str(tmp))
-        if layer is None:
-            raise InputError(f"path: cannot create a USD layer at {str(path)!r}")
-        stage = Usd.Stage.Open(layer)
-        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-        UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
-        stage.SetTimeCodesPerSecond(fps)
-        stage.SetFramesPerSecond(fps)
+        layer, stage = _new_stage(tmp, path, fps, meters_per_unit)
         root = UsdSkel.Root.Define(stage, "/Root")
         stage.SetDefaultPrim(root.GetPrim())
         skel = UsdSkel.Skeleton.Define(stage, "/Root/Skeleton")
         skel.CreateJointsAttr(Vt.TokenArray(joints))
-        row_vectors = lambda m: Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(np.swapaxes(m, -1, -2)))  # noqa: E731
-        skel.CreateBindTransformsAttr(row_vectors(skeleton.bind_transforms))
-        skel.CreateRestTransformsAttr(row_vectors(skeleton.rest_transforms))
+        skel.CreateBindTransformsAttr(_row_matrices(skeleton.bind_transforms))
+        skel.CreateRestTransformsAttr(_row_matrices(skeleton.rest_transforms))
         if clip is not None:
             codes = clip.times * fps
             stage.SetStartTimeCode(float(codes[0]))
