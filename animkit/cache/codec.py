@@ -15,6 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
+from animkit import native
 from animkit.atomic import atomic_write
 from animkit.errors import FormatError, InputError
 from animkit.math.mesh import bounding_box
@@ -33,6 +34,9 @@ SCORE_FRAMES = 8
 GROUP_HEAD = struct.Struct("<II3B3BBB")  # first frame, frame count, key modes, motion modes, planes, normal planes
 STREAM_LEN = struct.Struct("<Q")
 UV_HEAD = struct.Struct("<B2d2ddB")      # uv bits, lo[2], hi[2], step, planes
+
+#: The compiled group decoder and dequantizer (animkit/native/_codec.c), or None (NumPy path).
+_native = native.load("_codec")
 
 SPATIAL_BY_NAME = {name: mode for mode, name in predict.SPATIAL_NAMES.items()}
 TEMPORAL_BY_NAME = {name: k for k, name in predict.TEMPORAL_NAMES.items()}
@@ -97,7 +101,7 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
         total = sum(options[km][a] for a, km in enumerate(chosen))
     rigid_errors = None
     if use_rigid:
-        err = x - predict.RigidMotion(tables, x[:, 0]).predict_all(x)
+        err = predict.rigid_errors(tables, x)
         rigid = {k: entropy.estimated_bits(predict.temporal_forward(err, (k,) * 3, picks)) for k in k_candidates}
         best = [min(rigid, key=lambda k: (rigid[k][a], k)) for a in range(3)]
         if sum(rigid[k][a] for a, k in enumerate(best)) < total:
@@ -115,7 +119,7 @@ def group_residuals(x, tables, choice):
     if choice.spatial[0] == predict.SPATIAL_RIGID:
         err = choice.rigid_errors
         if err is None:
-            err = x - predict.RigidMotion(tables, x[:, 0]).predict_all(x)
+            err = predict.rigid_errors(tables, x)
         return np.concatenate([key, predict.temporal_forward(err, choice.orders)], axis=1)
     y = predict.temporal_forward(x, choice.orders)
     return np.concatenate([key, tables.residuals(y, choice.spatial)], axis=1)
@@ -174,24 +178,22 @@ def _read_stream(payload, at, what):
 @dataclasses.dataclass(frozen=True)
 class DecodedGroup:
     first_frame: int
-    q: np.ndarray             # (V, n, 3) grid indices, rank-major (see ``order``)
+    frames: np.ndarray        # (n, V, 3) float32 positions in vertex order
     normals: np.ndarray | None  # (V, n, 2) octahedral indices, rank-major
     order: np.ndarray         # vertex of each rank
     choice: GroupChoice
     stream_bytes: dict
 
-    def _vertex_order(self, ranked):
-        out = np.empty((ranked.shape[1], ranked.shape[0], ranked.shape[2]), dtype=ranked.dtype)
-        out[:, self.order] = ranked.transpose(1, 0, 2)
-        return out
-
-    def positions(self, grid, local=slice(None)):
+    def positions(self, local=slice(None)):
         """Frames ``local`` (indices within the group) as (k, V, 3) float32 in vertex order."""
-        return self._vertex_order(quantize.dequantize(self.q[:, local], grid))
+        return self.frames[local]
 
     def octahedral(self, local=slice(None)):
         """Stored normals of frames ``local`` as (k, V, 2) octahedral indices in vertex order."""
-        return self._vertex_order(self.normals[:, local])
+        ranked = self.normals[:, local]
+        out = np.empty((ranked.shape[1], ranked.shape[0], ranked.shape[2]), dtype=ranked.dtype)
+        out[:, self.order] = ranked.transpose(1, 0, 2)
+        return out
 
 
 def decode_group(payload, header, tables, expected_first, expected_count):
@@ -220,27 +222,8 @@ def decode_group(payload, header, tables, expected_first, expected_count):
     v = header.vertex_count
     stream, at = _read_stream(payload, GROUP_HEAD.size, what)
     raw = entropy.decompress(stream, 3 * planes * n * v, f"{what} positions")
-    residuals = stream_residuals(entropy.from_planes(raw, planes, (n * v, 3)), n, v)
     choice = GroupChoice(key, tuple(orders), tuple(spatial))
-    if n > 1 and choice.spatial[0] == predict.SPATIAL_RIGID:
-        z0 = tables.reconstruct(residuals[:, :1], choice.key)
-        # The rigid coefficients come from the keyframe: reject a corrupt one before using it.
-        if z0.min() < 0 or z0.max() > (1 << header.bits) - 1:
-            raise FormatError(f"{what}: decoded keyframe leaves 0..{(1 << header.bits) - 1} (corrupt residuals)")
-        x = predict.RigidMotion(tables, z0[:, 0]).reconstruct(residuals[:, 1:], choice.orders)
-    elif n > 1 and choice.key == choice.spatial:
-        # Same spatial predictor for keyframe and motion: one level-by-level pass for both.
-        z = tables.reconstruct(residuals, choice.key)
-        z[:, 1:] = predict.temporal_inverse(z[:, 0], z[:, 1:], choice.orders)
-        x = z
-    elif n > 1:
-        z0 = tables.reconstruct(residuals[:, :1], choice.key)
-        y = tables.reconstruct(residuals[:, 1:], choice.spatial)
-        x = np.concatenate([z0, predict.temporal_inverse(z0[:, 0], y, choice.orders)], axis=1)
-    else:
-        x = tables.reconstruct(residuals, choice.key)
-    if x.min() < 0 or x.max() > (1 << header.bits) - 1:
-        raise FormatError(f"{what}: decoded grid indices leave 0..{(1 << header.bits) - 1} (corrupt residuals)")
+    frames = _decode_positions(raw, planes, n, header, tables, choice, what)
     sizes = {"positions": len(stream) + STREAM_LEN.size}
     normals = None
     if has_normals:
@@ -253,7 +236,54 @@ def decode_group(payload, header, tables, expected_first, expected_count):
     if at != len(payload):
         raise FormatError(f"{what}: {len(payload) - at} unexpected bytes after the streams")
     sizes["group header"] = GROUP_HEAD.size
-    return DecodedGroup(first, x, normals, tables.t.order, choice, sizes)
+    return DecodedGroup(first, frames, normals, tables.t.order, choice, sizes)
+
+
+def _decode_positions(raw, planes, n, header, tables, choice, what):
+    """Positions (n, V, 3) float32 in vertex order from a positions stream's bytes ``raw``."""
+    v, top = header.vertex_count, (1 << header.bits) - 1
+    if _native is None:
+        x = _reconstruct_group(raw, planes, n, v, top, tables, choice, what)
+        grid = quantize.Grid(np.array(header.lo), np.array(header.hi), header.step, header.bits)
+        out = np.empty((n, v, 3), dtype=np.float32)
+        out[:, tables.t.order] = quantize.dequantize(x, grid).transpose(1, 0, 2)
+        return out
+    # Byte planes, prediction (spatial, temporal or rigid), range check and dequantization in one
+    # compiled pass, rank by rank.
+    out = np.empty((n, v, 3), dtype=np.float32)
+    status = _native.decode_group(raw, planes, n, choice.key, choice.orders, choice.spatial, header.bits,
+                                  tables.lists, tables.order, np.array(header.lo, dtype=np.float64),
+                                  float(header.step), out)
+    if status == 1:
+        raise FormatError(f"{what}: decoded keyframe leaves 0..{top} (corrupt residuals)")
+    if status:
+        raise FormatError(f"{what}: decoded grid indices leave 0..{top} (corrupt residuals)")
+    return out
+
+
+def _reconstruct_group(raw, planes, n, v, top, tables, choice, what):
+    """The NumPy path: grid indices (V, n, 3) rank-major, checked in range."""
+    residuals = stream_residuals(entropy.from_planes(raw, planes, (n * v, 3)), n, v)
+    if n > 1 and choice.spatial[0] == predict.SPATIAL_RIGID:
+        z0 = tables.reconstruct(residuals[:, :1], choice.key)
+        # The rigid coefficients come from the keyframe: reject a corrupt one before using it.
+        if z0.min() < 0 or z0.max() > top:
+            raise FormatError(f"{what}: decoded keyframe leaves 0..{top} (corrupt residuals)")
+        x = predict.RigidMotion(tables, z0[:, 0]).reconstruct(residuals[:, 1:], choice.orders)
+    elif n > 1 and choice.key == choice.spatial:
+        # Same spatial predictor for keyframe and motion: one level-by-level pass for both.
+        z = tables.reconstruct(residuals, choice.key)
+        z[:, 1:] = predict.temporal_inverse(z[:, 0], z[:, 1:], choice.orders)
+        x = z
+    elif n > 1:
+        z0 = tables.reconstruct(residuals[:, :1], choice.key)
+        y = tables.reconstruct(residuals[:, 1:], choice.spatial)
+        x = np.concatenate([z0, predict.temporal_inverse(z0[:, 0], y, choice.orders)], axis=1)
+    else:
+        x = tables.reconstruct(residuals, choice.key)
+    if x.min() < 0 or x.max() > top:
+        raise FormatError(f"{what}: decoded grid indices leave 0..{top} (corrupt residuals)")
+    return x
 
 
 def uvs_payload(uvs, tables, level):

@@ -9,7 +9,11 @@ plane to zstd's Huffman literals. Only as many planes as the largest value needs
 import numpy as np
 import zstandard
 
+from animkit import native
 from animkit.errors import FormatError
+
+#: The compiled plane splitter and histogram (animkit/native/_codec.c), or None (NumPy path).
+_native = native.load("_codec")
 
 MAX_PLANES = 4
 
@@ -35,6 +39,9 @@ def planes_needed(z):
 
 def to_planes(residuals):
     """(N, D) signed residuals in stream order → (bytes, planes): per axis, per plane (low first)."""
+    if _native is not None:
+        residuals = np.ascontiguousarray(residuals, dtype=np.int64)
+        return _native.to_planes(residuals, residuals.shape[1])
     z = zigzag(residuals)
     count = planes_needed(z)
     if count > MAX_PLANES:
@@ -83,13 +90,24 @@ def estimated_bits(residuals):
     Values above 2**12 share one bucket, charged their own bit length on top, so the estimate
     needs no large histogram yet still ranks wild predictors last.
     """
-    z = zigzag(residuals).reshape(-1, residuals.shape[-1])
+    axes = residuals.shape[-1]
     cap = 1 << 12
-    out = np.empty(z.shape[1])
-    for axis in range(z.shape[1]):
-        za = z[:, axis]
-        counts = np.bincount(np.minimum(za, cap), minlength=cap + 1)
-        p = counts[counts > 0] / za.size
-        big = za[za >= cap]
-        out[axis] = -(p * np.log2(p)).sum() * za.size + (np.log2(big + 1.0).sum() if big.size else 0.0)
+    if _native is not None:
+        # The histogram (and the list of big values) in one compiled pass; the float formula
+        # below is shared, so both paths give the same bits.
+        flat = np.ascontiguousarray(residuals, dtype=np.int64).reshape(-1, axes)
+        counts = np.empty((axes, cap + 1), dtype=np.int64)
+        bigs = [np.frombuffer(b, dtype=np.int64) for b in _native.zigzag_histogram(flat, axes, cap, counts)]
+        size = flat.shape[0]
+    else:
+        z = zigzag(residuals).reshape(-1, axes)
+        counts = [np.bincount(np.minimum(z[:, axis], cap), minlength=cap + 1) for axis in range(axes)]
+        bigs = [z[:, axis][z[:, axis] >= cap] for axis in range(axes)]
+        size = z.shape[0]
+    out = np.empty(axes)
+    for axis in range(axes):
+        c = counts[axis]
+        p = c[c > 0] / size
+        big = bigs[axis]
+        out[axis] = -(p * np.log2(p)).sum() * size + (np.log2(big + 1.0).sum() if big.size else 0.0)
     return out

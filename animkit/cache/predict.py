@@ -8,7 +8,15 @@ order (so gathering a neighbour copies one contiguous row of all its frames) and
 the mode arrays give one predictor per axis.
 """
 
+import functools
+
 import numpy as np
+
+from animkit import native
+
+#: The compiled kernels (animkit/native/_codec.c), or None: every function here then runs its
+#: NumPy path, which stays the reference (tests require the two to be bit-equal).
+_native = native.load("_codec")
 
 # Spatial modes.
 SPATIAL_NONE = 0           # prediction 0
@@ -115,11 +123,30 @@ class SpatialTables:
     def __init__(self, traversal):
         t = traversal
         self.t = t
-        self.average = _Entries(t.nbr_rank, (t.nbr_other,), t)
-        self.parallelogram = _Entries(t.par_rank, (t.par_a, t.par_b, t.par_c), t)
-        self.has_parallelogram = self.parallelogram.count > 0
+        ranks = np.arange(t.vertex_count + 1)
+        # The lists in CSR form for the compiled kernels: offsets of each rank's entries.
+        self.lists = (np.searchsorted(t.nbr_rank, ranks), np.ascontiguousarray(t.nbr_other, dtype=np.int64),
+                      np.searchsorted(t.par_rank, ranks), *(np.ascontiguousarray(c, dtype=np.int64)
+                                                            for c in (t.par_a, t.par_b, t.par_c)))
+        self.has_parallelogram = np.diff(self.lists[2]) > 0
+        self.order = np.ascontiguousarray(t.order, dtype=np.int64)
+
+    # The NumPy path's per-level groupings, built only when that path runs.
+    @functools.cached_property
+    def average(self):
+        t = self.t
+        return _Entries(t.nbr_rank, (t.nbr_other,), t)
+
+    @functools.cached_property
+    def parallelogram(self):
+        t = self.t
+        return _Entries(t.par_rank, (t.par_a, t.par_b, t.par_c), t)
+
+    @functools.cached_property
+    def fallback(self):
+        t = self.t
         lonely = ~self.has_parallelogram[t.nbr_rank]
-        self.fallback = _Entries(t.nbr_rank[lonely], (t.nbr_other[lonely],), t)
+        return _Entries(t.nbr_rank[lonely], (t.nbr_other[lonely],), t)
 
     def rigid_gather(self, level):
         """Ranks (a..., b..., c...) of the parallelograms of ``level`` (None: of all levels), for
@@ -132,7 +159,9 @@ class SpatialTables:
         return cache[level]
 
     def predict(self, z, modes):
-        """Prediction of every vertex from ``z`` itself (the encoder knows all of it)."""
+        """Prediction of every vertex from ``z`` (V, n, D) itself (the encoder knows all of it)."""
+        if _native is not None:
+            return z - self.residuals(z, modes)
         return self._predict(z, tuple(int(m) for m in modes), self.average.all, self.parallelogram.all,
                              self.fallback.all)
 
@@ -159,14 +188,23 @@ class SpatialTables:
         return pred
 
     def residuals(self, z, modes):
+        """Encoder: ``z`` (V, n, D) minus its prediction, per axis mode."""
+        if _native is not None:
+            z = np.ascontiguousarray(z, dtype=np.int64)
+            out = np.empty(z.shape, dtype=np.int64)
+            _native.spatial(z, out, self.lists, z.shape[1], z.shape[2], modes, modes, False)
+            return out
         return z - self.predict(z, modes)
 
     def reconstruct(self, residuals, modes):
         """Decoder: rebuild ``z`` level by level; each level reads only earlier levels."""
         modes = tuple(int(m) for m in modes)
         t = self.t
-        z = np.array(residuals, dtype=np.int64, copy=True)
+        z = np.array(residuals, dtype=np.int64, copy=True, order="C")
         if all(m == SPATIAL_NONE for m in modes):
+            return z
+        if _native is not None:  # rank by rank in one compiled pass: a rank reads only earlier ones
+            _native.spatial(z, z, self.lists, z.shape[1], z.shape[2], modes, modes, True)
             return z
         for level in range(1, t.level_count):
             s, e = int(t.level_starts[level]), int(t.level_starts[level + 1])
@@ -336,6 +374,7 @@ class RigidMotion:
         return self.keyframe[ranks, None, :] + np.where(ncount[:, None, None] > 0, moved, 0)
 
     def predict_all(self, x):
+        """Predictions (V, n, 3) of every rank in every frame of ``x`` (the encoder's view)."""
         t, tables = self.tables.t, self.tables
         return self._predict(x, 0, x.shape[0], (0, t.par_rank.size), (0, t.nbr_rank.size),
                              tables.parallelogram.segments, tables.rigid_gather(None))
@@ -360,3 +399,14 @@ class RigidMotion:
             np.add(pred[:, 1:], walked[s:e], out=out)
             out += np.where(anchored, e0, 0)[:, None, :]
         return x
+
+
+def rigid_errors(tables, x):
+    """The encoder's rigid-motion prediction errors ``x - pred`` (V, n, 3) of a group's frames
+    ``x``, coefficients from its keyframe: one compiled pass, or RigidMotion (the reference)."""
+    if _native is None:
+        return x - RigidMotion(tables, x[:, 0]).predict_all(x)
+    x = np.ascontiguousarray(x, dtype=np.int64)
+    pred = np.empty(x.shape, dtype=np.int64)
+    _native.rigid_predict_all(x, pred, tables.lists, x.shape[1])
+    return x - pred

@@ -142,7 +142,7 @@ class CacheReader:
             group = self._group(int(g))
             local = idx[where] - group.first_frame
             if field == "positions":
-                out[where] = group.positions(self.grid, local)
+                out[where] = group.positions(local)
             else:
                 out[where] = quantize.octahedral_decode(group.octahedral(local), self.header.normal_bits)
         return out
@@ -165,12 +165,12 @@ class CacheReader:
 
     def __iter__(self):
         for i, (first, count) in enumerate(self.group_ranges()):
-            yield from self._group(i).positions(self.grid)
+            yield from self._group(i).positions()
 
     def iter_groups(self):
         """Yield (first_frame, positions (n, V, 3)) one group at a time."""
         for i, (first, count) in enumerate(self.group_ranges()):
-            yield first, self._group(i).positions(self.grid)
+            yield first, self._group(i).positions()
 
     def close(self):
         self._handle.close()

@@ -14,7 +14,11 @@ import dataclasses
 
 import numpy as np
 
+from animkit import native
 from animkit.errors import InputError
+
+#: The compiled traversal (animkit/native/_codec.c), or None: build() then runs the NumPy path.
+_native = native.load("_codec")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -176,8 +180,26 @@ def _levels_by_definition(vertex_count, src, dst, quads):
 
 
 def build(faces, vertex_count):
-    """The Traversal of a mesh (see data_formats/akc.md §Traversal); deterministic."""
+    """The Traversal of a mesh (see data_formats/akc.md §Traversal); deterministic.
+
+    The compiled kernel and the NumPy path return equal arrays (predictor lists in the same
+    canonical order), so everything downstream is the same whichever ran.
+    """
     faces = check_faces(faces, vertex_count)
+    if _native is not None:
+        return _build_compiled(faces, vertex_count)
+    return _build_numpy(faces, vertex_count)
+
+
+def _build_compiled(faces, vertex_count):
+    parts = _native.traversal(np.ascontiguousarray(faces, dtype=np.int64), int(vertex_count))
+    order, level_starts, nbr_rank, nbr_other, par_rank, par_abc = (np.frombuffer(b, dtype=np.int64) for b in parts)
+    par_abc = par_abc.reshape(-1, 3)
+    return Traversal(order=order, level_starts=level_starts, nbr_rank=nbr_rank, nbr_other=nbr_other,
+                     par_rank=par_rank, par_a=par_abc[:, 0], par_b=par_abc[:, 1], par_c=par_abc[:, 2])
+
+
+def _build_numpy(faces, vertex_count):
     src, dst = edges(faces, vertex_count)
     quads = parallelograms(faces)
     level = levels(vertex_count, src, dst, quads)
@@ -193,6 +215,8 @@ def build(faces, vertex_count):
     ok = (level[quads[:, 1]] < level[quads[:, 0]]) & (level[quads[:, 2]] < level[quads[:, 0]]) & (
         level[quads[:, 3]] < level[quads[:, 0]])
     par = rank[quads[ok]]
-    par = par[np.argsort(par[:, 0], kind="stable")]
+    # Canonical order (rank, a, b, c): prediction only sums over a vertex's entries, so any order
+    # decodes the same; a fixed one makes the two builds comparable array for array.
+    par = par[np.lexsort((par[:, 3], par[:, 2], par[:, 1], par[:, 0]))]
     return Traversal(order=order, level_starts=level_starts, nbr_rank=nbr[:, 0], nbr_other=nbr[:, 1],
                      par_rank=par[:, 0], par_a=par[:, 1], par_b=par[:, 2], par_c=par[:, 3])

@@ -1,0 +1,1145 @@
+/* Kernels of the .akc codec (animkit.cache): traversal, spatial/temporal/rigid prediction over
+ * whole groups, byte planes and dequantization, each one pass in C instead of one NumPy pass
+ * per traversal level.
+ *
+ * Every kernel does the arithmetic of its NumPy twin in animkit/cache (the reference, kept as
+ * the fallback) so that both are bit-equal, and data_formats/akc.md is the normative definition
+ * of both. Integer arithmetic wraps modulo 2^64 as NumPy's int64 does (only a hostile file gets
+ * there, and then both paths compute the same garbage and reject it by range); it is done on
+ * unsigned types, so there is no undefined behaviour. The rigid predictor's binary64 operations
+ * are written in the spec's order; the build disables FMA contraction (-ffp-contract=off), and
+ * sqrt and rint are correctly rounded IEEE operations.
+ *
+ * Index arrays are never trusted: a predictor list entry must name an earlier rank, CSR offsets
+ * must be monotone and inside the list, a face index must be in 0..V-1; a violation raises
+ * ValueError before anything is read out of bounds. Loops run without the GIL.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef int64_t i64;
+typedef uint64_t u64;
+
+static inline i64 wadd(i64 a, i64 b) { return (i64)((u64)a + (u64)b); }
+static inline i64 wsub(i64 a, i64 b) { return (i64)((u64)a - (u64)b); }
+
+/* floor(a / b) for b > 0. */
+static inline i64 floordiv(i64 a, i64 b)
+{
+    i64 q = a / b;
+    if (a % b != 0 && a < 0) q--;
+    return q;
+}
+
+/* predict.rounded_mean: floor((2 total + count) / (2 count)), count >= 1. */
+static inline i64 rounded_mean(i64 total, i64 count)
+{
+    return floordiv(wadd(wadd(total, total), count), 2 * count);
+}
+
+/* predict._Means, the spatial modes' mean: counts 1 and 2 by the same shortcut as NumPy. */
+static inline i64 spatial_mean(i64 total, i64 count)
+{
+    if (count == 1) return total;
+    if (count == 2) return floordiv(wadd(total, 1), 2);
+    return rounded_mean(total, count);
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * Predictor lists (CSR by rank) and their validation.
+ */
+typedef struct {
+    Py_ssize_t V;
+    const i64 *nptr, *nother;        /* neighbours of earlier levels: nother[nptr[r]..nptr[r+1]] */
+    const i64 *pptr, *pa, *pb, *pc;  /* complete parallelograms (a, b, c) of rank r */
+} Lists;
+
+/* Offsets monotone from 0 to the list length; every entry an earlier rank. */
+static int check_lists(const Lists *L, Py_ssize_t nlen, Py_ssize_t plen)
+{
+    if (L->nptr[0] != 0 || L->pptr[0] != 0 || L->nptr[L->V] != nlen || L->pptr[L->V] != plen) return 0;
+    for (Py_ssize_t r = 0; r < L->V; r++) {
+        if (L->nptr[r + 1] < L->nptr[r] || L->pptr[r + 1] < L->pptr[r]) return 0;
+        for (i64 e = L->nptr[r]; e < L->nptr[r + 1]; e++)
+            if (L->nother[e] < 0 || L->nother[e] >= r) return 0;
+        for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++)
+            if (L->pa[e] < 0 || L->pa[e] >= r || L->pb[e] < 0 || L->pb[e] >= r || L->pc[e] < 0 || L->pc[e] >= r)
+                return 0;
+    }
+    return 1;
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * Residuals from byte planes (akc.md §Residual coding, §Group decoding): per axis, P planes of
+ * N = n*V values; value i of the stream is the keyframe residual of rank i for i < V, and the
+ * motion residual of rank r, frame t >= 1, at V + r*(n-1) + t-1 (vertex-major motion).
+ */
+typedef struct {
+    const unsigned char *raw;
+    int P;
+    Py_ssize_t N, V, n;
+} Planes;
+
+static inline i64 plane_value(const Planes *s, int axis, Py_ssize_t i)
+{
+    const unsigned char *planes = s->raw + (Py_ssize_t)axis * s->P * s->N + i;
+    u64 z = planes[0];
+    for (int p = 1; p < s->P; p++) z |= (u64)planes[p * s->N] << (8 * p);
+    return (i64)(z >> 1) ^ -(i64)(z & 1);
+}
+
+/* Residuals of rank r, frames t0..t1-1, into dst[(t - t0)*3 + axis]. */
+static void plane_row(const Planes *s, Py_ssize_t r, Py_ssize_t t0, Py_ssize_t t1, i64 *dst)
+{
+    for (int a = 0; a < 3; a++)
+        for (Py_ssize_t t = t0; t < t1; t++)
+            dst[(t - t0) * 3 + a] = plane_value(s, a, t == 0 ? r : s->V + r * (s->n - 1) + t - 1);
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * Spatial modes (akc.md §Spatial modes) over rank-major values z (V, n, D): row r holds the n*D
+ * values of rank r. Frame 0 uses key[axis], frames 1.. use motion[axis]. Only frames t0..t1-1
+ * are touched. Decoding (sign +1, out == in): out[r] = residual[r] + the prediction from the
+ * earlier, already reconstructed rows, the residuals taken from ``planes`` when it is given
+ * (D = 3), else from out itself; encoding (sign -1): out[r] = in[r] - the prediction from in.
+ */
+static void spatial_pass(const i64 *in, i64 *out, const Planes *planes, const Lists *L, Py_ssize_t n, int D,
+                         const int *key, const int *motion, Py_ssize_t t0, Py_ssize_t t1, int sign, i64 *acc_p,
+                         i64 *acc_n)
+{
+    const Py_ssize_t row = n * D, width = (t1 - t0) * D;
+    /* Which modes frames t0..t1-1 use: frame 0 the key modes, the others the motion modes. */
+    int uses_par = 0, uses_avg = 0;
+    for (int a = 0; a < D; a++) {
+        const int modes[2] = {t0 == 0 ? key[a] : motion[a], t1 > 1 ? motion[a] : key[a]};
+        for (int k = 0; k < 2; k++) {
+            uses_par |= modes[k] == 2;
+            uses_avg |= modes[k] == 1;
+        }
+    }
+    for (Py_ssize_t r = 0; r < L->V; r++) {
+        const i64 np_ = L->pptr[r + 1] - L->pptr[r], nn = L->nptr[r + 1] - L->nptr[r];
+        const i64 *src = in + r * row + t0 * D;
+        i64 *dst = out + r * row + t0 * D;
+        if (planes) plane_row(planes, r, t0, t1, dst);
+        if (np_ == 0 && nn == 0) {  /* a seed: predicted 0 in every mode */
+            if (dst != src) memcpy(dst, src, width * sizeof(i64));
+            continue;
+        }
+        if (uses_par && np_ > 0) {
+            memset(acc_p, 0, width * sizeof(i64));
+            for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++) {
+                const i64 *ya = in + L->pa[e] * row + t0 * D, *yb = in + L->pb[e] * row + t0 * D,
+                          *yc = in + L->pc[e] * row + t0 * D;
+                for (Py_ssize_t j = 0; j < width; j++) acc_p[j] = wadd(acc_p[j], wsub(wadd(ya[j], yb[j]), yc[j]));
+            }
+        }
+        /* The average: its own mode, and the parallelogram mode's fallback when P(v) is empty. */
+        if (nn > 0 && (uses_avg || (uses_par && np_ == 0))) {
+            memset(acc_n, 0, width * sizeof(i64));
+            for (i64 e = L->nptr[r]; e < L->nptr[r + 1]; e++) {
+                const i64 *yo = in + L->nother[e] * row + t0 * D;
+                for (Py_ssize_t j = 0; j < width; j++) acc_n[j] = wadd(acc_n[j], yo[j]);
+            }
+        }
+        for (Py_ssize_t t = t0; t < t1; t++) {
+            const int *modes = t == 0 ? key : motion;
+            for (int a = 0; a < D; a++) {
+                const Py_ssize_t j = (t - t0) * D + a;
+                i64 pred = 0;
+                if (modes[a] == 2 && np_ > 0)
+                    pred = spatial_mean(acc_p[j], np_);
+                else if ((modes[a] == 1 || modes[a] == 2) && nn > 0)
+                    pred = spatial_mean(acc_n[j], nn);
+                dst[j] = sign > 0 ? wadd(src[j], pred) : wsub(src[j], pred);
+            }
+        }
+    }
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * Rigid motion (akc.md §Rigid motion), on rank-major frames x (V, n, 3).
+ */
+#define RIGID_CLAMP 16777216.0 /* 2^24 */
+#define TWO_52 4503599627370496.0
+
+typedef struct {
+    double *coef;        /* (E, 3) alpha, beta, gamma */
+    unsigned char *usable;
+    i64 *count;          /* usable triangles per rank */
+    double *scratch;     /* 13 n: one triangle's frames over time, component-major */
+} Rigid;
+
+static inline void cross3(const double *u, const double *v, double *m)
+{
+    m[0] = u[1] * v[2] - u[2] * v[1];
+    m[1] = u[2] * v[0] - u[0] * v[2];
+    m[2] = u[0] * v[1] - u[1] * v[0];
+}
+
+static inline double dot3(const double *u, const double *v) { return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]; }
+
+/* Coefficients from the keyframe (frame 0 of x), as predict.RigidMotion.__init__. */
+static void rigid_coefficients(const i64 *x, Py_ssize_t n, const Lists *L, Rigid *R)
+{
+    const Py_ssize_t row = n * 3;
+    for (Py_ssize_t r = 0; r < L->V; r++) {
+        R->count[r] = 0;
+        for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++) {
+            double pv[3], pa[3], e1[3], e2[3], m[3], e3[3], d[3], c23[3], tmp[3];
+            for (int i = 0; i < 3; i++) {
+                pa[i] = (double)x[L->pa[e] * row + i];
+                e1[i] = (double)x[L->pb[e] * row + i] - pa[i];
+                e2[i] = (double)x[L->pc[e] * row + i] - pa[i];
+                pv[i] = (double)x[r * row + i];
+            }
+            cross3(e1, e2, m);
+            const double length = sqrt(sqrt(dot3(m, m)));
+            const int ok = length > 0;
+            const double divisor = ok ? length : 1.0;
+            for (int i = 0; i < 3; i++) {
+                e3[i] = m[i] / divisor;
+                d[i] = pv[i] - pa[i];
+            }
+            cross3(e2, e3, c23);
+            const double det = ok ? dot3(e1, c23) : 1.0;
+            double *c = R->coef + 3 * e;
+            c[0] = dot3(d, c23) / det;
+            cross3(d, e3, tmp);
+            c[1] = dot3(e1, tmp) / det;
+            cross3(e2, d, tmp);
+            c[2] = dot3(e1, tmp) / det;
+            R->usable[e] = (unsigned char)ok;
+            R->count[r] += ok;
+        }
+    }
+}
+
+/* clamp(roundeven(p), -2^24, 2^24). Clamping first gives the same value and keeps |p| < 2^52,
+ * where adding and removing 2^52 (with p's sign) rounds to the nearest integer, ties to even,
+ * in IEEE arithmetic: no libm call, and the loop stays vectorizable. A NaN (impossible: the
+ * operands are integers below 2^64, so nothing overflows) would clamp to -2^24. */
+static inline double to_grid(double p)
+{
+    p = p > -RIGID_CLAMP ? p : -RIGID_CLAMP;
+    p = p < RIGID_CLAMP ? p : RIGID_CLAMP;
+    const double big = copysign(TWO_52, p);
+    return (p + big) - big;
+}
+
+/* The triangle frames of (a, b, c) in every frame, as _entries in predict.py computes them,
+ * accumulated into total (n, 3). Each step is a loop over frames, so the square roots and
+ * divisions of different frames overlap instead of waiting on each other. math-errno is off
+ * here: sqrt only sees sums of squares, so it never sets errno anyway. */
+#if defined(__GNUC__) && !defined(__clang__)
+__attribute__((optimize("no-math-errno")))
+#endif
+static void rigid_triangle(const i64 *xa, const i64 *xb, const i64 *xc, const double *c, Py_ssize_t n,
+                           double *s, i64 *total)
+{
+    double *pa = s, *e1 = s + 3 * n, *e2 = s + 6 * n, *m = s + 9 * n, *len = s + 12 * n;
+    for (Py_ssize_t t = 0; t < n; t++)
+        for (int i = 0; i < 3; i++) {
+            pa[i * n + t] = (double)xa[3 * t + i];
+            e1[i * n + t] = (double)xb[3 * t + i] - pa[i * n + t];
+            e2[i * n + t] = (double)xc[3 * t + i] - pa[i * n + t];
+        }
+    for (Py_ssize_t t = 0; t < n; t++) {
+        const double m0 = e1[n + t] * e2[2 * n + t] - e1[2 * n + t] * e2[n + t];
+        const double m1 = e1[2 * n + t] * e2[t] - e1[t] * e2[2 * n + t];
+        const double m2 = e1[t] * e2[n + t] - e1[n + t] * e2[t];
+        m[t] = m0;
+        m[n + t] = m1;
+        m[2 * n + t] = m2;
+        double l = m0 * m0;
+        l += m1 * m1;
+        l += m2 * m2;
+        len[t] = l;
+    }
+    for (Py_ssize_t t = 0; t < n; t++) {
+        const double l = sqrt(sqrt(len[t]));
+        /* m.m is an integer, so l > 0 means l >= 1 (NumPy: maximum(length, 1)) */
+        len[t] = l < 1.0 ? 1.0 : l;
+    }
+    for (int i = 0; i < 3; i++)
+        for (Py_ssize_t t = 0; t < n; t++) {
+            const double e3 = m[i * n + t] / len[t];
+            double p = c[0] * e1[i * n + t] + pa[i * n + t];
+            p += c[1] * e2[i * n + t];
+            p += c[2] * e3;
+            total[3 * t + i] += (i64)to_grid(p);
+        }
+}
+
+/* pred (n, 3): predictions of rank r in frames 0..n-1, reading earlier ranks and r's keyframe. */
+static void rigid_predict(const i64 *x, Py_ssize_t n, const Lists *L, const Rigid *R, Py_ssize_t r, i64 *pred)
+{
+    const Py_ssize_t row = n * 3;
+    const i64 u = R->count[r];
+    const i64 *key = x + r * row;
+    if (u > 0) {
+        /* |q| <= 2^24 per triangle: the sums cannot overflow, and the mean by 2 is a shift. */
+        memset(pred, 0, row * sizeof(i64));
+        for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++)
+            if (R->usable[e])
+                rigid_triangle(x + L->pa[e] * row, x + L->pb[e] * row, x + L->pc[e] * row, R->coef + 3 * e, n,
+                               R->scratch, pred);
+        if (u == 2)
+            for (Py_ssize_t j = 0; j < row; j++) pred[j] = (pred[j] + 1) >> 1;
+        else if (u > 2)
+            for (Py_ssize_t j = 0; j < row; j++) pred[j] = rounded_mean(pred[j], u);
+        return;
+    }
+    /* No usable triangle: keyframe plus the earlier neighbours' mean motion since the keyframe. */
+    const i64 nn = L->nptr[r + 1] - L->nptr[r];
+    for (Py_ssize_t t = 0; t < n; t++) {
+        for (int i = 0; i < 3; i++) {
+            i64 total = 0;
+            for (i64 e = L->nptr[r]; e < L->nptr[r + 1]; e++) {
+                const i64 *w = x + L->nother[e] * row;
+                total = wadd(total, wsub(w[3 * t + i], w[i]));
+            }
+            pred[3 * t + i] = nn > 0 ? wadd(key[i], rounded_mean(total, nn)) : key[i];
+        }
+    }
+}
+
+static int rigid_alloc(Rigid *R, Py_ssize_t V, Py_ssize_t E, Py_ssize_t n)
+{
+    R->coef = malloc((size_t)(E > 0 ? E : 1) * 3 * sizeof(double));
+    R->usable = malloc((size_t)(E > 0 ? E : 1));
+    R->count = malloc((size_t)V * sizeof(i64));
+    R->scratch = malloc((size_t)n * 13 * sizeof(double));
+    return R->coef && R->usable && R->count && R->scratch;
+}
+
+static void rigid_free(Rigid *R)
+{
+    free(R->coef);
+    free(R->usable);
+    free(R->count);
+    free(R->scratch);
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * Python argument plumbing: the predictor lists arrive as six int64 buffers.
+ */
+typedef struct {
+    Py_buffer b[6];
+    int held;
+} ListBuffers;
+
+static void release_lists(ListBuffers *lb)
+{
+    for (int i = 0; i < lb->held; i++) PyBuffer_Release(&lb->b[i]);
+    lb->held = 0;
+}
+
+/* Parse a 6-tuple (nptr, nother, pptr, pa, pb, pc) of int64 buffers into L, validated. */
+static int get_lists(PyObject *tuple, Py_ssize_t V, ListBuffers *lb, Lists *L)
+{
+    lb->held = 0;
+    if (!PyTuple_Check(tuple) || PyTuple_GET_SIZE(tuple) != 6) {
+        PyErr_SetString(PyExc_ValueError, "predictor lists: expected a tuple of 6 int64 buffers");
+        return 0;
+    }
+    for (int i = 0; i < 6; i++) {
+        if (PyObject_GetBuffer(PyTuple_GET_ITEM(tuple, i), &lb->b[i], PyBUF_SIMPLE) < 0) {
+            release_lists(lb);
+            return 0;
+        }
+        lb->held++;
+        if (lb->b[i].len % sizeof(i64)) goto bad;
+    }
+    const Py_ssize_t nlen = lb->b[1].len / 8, plen = lb->b[3].len / 8;
+    if (lb->b[0].len != (V + 1) * 8 || lb->b[2].len != (V + 1) * 8 || lb->b[4].len / 8 != plen ||
+        lb->b[5].len / 8 != plen)
+        goto bad;
+    L->V = V;
+    L->nptr = lb->b[0].buf;
+    L->nother = lb->b[1].buf;
+    L->pptr = lb->b[2].buf;
+    L->pa = lb->b[3].buf;
+    L->pb = lb->b[4].buf;
+    L->pc = lb->b[5].buf;
+    int ok;
+    Py_BEGIN_ALLOW_THREADS
+    ok = check_lists(L, nlen, plen);
+    Py_END_ALLOW_THREADS
+    if (ok) return 1;
+bad:
+    release_lists(lb);
+    PyErr_SetString(PyExc_ValueError, "predictor lists: inconsistent lengths, offsets or ranks");
+    return 0;
+}
+
+static int get_modes(PyObject *seq, int D, int *out, int top, const char *what)
+{
+    PyObject *fast = PySequence_Fast(seq, what);
+    if (!fast) return 0;
+    int ok = PySequence_Fast_GET_SIZE(fast) == D;
+    for (int a = 0; ok && a < D; a++) {
+        long m = PyLong_AsLong(PySequence_Fast_GET_ITEM(fast, a));
+        if (m == -1 && PyErr_Occurred()) {
+            Py_DECREF(fast);
+            return 0;
+        }
+        ok = m >= 0 && m <= top;
+        out[a] = (int)m;
+    }
+    Py_DECREF(fast);
+    if (!ok) PyErr_Format(PyExc_ValueError, "%s: expected %d codes in 0..%d", what, D, top);
+    return ok;
+}
+
+/* spatial(values, out, lists, n, D, key_modes, motion_modes, decode): every frame of (V, n, D) */
+static PyObject *py_spatial(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer in, out;
+    PyObject *lists, *key_obj, *motion_obj;
+    Py_ssize_t n;
+    int D, decode;
+    if (!PyArg_ParseTuple(args, "y*w*OniOOp", &in, &out, &lists, &n, &D, &key_obj, &motion_obj, &decode))
+        return NULL;
+    PyObject *result = NULL;
+    ListBuffers lb = {.held = 0};
+    Lists L;
+    int key[8], motion[8];
+    i64 *acc = NULL;
+    if (D < 1 || D > 8 || n < 1 || in.len % (n * D * 8) || in.len != out.len) {
+        PyErr_SetString(PyExc_ValueError, "spatial: buffers must hold (V, n, D) int64, 1 <= D <= 8");
+        goto done;
+    }
+    if (!get_modes(key_obj, D, key, 2, "spatial key modes") || !get_modes(motion_obj, D, motion, 2, "spatial modes"))
+        goto done;
+    const Py_ssize_t V = in.len / (n * D * 8);
+    if (decode && in.buf != out.buf) {
+        PyErr_SetString(PyExc_ValueError, "spatial: decoding works in place (pass the same buffer twice)");
+        goto done;
+    }
+    if (!get_lists(lists, V, &lb, &L)) goto done;
+    acc = malloc(2 * (size_t)n * D * sizeof(i64));
+    if (!acc) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    spatial_pass(in.buf, out.buf, NULL, &L, n, D, key, motion, 0, n, decode ? 1 : -1, acc, acc + n * D);
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    free(acc);
+    release_lists(&lb);
+    PyBuffer_Release(&in);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* rigid_predict_all(x, pred_out, lists, n): predictions of every rank in every frame of x. */
+static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer x, out;
+    PyObject *lists;
+    Py_ssize_t n;
+    if (!PyArg_ParseTuple(args, "y*w*On", &x, &out, &lists, &n)) return NULL;
+    PyObject *result = NULL;
+    ListBuffers lb = {.held = 0};
+    Lists L;
+    Rigid R = {NULL, NULL, NULL, NULL};
+    if (n < 1 || x.len % (n * 3 * 8) || x.len != out.len) {
+        PyErr_SetString(PyExc_ValueError, "rigid_predict_all: buffers must hold (V, n, 3) int64");
+        goto done;
+    }
+    const Py_ssize_t V = x.len / (n * 24);
+    if (!get_lists(lists, V, &lb, &L)) goto done;
+    if (!rigid_alloc(&R, V, L.pptr[V], n)) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    rigid_coefficients(x.buf, n, &L, &R);
+    for (Py_ssize_t r = 0; r < V; r++) rigid_predict(x.buf, n, &L, &R, r, (i64 *)out.buf + r * n * 3);
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    rigid_free(&R);
+    release_lists(&lb);
+    PyBuffer_Release(&x);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * Whole-group decoding (akc.md §Group decoding): byte planes → residuals → spatial → temporal
+ * (or rigid) → float32 positions in vertex order, one pass per rank.
+ */
+typedef struct {
+    const i64 *order;  /* vertex of each rank */
+    const double *lo;
+    double step;
+    i64 top;           /* 2^bits - 1 */
+    float *out;        /* (n, V, 3) */
+} Output;
+
+/* Check row r's grid indices (n, 3) and write them as positions: lo + q*step in binary64, then
+ * rounded once to float32 (§Quantization; quantize.dequantize). 0, or 1 if one leaves the grid. */
+static int emit_row(const Output *o, const i64 *q, Py_ssize_t r, Py_ssize_t n, Py_ssize_t V)
+{
+    const i64 v = o->order[r];
+    for (Py_ssize_t t = 0; t < n; t++) {
+        float *dst = o->out + (t * V + v) * 3;
+        for (int a = 0; a < 3; a++) {
+            const i64 value = q[3 * t + a];
+            if (value < 0 || value > o->top) return 1;
+            dst[a] = (float)(o->lo[a] + (double)value * o->step);
+        }
+    }
+    return 0;
+}
+
+/* Temporal orders' decoder column (akc.md §Temporal orders): X (n, 3) of one rank from its Y. */
+static void temporal_inverse_row(const i64 *y, i64 *x, Py_ssize_t n, const int *orders)
+{
+    for (int a = 0; a < 3; a++) {
+        i64 value = y[a], velocity = 0;
+        x[a] = value;
+        for (Py_ssize_t t = 1; t < n; t++) {
+            if (orders[a] == 0) {
+                value = y[3 * t + a];
+            } else if (orders[a] == 1) {
+                value = wadd(value, y[3 * t + a]);
+            } else {
+                velocity = wadd(velocity, y[3 * t + a]);
+                value = wadd(value, velocity);
+            }
+            x[3 * t + a] = value;
+        }
+    }
+}
+
+/* Returns 0, or 1 if the keyframe of a rigid group leaves the grid, 2 if any decoded index does.
+ * w (V, n, 3) is work memory; tmp holds 2 n 3 integers. */
+static int decode_group(const Planes *s, const int *key, const int *orders, const int *spatial, const Lists *L,
+                        const Output *o, i64 *w, i64 *tmp, Rigid *R)
+{
+    const Py_ssize_t n = s->n, V = s->V, row = n * 3;
+    if (n > 1 && spatial[0] == 3) {
+        spatial_pass(w, w, s, L, n, 3, key, key, 0, 1, 1, tmp, tmp + 3);
+        for (Py_ssize_t r = 0; r < V; r++)
+            for (int a = 0; a < 3; a++)
+                if (w[r * row + a] < 0 || w[r * row + a] > o->top) return 1;
+        rigid_coefficients(w, n, L, R);
+        for (Py_ssize_t r = 0; r < V; r++) {
+            i64 *x = w + r * row, *pred = tmp, *y = tmp + row;
+            plane_row(s, r, 1, n, y);
+            rigid_predict(w, n, L, R, r, pred);
+            /* The residuals are the temporal transform of E = X - pred, anchored at E_0. */
+            for (int a = 0; a < 3; a++) {
+                i64 e = wsub(x[a], pred[a]), velocity = 0;
+                for (Py_ssize_t t = 1; t < n; t++) {
+                    const i64 yt = y[3 * (t - 1) + a];
+                    if (orders[a] == 0) {
+                        e = yt;
+                    } else if (orders[a] == 1) {
+                        e = wadd(e, yt);
+                    } else {
+                        velocity = wadd(velocity, yt);
+                        e = wadd(e, velocity);
+                    }
+                    x[3 * t + a] = wadd(pred[3 * t + a], e);
+                }
+            }
+            if (emit_row(o, x, r, n, V)) return 2;
+        }
+        return 0;
+    }
+    /* The spatial step on every frame (Y of the motion frames, which later ranks predict from),
+     * then each rank's frames by the temporal step. */
+    spatial_pass(w, w, s, L, n, 3, key, spatial, 0, n, 1, tmp, tmp + row);
+    for (Py_ssize_t r = 0; r < V; r++) {
+        temporal_inverse_row(w + r * row, tmp, n, orders);
+        if (emit_row(o, tmp, r, n, V)) return 2;
+    }
+    return 0;
+}
+
+/* decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out) -> status:
+ * out (n, V, 3) float32 in vertex order; 0, or 1 / 2 as decode_group above. */
+static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer raw, order, lo, out;
+    int P, bits;
+    Py_ssize_t n;
+    double step;
+    PyObject *key_obj, *orders_obj, *spatial_obj, *lists;
+    if (!PyArg_ParseTuple(args, "y*inOOOiOy*y*dw*", &raw, &P, &n, &key_obj, &orders_obj, &spatial_obj, &bits,
+                          &lists, &order, &lo, &step, &out))
+        return NULL;
+    PyObject *result = NULL;
+    ListBuffers lb = {.held = 0};
+    Lists L;
+    Rigid R = {NULL, NULL, NULL, NULL};
+    i64 *work = NULL, *tmp = NULL;
+    int key[3], orders[3], spatial[3];
+    const Py_ssize_t V = order.len / 8;
+    if (P < 1 || P > 4 || n < 1 || V < 1 || bits < 1 || bits > 16 || order.len % 8 || lo.len != 24 ||
+        out.len != n * V * 3 * (Py_ssize_t)sizeof(float) || raw.len / 3 / P / n != V || raw.len != 3 * P * n * V) {
+        PyErr_SetString(PyExc_ValueError, "decode_group: raw must hold 3*planes*n*V bytes, out (n, V, 3) float32");
+        goto done;
+    }
+    if (!get_modes(key_obj, 3, key, 2, "keyframe modes") || !get_modes(orders_obj, 3, orders, 2, "temporal orders") ||
+        !get_modes(spatial_obj, 3, spatial, 3, "motion modes"))
+        goto done;
+    if ((spatial[0] == 3 || spatial[1] == 3 || spatial[2] == 3) &&
+        !(spatial[0] == 3 && spatial[1] == 3 && spatial[2] == 3)) {
+        PyErr_SetString(PyExc_ValueError, "decode_group: the rigid mode is for all axes or none");
+        goto done;
+    }
+    if (!get_lists(lists, V, &lb, &L)) goto done;
+    const i64 *ov = order.buf;
+    for (Py_ssize_t r = 0; r < V; r++)
+        if (ov[r] < 0 || ov[r] >= V) {
+            PyErr_SetString(PyExc_ValueError, "decode_group: order holds a vertex outside 0..V-1");
+            goto done;
+        }
+    work = malloc((size_t)V * n * 3 * sizeof(i64));
+    tmp = malloc(2 * (size_t)n * 3 * sizeof(i64));
+    if (!work || !tmp || (spatial[0] == 3 && !rigid_alloc(&R, V, L.pptr[V], n))) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    const Planes s = {raw.buf, P, n * V, V, n};
+    const Output o = {ov, lo.buf, step, ((i64)1 << bits) - 1, out.buf};
+    int status;
+    Py_BEGIN_ALLOW_THREADS
+    status = decode_group(&s, key, orders, spatial, &L, &o, work, tmp, &R);
+    Py_END_ALLOW_THREADS
+    result = PyLong_FromLong(status);
+done:
+    free(work);
+    free(tmp);
+    rigid_free(&R);
+    release_lists(&lb);
+    PyBuffer_Release(&raw);
+    PyBuffer_Release(&order);
+    PyBuffer_Release(&lo);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * Encoder side: byte planes (akc.md §Residual coding) and the cost model's histogram.
+ */
+
+/* to_planes(residuals (N, D) int64, D) -> (bytes, planes); ValueError if a value needs > 4 planes. */
+static PyObject *py_to_planes(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer r;
+    int D;
+    if (!PyArg_ParseTuple(args, "y*i", &r, &D)) return NULL;
+    if (D < 1 || r.len % (8 * D)) {
+        PyBuffer_Release(&r);
+        PyErr_SetString(PyExc_ValueError, "to_planes: expected (N, D) int64 residuals");
+        return NULL;
+    }
+    const Py_ssize_t N = r.len / (8 * D);
+    const i64 *v = r.buf;
+    u64 top = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < N * D; i++) {
+        const u64 z = ((u64)v[i] << 1) ^ (u64)(v[i] >> 63);
+        if (z > top) top = z;
+    }
+    Py_END_ALLOW_THREADS
+    int P = 1;
+    while (P < 8 && (top >> (8 * P))) P++;
+    if (P > 4) {
+        PyBuffer_Release(&r);
+        PyErr_SetString(PyExc_ValueError, "residual does not fit 32 bits");
+        return NULL;
+    }
+    PyObject *bytes = PyBytes_FromStringAndSize(NULL, (Py_ssize_t)D * P * N);
+    if (!bytes) {
+        PyBuffer_Release(&r);
+        return NULL;
+    }
+    unsigned char *out = (unsigned char *)PyBytes_AS_STRING(bytes);
+    Py_BEGIN_ALLOW_THREADS
+    for (int a = 0; a < D; a++) {
+        unsigned char *plane = out + (Py_ssize_t)a * P * N;
+        for (Py_ssize_t i = 0; i < N; i++) {
+            const i64 x = v[i * D + a];
+            const u64 z = ((u64)x << 1) ^ (u64)(x >> 63);
+            for (int p = 0; p < P; p++) plane[p * N + i] = (unsigned char)(z >> (8 * p));
+        }
+    }
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&r);
+    return Py_BuildValue("(Ni)", bytes, P);
+}
+
+/* zigzag_histogram(residuals (N, D) int64, D, cap, counts_out (D, cap+1) int64) -> list of D
+ * bytes objects, the zigzag values >= cap of each axis in order (int64). */
+static PyObject *py_zigzag_histogram(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer r, counts;
+    int D;
+    Py_ssize_t cap;
+    if (!PyArg_ParseTuple(args, "y*inw*", &r, &D, &cap, &counts)) return NULL;
+    PyObject *result = NULL;
+    i64 *big = NULL;
+    if (D < 1 || r.len % (8 * D) || cap < 1 || counts.len != (Py_ssize_t)D * (cap + 1) * 8) {
+        PyErr_SetString(PyExc_ValueError, "zigzag_histogram: expected (N, D) int64 and (D, cap+1) counts");
+        goto done;
+    }
+    const Py_ssize_t N = r.len / (8 * D);
+    const i64 *v = r.buf;
+    i64 *c = counts.buf;
+    big = malloc((size_t)(N > 0 ? N : 1) * sizeof(i64));
+    if (!big) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    result = PyList_New(D);
+    if (!result) goto done;
+    for (int a = 0; a < D; a++) {
+        Py_ssize_t nbig = 0;
+        i64 *ca = c + (Py_ssize_t)a * (cap + 1);
+        Py_BEGIN_ALLOW_THREADS
+        memset(ca, 0, (cap + 1) * sizeof(i64));
+        for (Py_ssize_t i = 0; i < N; i++) {
+            const i64 x = v[i * D + a];
+            const i64 z = (i64)(((u64)x << 1) ^ (u64)(x >> 63));
+            if (z >= 0 && z < cap) {
+                ca[z]++;
+            } else {  /* NumPy: minimum(z, cap), and z >= cap listed (a wrapped z < 0 counts in bin 0) */
+                ca[z < 0 ? 0 : cap]++;
+                if (z >= cap) big[nbig++] = z;
+            }
+        }
+        Py_END_ALLOW_THREADS
+        PyObject *b = PyBytes_FromStringAndSize((const char *)big, nbig * (Py_ssize_t)sizeof(i64));
+        if (!b) {
+            Py_CLEAR(result);
+            goto done;
+        }
+        PyList_SET_ITEM(result, a, b);
+    }
+done:
+    free(big);
+    PyBuffer_Release(&r);
+    PyBuffer_Release(&counts);
+    return result;
+}
+
+/* ---------------------------------------------------------------------------------------------
+ * Traversal (akc.md §Traversal), the same arrays as animkit.cache.traversal.build's NumPy path:
+ * neighbour pairs sorted by (rank, other), parallelograms by (rank, a, b, c), all in rank space.
+ */
+static int cmp_i64(const void *x, const void *y)
+{
+    const i64 a = *(const i64 *)x, b = *(const i64 *)y;
+    return (a > b) - (a < b);
+}
+
+static int cmp_triple(const void *x, const void *y)
+{
+    const i64 *a = x, *b = y;
+    for (int i = 0; i < 3; i++)
+        if (a[i] != b[i]) return (a[i] > b[i]) - (a[i] < b[i]);
+    return 0;
+}
+
+/* Small lists (a vertex's neighbours) by insertion sort, long ones (non-manifold fans) by qsort. */
+static void sort_i64(i64 *v, i64 count)
+{
+    if (count > 32) {
+        qsort(v, (size_t)count, sizeof(i64), cmp_i64);
+        return;
+    }
+    for (i64 i = 1; i < count; i++) {
+        const i64 x = v[i];
+        i64 j = i - 1;
+        while (j >= 0 && v[j] > x) {
+            v[j + 1] = v[j];
+            j--;
+        }
+        v[j + 1] = x;
+    }
+}
+
+typedef struct {
+    i64 *order, *level_starts, *nbr_rank, *nbr_other, *par_rank, *par_abc;
+    Py_ssize_t levels, nbr_count, par_count;
+} TraversalOut;
+
+/* Index of w in the sorted list v[0..count-1] (present by construction). */
+static i64 find_sorted(const i64 *v, i64 count, i64 w)
+{
+    i64 lo = 0, hi = count - 1;
+    while (lo < hi) {
+        const i64 mid = lo + (hi - lo) / 2;
+        if (v[mid] < w) lo = mid + 1;
+        else hi = mid;
+    }
+    return lo;
+}
+
+#define TALLOC(ptr, count)                                                                       \
+    do {                                                                                         \
+        (ptr) = malloc(((size_t)(count) > 0 ? (size_t)(count) : 1) * sizeof(*(ptr)));            \
+        if (!(ptr)) goto fail;                                                                   \
+    } while (0)
+
+/* Returns 0 on success, -1 when out of memory. Faces are checked in 0..V-1 by the caller. */
+static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOut *out)
+{
+    int status = -1;
+    i64 *deg = NULL, *aptr = NULL, *adj = NULL, *nptr = NULL, *corner_edge = NULL, *eptr = NULL, *by_edge = NULL;
+    i64 *quads = NULL, *cptr = NULL, *cq = NULL, *level = NULL, *cur = NULL, *next = NULL, *bnd = NULL,
+        *bnd2 = NULL, *rank = NULL, *vptr = NULL, *vq = NULL, *queue = NULL;
+    unsigned char *visited = NULL, *inb = NULL;
+    i64 *mark = NULL;
+    memset(out, 0, sizeof(*out));
+
+    /* 1. Neighbours: unique sorted adjacency lists (nptr, adj). */
+    TALLOC(deg, V + 1);
+    memset(deg, 0, (V + 1) * sizeof(i64));
+    for (Py_ssize_t t = 0; t < T; t++)
+        for (int k = 0; k < 3; k++) {
+            const i64 a = f[3 * t + k], b = f[3 * t + (k + 1) % 3];
+            if (a != b) {
+                deg[a]++;
+                deg[b]++;
+            }
+        }
+    TALLOC(aptr, V + 1);
+    aptr[0] = 0;
+    for (Py_ssize_t v = 0; v < V; v++) aptr[v + 1] = aptr[v] + deg[v];
+    TALLOC(adj, aptr[V]);
+    memset(deg, 0, (V + 1) * sizeof(i64));
+    for (Py_ssize_t t = 0; t < T; t++)
+        for (int k = 0; k < 3; k++) {
+            const i64 a = f[3 * t + k], b = f[3 * t + (k + 1) % 3];
+            if (a != b) {
+                adj[aptr[a] + deg[a]++] = b;
+                adj[aptr[b] + deg[b]++] = a;
+            }
+        }
+    TALLOC(nptr, V + 1);
+    nptr[0] = 0;
+    for (Py_ssize_t v = 0; v < V; v++) {
+        i64 *list = adj + aptr[v];
+        const i64 count = aptr[v + 1] - aptr[v];
+        sort_i64(list, count);
+        i64 kept = 0;
+        for (i64 i = 0; i < count; i++)
+            if (kept == 0 || list[i] != adj[nptr[v] + kept - 1]) adj[nptr[v] + kept++] = list[i];
+        nptr[v + 1] = nptr[v] + kept;  /* compacting in place: nptr[v] <= aptr[v] */
+    }
+
+    /* 2. Seeds: the smallest vertex of each component (a flood fill started in index order). */
+    TALLOC(level, V);
+    TALLOC(visited, V);
+    TALLOC(queue, V);
+    memset(visited, 0, V);
+    for (Py_ssize_t v = 0; v < V; v++) level[v] = -1;
+    Py_ssize_t seeds = 0;
+    for (Py_ssize_t s = 0; s < V; s++) {
+        if (visited[s]) continue;
+        level[s] = 0;
+        seeds++;
+        Py_ssize_t head = 0, tail = 0;
+        queue[tail++] = s;
+        visited[s] = 1;
+        while (head < tail) {
+            const i64 u = queue[head++];
+            for (i64 e = nptr[u]; e < nptr[u + 1]; e++)
+                if (!visited[adj[e]]) {
+                    visited[adj[e]] = 1;
+                    queue[tail++] = adj[e];
+                }
+        }
+    }
+
+    /* 3. Parallelograms: corners (v, a, b) of triangles with three distinct corners, grouped by
+     * the unordered edge {a, b} (its index in the adjacency of min(a, b)), paired within a group. */
+    Py_ssize_t good = 0;
+    for (Py_ssize_t t = 0; t < T; t++)
+        good += f[3 * t] != f[3 * t + 1] && f[3 * t + 1] != f[3 * t + 2] && f[3 * t + 2] != f[3 * t];
+    const Py_ssize_t C = 3 * good, E = nptr[V];
+    TALLOC(corner_edge, C);
+    TALLOC(by_edge, 3 * C);
+    TALLOC(eptr, E + 1);
+    memset(eptr, 0, (E + 1) * sizeof(i64));
+    Py_ssize_t ci = 0;
+    for (Py_ssize_t t = 0; t < T; t++) {
+        const i64 *tri = f + 3 * t;
+        if (tri[0] == tri[1] || tri[1] == tri[2] || tri[2] == tri[0]) continue;
+        for (int k = 0; k < 3; k++, ci++) {
+            const i64 a = tri[(k + 1) % 3], b = tri[(k + 2) % 3];
+            const i64 lo = a < b ? a : b, hi = a < b ? b : a;
+            corner_edge[ci] = nptr[lo] + find_sorted(adj + nptr[lo], nptr[lo + 1] - nptr[lo], hi);
+            eptr[corner_edge[ci] + 1]++;
+        }
+    }
+    for (Py_ssize_t e = 0; e < E; e++) eptr[e + 1] += eptr[e];
+    {
+        i64 *fill;
+        TALLOC(fill, E + 1);
+        memcpy(fill, eptr, (E + 1) * sizeof(i64));
+        ci = 0;
+        for (Py_ssize_t t = 0; t < T; t++) {
+            const i64 *tri = f + 3 * t;
+            if (tri[0] == tri[1] || tri[1] == tri[2] || tri[2] == tri[0]) continue;
+            for (int k = 0; k < 3; k++, ci++) {
+                i64 *slot = by_edge + 3 * fill[corner_edge[ci]]++;
+                slot[0] = tri[k];
+                slot[1] = tri[(k + 1) % 3];
+                slot[2] = tri[(k + 2) % 3];
+            }
+        }
+        free(fill);
+    }
+    u64 qcount = 0;
+    for (Py_ssize_t e = 0; e < E; e++) {
+        const u64 m = (u64)(eptr[e + 1] - eptr[e]);
+        if (m >= 2) qcount += m * (m - 1);  /* an upper bound: c == v pairs are dropped below */
+        if (qcount > (u64)PY_SSIZE_T_MAX / 64) goto fail;
+    }
+    TALLOC(quads, 4 * qcount);
+    Py_ssize_t Q = 0;
+    for (Py_ssize_t e = 0; e < E; e++)
+        for (i64 i = eptr[e]; i < eptr[e + 1]; i++)
+            for (i64 j = eptr[e]; j < eptr[e + 1]; j++) {
+                const i64 *ci_ = by_edge + 3 * i, *cj = by_edge + 3 * j;
+                if (i == j || cj[0] == ci_[0]) continue;
+                i64 *q = quads + 4 * Q++;
+                q[0] = ci_[0];
+                q[1] = ci_[1];
+                q[2] = ci_[2];
+                q[3] = cj[0];
+            }
+
+    /* 4. Levels: a parallelogram can only complete when one of a, b, c is visited, so each level
+     * checks those of the vertices the previous level added; the fallback set (unvisited
+     * neighbours of visited vertices) is kept up to date the same way. */
+    TALLOC(cptr, V + 1);
+    memset(cptr, 0, (V + 1) * sizeof(i64));
+    for (Py_ssize_t q = 0; q < Q; q++)
+        for (int k = 1; k < 4; k++) cptr[quads[4 * q + k] + 1]++;
+    for (Py_ssize_t v = 0; v < V; v++) cptr[v + 1] += cptr[v];
+    TALLOC(cq, 3 * Q);
+    {
+        i64 *fill;
+        TALLOC(fill, V + 1);
+        memcpy(fill, cptr, (V + 1) * sizeof(i64));
+        for (Py_ssize_t q = 0; q < Q; q++)
+            for (int k = 1; k < 4; k++) cq[fill[quads[4 * q + k]]++] = q;
+        free(fill);
+    }
+    TALLOC(cur, V);
+    TALLOC(next, V);
+    TALLOC(bnd, V);
+    TALLOC(bnd2, V);
+    TALLOC(inb, V);
+    TALLOC(mark, V);
+    memset(inb, 0, V);
+    for (Py_ssize_t v = 0; v < V; v++) {
+        visited[v] = level[v] == 0;
+        mark[v] = -1;
+    }
+    Py_ssize_t ncur = 0, nb = 0;
+    for (Py_ssize_t v = 0; v < V; v++)
+        if (level[v] == 0) cur[ncur++] = v;
+    for (Py_ssize_t i = 0; i < ncur; i++)
+        for (i64 e = nptr[cur[i]]; e < nptr[cur[i] + 1]; e++)
+            if (!visited[adj[e]] && !inb[adj[e]]) {
+                inb[adj[e]] = 1;
+                bnd[nb++] = adj[e];
+            }
+    Py_ssize_t remaining = V - seeds, L = 0;
+    while (remaining > 0) {
+        Py_ssize_t nnext = 0;
+        for (Py_ssize_t i = 0; i < ncur; i++)
+            for (i64 e = cptr[cur[i]]; e < cptr[cur[i] + 1]; e++) {
+                const i64 *q = quads + 4 * cq[e];
+                if (!visited[q[0]] && visited[q[1]] && visited[q[2]] && visited[q[3]] && mark[q[0]] != L + 1) {
+                    mark[q[0]] = L + 1;
+                    next[nnext++] = q[0];
+                }
+            }
+        if (nnext == 0) {
+            memcpy(next, bnd, nb * sizeof(i64));
+            nnext = nb;
+        }
+        if (nnext == 0) goto fail; /* impossible: every component has a visited seed */
+        L++;
+        for (Py_ssize_t i = 0; i < nnext; i++) {
+            level[next[i]] = L;
+            visited[next[i]] = 1;
+        }
+        remaining -= nnext;
+        Py_ssize_t nb2 = 0;
+        for (Py_ssize_t i = 0; i < nb; i++) {
+            if (!visited[bnd[i]]) bnd2[nb2++] = bnd[i];
+            else inb[bnd[i]] = 0;
+        }
+        for (Py_ssize_t i = 0; i < nnext; i++)
+            for (i64 e = nptr[next[i]]; e < nptr[next[i] + 1]; e++)
+                if (!visited[adj[e]] && !inb[adj[e]]) {
+                    inb[adj[e]] = 1;
+                    bnd2[nb2++] = adj[e];
+                }
+        i64 *swap = bnd;
+        bnd = bnd2;
+        bnd2 = swap;
+        nb = nb2;
+        swap = cur;
+        cur = next;
+        next = swap;
+        ncur = nnext;
+    }
+
+    /* 5. Order by (level, vertex index), ranks, level starts. */
+    out->levels = L + 1;
+    TALLOC(out->level_starts, L + 2);
+    TALLOC(out->order, V);
+    TALLOC(rank, V);
+    memset(out->level_starts, 0, (L + 2) * sizeof(i64));
+    for (Py_ssize_t v = 0; v < V; v++) out->level_starts[level[v] + 1]++;
+    for (Py_ssize_t l = 0; l <= L; l++) out->level_starts[l + 1] += out->level_starts[l];
+    {
+        i64 *fill;
+        TALLOC(fill, L + 1);
+        memcpy(fill, out->level_starts, (L + 1) * sizeof(i64));
+        for (Py_ssize_t v = 0; v < V; v++) {
+            rank[v] = fill[level[v]]++;
+            out->order[rank[v]] = v;
+        }
+        free(fill);
+    }
+
+    /* 6. Neighbours of earlier levels, by (rank, other rank). */
+    TALLOC(out->nbr_rank, E > 0 ? E : 1);
+    TALLOC(out->nbr_other, E > 0 ? E : 1);
+    Py_ssize_t nc = 0;
+    for (Py_ssize_t r = 0; r < V; r++) {
+        const i64 v = out->order[r], start = nc;
+        for (i64 e = nptr[v]; e < nptr[v + 1]; e++)
+            if (level[adj[e]] < level[v]) {
+                out->nbr_rank[nc] = r;
+                out->nbr_other[nc++] = rank[adj[e]];
+            }
+        sort_i64(out->nbr_other + start, nc - start);
+    }
+    out->nbr_count = nc;
+
+    /* 7. Complete parallelograms of earlier levels, by (rank, a, b, c). */
+    TALLOC(vptr, V + 1);
+    memset(vptr, 0, (V + 1) * sizeof(i64));
+    for (Py_ssize_t q = 0; q < Q; q++) vptr[quads[4 * q] + 1]++;
+    for (Py_ssize_t v = 0; v < V; v++) vptr[v + 1] += vptr[v];
+    TALLOC(vq, Q);
+    {
+        i64 *fill;
+        TALLOC(fill, V + 1);
+        memcpy(fill, vptr, (V + 1) * sizeof(i64));
+        for (Py_ssize_t q = 0; q < Q; q++) vq[fill[quads[4 * q]]++] = q;
+        free(fill);
+    }
+    TALLOC(out->par_rank, Q);
+    TALLOC(out->par_abc, 3 * Q);
+    Py_ssize_t pc = 0;
+    for (Py_ssize_t r = 0; r < V; r++) {
+        const i64 v = out->order[r], start = pc;
+        for (i64 e = vptr[v]; e < vptr[v + 1]; e++) {
+            const i64 *q = quads + 4 * vq[e];
+            if (level[q[1]] < level[v] && level[q[2]] < level[v] && level[q[3]] < level[v]) {
+                out->par_rank[pc] = r;
+                for (int k = 0; k < 3; k++) out->par_abc[3 * pc + k] = rank[q[k + 1]];
+                pc++;
+            }
+        }
+        if (pc - start > 1) qsort(out->par_abc + 3 * start, (size_t)(pc - start), 3 * sizeof(i64), cmp_triple);
+    }
+    out->par_count = pc;
+    status = 0;
+fail:
+    free(deg); free(aptr); free(adj); free(nptr); free(corner_edge); free(eptr); free(by_edge);
+    free(quads); free(cptr); free(cq); free(level); free(cur); free(next); free(bnd); free(bnd2);
+    free(rank); free(vptr); free(vq); free(queue); free(visited); free(inb); free(mark);
+    return status;
+}
+
+static void free_traversal(TraversalOut *out)
+{
+    free(out->order); free(out->level_starts); free(out->nbr_rank); free(out->nbr_other);
+    free(out->par_rank); free(out->par_abc);
+}
+
+static PyObject *i64_bytes(const i64 *v, Py_ssize_t count)
+{
+    return PyBytes_FromStringAndSize((const char *)v, count * (Py_ssize_t)sizeof(i64));
+}
+
+/* traversal(faces (T, 3) int64, V) -> (order, level_starts, nbr_rank, nbr_other, par_rank,
+ * par_abc (E, 3)) as bytes of int64 */
+static PyObject *py_traversal(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer faces;
+    Py_ssize_t V;
+    if (!PyArg_ParseTuple(args, "y*n", &faces, &V)) return NULL;
+    if (V < 1 || faces.len % 24) {
+        PyBuffer_Release(&faces);
+        PyErr_SetString(PyExc_ValueError, "traversal: expected (T, 3) int64 faces and V >= 1");
+        return NULL;
+    }
+    const Py_ssize_t T = faces.len / 24;
+    const i64 *f = faces.buf;
+    TraversalOut out;
+    memset(&out, 0, sizeof(out));
+    int status = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < 3 * T; i++)
+        if (f[i] < 0 || f[i] >= V) status = -2;
+    if (status == 0) status = build_traversal(f, T, V, &out);
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&faces);
+    if (status == -2) {
+        PyErr_SetString(PyExc_ValueError, "traversal: face index outside 0..V-1");
+        return NULL;
+    }
+    if (status < 0) {
+        free_traversal(&out);
+        return PyErr_NoMemory();
+    }
+    PyObject *result = Py_BuildValue("(NNNNNN)", i64_bytes(out.order, V), i64_bytes(out.level_starts, out.levels + 1),
+                                     i64_bytes(out.nbr_rank, out.nbr_count), i64_bytes(out.nbr_other, out.nbr_count),
+                                     i64_bytes(out.par_rank, out.par_count), i64_bytes(out.par_abc, 3 * out.par_count));
+    free_traversal(&out);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"traversal", py_traversal, METH_VARARGS, "traversal(faces, V) -> int64 bytes of the decoding order and lists"},
+    {"spatial", py_spatial, METH_VARARGS,
+     "spatial(values, out, lists, n, D, key_modes, motion_modes, decode): spatial prediction"},
+    {"rigid_predict_all", py_rigid_predict_all, METH_VARARGS, "rigid_predict_all(x, out, lists, n)"},
+    {"decode_group", py_decode_group, METH_VARARGS,
+     "decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out) -> 0 ok, 1 keyframe, 2 range"},
+    {"to_planes", py_to_planes, METH_VARARGS, "to_planes(residuals, D) -> (bytes, planes)"},
+    {"zigzag_histogram", py_zigzag_histogram, METH_VARARGS,
+     "zigzag_histogram(residuals, D, cap, counts) -> per-axis bytes of the values >= cap"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_codec", NULL, -1, methods, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__codec(void) { return PyModule_Create(&module); }
