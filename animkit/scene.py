@@ -19,6 +19,7 @@ is 0, only the joints some vertex is bound to).
 from __future__ import annotations
 
 import dataclasses
+import weakref
 
 import numpy as np
 
@@ -421,8 +422,7 @@ def _skin(scene, mesh, t, pts, nrm, method):
             xf = (to_world if to_world.ndim == 2 else to_world[:, None]) @ xf
         xf = np.broadcast_to(xf, (t.shape[0],) + xf.shape[1:])
     else:
-        # Joints no vertex uses get the identity: any finite matrix keeps them inert (weight 0).
-        xf = skeleton.evaluate(rig.clip, t, joints=used, to_world=to_world, fill=np.eye(4))
+        xf = _pose(scene, mesh, t, to_world)
     # geomBindTransform first: mesh space → skeleton space at bind time.
     bound = _to_bind_space(skin.geom_bind, pts)
     bound_n = None if nrm is None else _to_bind_space(skin.geom_bind, nrm, normals=True)
@@ -447,6 +447,38 @@ def _skin(scene, mesh, t, pts, nrm, method):
     out = _transform(skel_to_world, skinned)
     out_n = None if skinned_n is None else _transform_normals(skel_to_world, skinned_n)
     return out, out_n
+
+
+#: rig → (key, skinning transforms) of its last evaluation, and scene → {rig index: joints its
+#: skinned meshes use}: the meshes of one character share one evaluation of their rig.
+_POSES = weakref.WeakKeyDictionary()
+_RIG_JOINTS = weakref.WeakKeyDictionary()
+
+
+def _pose(scene, mesh, t, to_world):
+    """Skinning transforms ``(F, J, 4, 4)`` of ``mesh``'s rig's clip at ``t`` (premultiplied by
+    ``to_world`` when given) for the joints any skinned mesh of the scene bound to it uses; the
+    other joints get the identity (any finite matrix keeps them inert: weight 0). Memoized for
+    the rig's last times and ``to_world``, so a bake of several meshes evaluates it once."""
+    rig_index = mesh.rig
+    rig = scene.rigs[rig_index]
+    if not any(m is mesh for m in scene.meshes):
+        # A mesh from elsewhere: its joints are not in the scene's union.
+        return rig.skeleton.evaluate(rig.clip, t, joints=mesh.skin.used_joints(), to_world=to_world, fill=np.eye(4))
+    by_rig = _RIG_JOINTS.setdefault(scene, {})
+    joints = by_rig.get(rig_index)
+    if joints is None:
+        used = [m.skin.used_joints() for m in scene.meshes if m.rig == rig_index and m.skin is not None]
+        joints = by_rig[rig_index] = np.unique(np.concatenate(used)) if used else np.zeros(0, np.int64)
+    # The joints are part of the key: another scene may hold the same rig with other meshes.
+    key = (t.tobytes(), None if to_world is None else np.asarray(to_world).tobytes(), joints.tobytes())
+    cached = _POSES.get(rig)
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    xf = rig.skeleton.evaluate(rig.clip, t, joints=joints, to_world=to_world, fill=np.eye(4))
+    xf.flags.writeable = False  # shared by the rig's meshes
+    _POSES[rig] = (key, xf)
+    return xf
 
 
 def _is_rigid(m, tol=1e-9):

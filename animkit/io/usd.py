@@ -498,6 +498,7 @@ class _Rigs:
         self.index = {}
         self.rigs = []
         self.xform_times = {}  # prim path → its transform chain's time samples, see _xform_times
+        self.animations = {}  # skeleton path → its bound SkelAnimation prim (or None)
 
     def get(self, skel_prim, anim_prim):
         key = (skel_prim.GetPath(), anim_prim.GetPath() if anim_prim else None)
@@ -507,6 +508,16 @@ class _Rigs:
             self.index[key] = len(self.rigs)
             self.rigs.append(Rig(str(skel_prim.GetPath()), skeleton, clip, _world_track(skel_prim, self.tcps, self.up, self.xform_times)))
         return self.index[key]
+
+    def _animation(self, skel_prim):
+        """The SkelAnimation bound to ``skel_prim`` (or None), resolved once per skeleton."""
+        path = skel_prim.GetPath()
+        if path not in self.animations:
+            # The animation source binds on the skeleton or (older assets) an ancestor of it.
+            owner, rel = _inherited_rel(skel_prim, "skel:animationSource")
+            self.animations[path] = None if rel is None else _single_target(
+                owner, rel, "skel:animationSource", UsdSkel.Animation, "SkelAnimation")
+        return self.animations[path]
 
     def binding(self, prim, count):
         """(rig index or None, Skin or None) of a mesh."""
@@ -522,12 +533,7 @@ class _Rigs:
             field = "primvars:skel:jointIndices" if indices_attr or weights_attr else "skel:blendShapes"
             raise FormatError(f"mesh {name}: has '{field}' but no 'skel:skeleton' binding on it or an ancestor")
         skel_prim = _single_target(owner, rel, "skel:skeleton", UsdSkel.Skeleton, "Skeleton")
-        # The animation source binds on the skeleton or (older assets) an ancestor of it.
-        anim_owner, anim_rel = _inherited_rel(skel_prim, "skel:animationSource")
-        anim_prim = None
-        if anim_rel is not None:
-            anim_prim = _single_target(anim_owner, anim_rel, "skel:animationSource", UsdSkel.Animation, "SkelAnimation")
-        rig = self.get(skel_prim, anim_prim)
+        rig = self.get(skel_prim, self._animation(skel_prim))
         if not (indices_attr or weights_attr):
             return rig, None
         skeleton = self.rigs[rig].skeleton

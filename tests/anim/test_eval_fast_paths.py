@@ -102,3 +102,37 @@ def test_skinning_transforms_are_world_times_inverse_bind():
     for _ in range(2):  # the second call uses the cached inverse
         # 1e-10: inv(M) of scales down to 0.5 and four chained products grow entries to O(10).
         np.testing.assert_allclose(skeleton.skinning_transforms(world), expected, rtol=0, atol=1e-10)
+
+
+def test_meshes_of_one_rig_share_one_evaluation_and_each_gets_its_own_result(monkeypatch):
+    # Two meshes bound to disjoint joints of one rig: the rig is evaluated once for both, and
+    # each mesh's points equal those of a scene that holds only that mesh (exact: the same
+    # transforms reach the same skinning call).
+    from animkit.anim.influences import Influences
+    from animkit.scene import Mesh, Rig, Scene, Skin, TransformTrack, evaluate
+
+    names = ("a", "b", "c", "d")
+    skel = _skeleton(3, names)
+    clip = _clip(4, names=names)
+    rig = Rig("/Rig", skel, clip, TransformTrack.constant(xform.compose_trs([1.0, 2, 3], [0, 0, 0.6, 0.8])))
+    rng = np.random.default_rng(5)
+
+    def mesh(path, joints):
+        points = rng.normal(size=(5, 3)).astype(np.float32)
+        idx = np.array(joints)[rng.integers(0, len(joints), (5, 2))]
+        return Mesh(path=path, points=points, faces=np.array([[0, 1, 2]], np.int32), triangle_face=np.zeros(1, np.int32),
+                    corners=np.arange(3, dtype=np.int32)[None], corner_points=np.arange(3, dtype=np.int32),
+                    local_to_world=TransformTrack.constant(), rig=0,
+                    skin=Skin(Influences(idx, rng.uniform(0.2, 1, (5, 2)).astype(np.float32)), np.eye(4)))
+
+    first, second = mesh("/A", [0, 1]), mesh("/B", [2, 3])
+    both = Scene(meshes=(first, second), rigs=(rig,))
+    t = np.linspace(clip.times[0], clip.times[-1], 7)
+    calls = []
+    original = Skeleton.evaluate
+    monkeypatch.setattr(Skeleton, "evaluate", lambda self, *a, **k: calls.append(k.get("joints")) or original(self, *a, **k))
+    shared = [evaluate(both, m, t) for m in (first, second)]
+    assert len(calls) == 1 and set(calls[0].tolist()) == {0, 1, 2, 3}
+    for m, got in zip((first, second), shared):
+        alone = evaluate(Scene(meshes=(m,), rigs=(rig,)), m, t)
+        np.testing.assert_array_equal(got, alone)
