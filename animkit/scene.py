@@ -385,7 +385,10 @@ def _skin_frames(fn, pts, nrm, idx, w, xf, centers):
 
 def _to_bind_space(matrix, a, *, normals=False):
     """Points (or normals: inverse transpose, §4.1.7) ``(F, N, 3)`` by one 4×4, keeping a
-    frame-broadcast input broadcast (the work is done once)."""
+    frame-broadcast input broadcast (the work is done once). The identity (the usual
+    geomBindTransform) returns float32 input as it is, which is exactly what it computes."""
+    if a.dtype == np.float32 and (matrix == np.eye(4)).all():
+        return a
     one = _static(a)
     src = a if one is None else one
     m = np.linalg.inv(matrix[:3, :3]).T if normals else matrix[:3, :3]
