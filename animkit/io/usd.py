@@ -221,12 +221,13 @@ def _world_track(prim, tcps, up, memo=None):
 def _read_skeleton(skel_prim):
     skel = UsdSkel.Skeleton(skel_prim)
     name = _Name(skel_prim)
-    joints = list(skel.GetJointsAttr().Get(_FIRST) or [])
+    tokens = skel.GetJointsAttr().Get(_FIRST)
+    joints = list(tokens or [])
     if not joints:
         # Valid: a skeleton that only carries blend-shape animation.
         empty = np.zeros((0, 4, 4))
         return Skeleton((), np.zeros(0, np.int64), empty, empty)
-    topology = UsdSkel.Topology(Vt.TokenArray(joints))
+    topology = UsdSkel.Topology(tokens)  # the VtTokenArray as read: no rebuild from the list
     ok, reason = topology.Validate()
     if not ok:
         raise FormatError(f"skeleton {name}: 'joints' is not a valid hierarchy ({reason})")
