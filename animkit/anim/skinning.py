@@ -66,9 +66,13 @@ import zlib
 
 import numpy as np
 
+from animkit import native
 from animkit.anim.influences import check_influences, normalize_weights as _normalize
 from animkit.errors import InputError
 from animkit.math import dualquat, quat, xform
+
+#: The fused compiled kernels (``animkit/native/_skin.c``), or None: then the NumPy path runs.
+_native = native.load("_skin")
 
 #: Rigid-joint test of DQS: a joint whose 3×3 is a rotation to within this (relative) bound
 #: skips the scale/shear blend; float32 round-off of composed TRS matrices is ~1e-7.
@@ -225,6 +229,8 @@ class SkinPlan:
     inverse: np.ndarray         # (V,) position of each vertex in plan order
     multi_weights_t: np.ndarray  # (Ju, Vm) float64 weights of the multi block, transposed
     align: tuple                # (joint, reference joint) pairs: hemisphere alignment order
+    csr: tuple                  # the compiled kernels' influences: row starts (V + 1,) int64,
+                                # compact joints (nnz,) int32, weights (nnz,) float64, pivot (V,) int32
 
     @property
     def multi_vertices(self) -> np.ndarray:
@@ -282,14 +288,45 @@ def digest(*arrays) -> bytes:
     return h.digest()
 
 
+#: The key of the latest plan per (shapes, dtypes, joint count, normalization) of its inputs.
+_LATEST: "collections.OrderedDict[tuple, bytes]" = collections.OrderedDict()
+
+
+def _latest_plan(indices, weights, joint_count, normalize_weights, vertex_count):
+    """The latest plan made from arrays equal to these, or None: equal arrays passed the checks
+    already, so the repeated call (one rig, many clips) skips validation and fingerprint (on
+    the 35k-vertex chain 1 ms of a 40 ms LBS call, on small rigs most of the fixed cost)."""
+    if not (isinstance(indices, np.ndarray) and isinstance(weights, np.ndarray)):
+        return None, None
+    slot = (indices.shape, indices.dtype.str, weights.shape, weights.dtype.str, joint_count, bool(normalize_weights))
+    key = _LATEST.get(slot)
+    plan = None if key is None else _recall(_PLANS, key, (indices, weights))
+    if plan is not None and vertex_count is not None and plan.vertex_count != vertex_count:
+        plan = None  # the checked path names the mismatch
+    return slot, plan
+
+
 def skin_plan(indices, weights, joint_count, *, normalize_weights=False, vertex_count=None) -> SkinPlan:
     """The (memoized) SkinPlan of validated influences; raises InputError on bad input."""
+    slot, plan = _latest_plan(indices, weights, joint_count, normalize_weights, vertex_count)
+    if plan is not None:
+        return plan
     idx, w = check_influences(indices, weights, joint_count=joint_count, vertex_count=vertex_count)
     key = _fingerprint(idx, w) + f"|{joint_count}|{bool(normalize_weights)}".encode()
     plan = _recall(_PLANS, key, (idx, w))
-    if plan is not None:
-        return plan
-    w = w.astype(np.float64)
+    if plan is None:
+        plan = _new_plan(key, idx, w, joint_count, normalize_weights)
+    if slot is not None:
+        _LATEST[slot] = key
+        _LATEST.move_to_end(slot)
+        if len(_LATEST) > _CACHE_SIZE:
+            _LATEST.popitem(last=False)
+    return plan
+
+
+def _new_plan(key, idx, given, joint_count, normalize_weights):
+    """A new SkinPlan of validated influences, memoized under ``key`` with the given arrays."""
+    w = given.astype(np.float64)
     if normalize_weights:
         w = _normalize(w)
     v, k = idx.shape
@@ -298,10 +335,10 @@ def skin_plan(indices, weights, joint_count, *, normalize_weights=False, vertex_
     compact = np.zeros(max(joint_count, 1), dtype=np.int64)
     compact[joints] = np.arange(joints.size)
     dense = np.zeros((v, joints.size))
-    np.add.at(dense, (np.repeat(np.arange(v), k), compact[idx].reshape(-1)), np.where(nonzero, w, 0).reshape(-1))
+    np.add.at(dense, (np.nonzero(nonzero)[0], compact[idx[nonzero]]), w[nonzero])
     used = dense != 0  # repeated slots of one joint are summed (and may cancel)
     count = used.sum(axis=1)
-    pivot = np.argmax(np.abs(dense), axis=1)
+    pivot = np.argmax(np.abs(dense), axis=1) if joints.size else np.zeros(v, np.int64)  # no weight at all
     single = np.flatnonzero(count == 1)
     multi = np.flatnonzero(count >= 2)
     single = single[np.argsort(pivot[single], kind="stable")]
@@ -320,12 +357,15 @@ def skin_plan(indices, weights, joint_count, *, normalize_weights=False, vertex_
     inverse = np.empty(v, dtype=np.int64)
     inverse[perm] = np.arange(v)
     multi_t = np.ascontiguousarray(dense[multi].T)
+    rows, cols = np.nonzero(used)  # row-major: each vertex's non-zero influences, joints ascending
+    csr = (np.concatenate([[0], np.cumsum(count)]).astype(np.int64), cols.astype(np.int32),
+           np.ascontiguousarray(dense[rows, cols]), pivot.astype(np.int32))
     plan = SkinPlan(key, v, joints, dense, perm, bounds, dense[single, pivot[single]],
                     slice(single.size, single.size + multi.size), tuple(groups), tuple(group_weights), weightless,
-                    inverse, multi_t, _alignment_tree(np.abs(dense[multi])))
-    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights):
+                    inverse, multi_t, _alignment_tree(np.abs(dense[multi])), csr)
+    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights, *csr):
         a.flags.writeable = False
-    return _remember(_PLANS, key, plan, (idx, w))
+    return _remember(_PLANS, key, plan, (idx, given))
 
 
 def _alignment_tree(w):
@@ -370,10 +410,11 @@ def _chunks(frames, per_frame, budget=None):
     return [slice(s, min(s + step, frames)) for s in range(0, frames, step)]
 
 
-def frames_result(out, out_n, single_frame):
+def frames_result(out, out_n, single_frame, *, unit_normals=False):
     """Shared ending of the per-frame functions of animkit.anim: renormalize normals (zero stays
-    zero), drop the frame axis for single-frame input, return points or (points, normals)."""
-    if out_n is not None:
+    zero; skipped when ``unit_normals`` says they already are), drop the frame axis for
+    single-frame input, return points or (points, normals)."""
+    if out_n is not None and not unit_normals:
         length = np.linalg.norm(out_n, axis=-1, keepdims=True)
         out_n /= np.where(length > 0, length, 1)
     if single_frame:
@@ -536,7 +577,6 @@ def _linear_per_frame(plan, p, mats, *, plan_order=False, out=None):
     return out
 
 
-@_serial
 def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False):
     """Linear blend skinning, eq. 4.59: u = Σ wᵢ Bᵢ(t) Mᵢ⁻¹ p (see the module docstring for the
     shared contract). Normals are blended with each joint's inverse-transpose 3×3 (equal to the
@@ -544,9 +584,47 @@ def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
     ``points`` and ``normals`` are (V, 3), or (F, V, 3) when they differ per frame (then with
     ``skin_xforms`` (F, J, 4, 4) of the same F, or one (J, 4, 4) set for every frame)."""
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
-    out = _linear(plan, p, m[..., :3, :])
-    out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m))
+    if _native is not None:
+        out = _compiled_linear(plan, p, m, translate=True)
+        out_n = None if n is None else _compiled_linear(plan, n, xform.normal_matrix(m), translate=False)
+        return frames_result(out, out_n, single_frame, unit_normals=True)
+    with serial_blas():
+        out = _linear(plan, p, m[..., :3, :])
+        out_n = None if n is None else _linear(plan, n, xform.normal_matrix(m))
     return frames_result(out, out_n, single_frame)
+
+
+# ---------------------------------------------------------------------------------------------
+# the compiled kernels (animkit/native/_skin.c): one fused pass per vertex and frame
+
+
+def _kernel_args(plan, m):
+    """The influence arguments every compiled kernel starts with: CSR influences, V, Ju, F."""
+    return (*plan.csr, plan.vertex_count, m.shape[1], m.shape[0])
+
+
+def _vertex_arrays(a, dtype):
+    """``a`` (V, 3) or (F, V, 3) as the kernels read it (contiguous, ``dtype``), and whether it
+    has a frame axis; None stays None."""
+    if a is None:
+        return None, False
+    return np.ascontiguousarray(a, dtype=dtype), a.ndim == 3
+
+
+def _frame_minor(a):
+    """Per-frame joint data (F, Ju, ...) as the kernels read it: (Ju, ..., F) contiguous float64
+    (a vertex's joints are the same in every frame, so its work runs along the frames)."""
+    return np.ascontiguousarray(np.moveaxis(a, 0, -1), dtype=np.float64)
+
+
+def _compiled_linear(plan, v, mats, *, translate):
+    """Σ_j w_vj (A_j v [+ t_j]) (F, V, 3) in v's dtype, by the compiled kernel: ``mats``
+    (F, Ju, 4, 4) for points (``translate``) or (F, Ju, 3, 3) for normals (then renormalized)."""
+    src, per_frame = _vertex_arrays(v, v.dtype)
+    out = np.empty((mats.shape[0], plan.vertex_count, 3), v.dtype)
+    _native.linear(*_kernel_args(plan, mats), _frame_minor(mats[..., :3, :]), translate, src,
+                   per_frame, out, v.dtype == np.float64, not translate)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -722,7 +800,6 @@ def _rigid_singles(plan, mats, src):
 # dual quaternion skinning
 
 
-@_serial
 def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False):
     """Dual quaternion skinning (Kavan et al. 2008, DLB) the way UsdSkel does it: each joint's
     3×3 is factored A = R S; the stretches S are blended linearly and applied first, then the
@@ -733,6 +810,48 @@ def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
     ``points`` and ``normals`` are (V, 3), or (F, V, 3) when they differ per frame (then with
     ``skin_xforms`` (F, J, 4, 4) of the same F, or one (J, 4, 4) set for every frame)."""
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
+    if _native is not None:
+        result = _compiled_dqs(plan, p, m, n)
+        if result is not None:
+            return frames_result(*result, single_frame, unit_normals=True)
+        # a blended stretch without inverse for the normals: the NumPy path names it
+    return frames_result(*_numpy_dqs(plan, p, m, n), single_frame)
+
+
+def _joint_quaternions(plan, rot, translation=None):
+    """The joints' rotation quaternions (F, Ju, 4), or with ``translation`` their rigid dual
+    quaternions (F, Ju, 8), float64; zeros when no vertex blends (single-influence vertices
+    use the matrices)."""
+    if plan.multi.stop == plan.multi.start:
+        return np.zeros(rot.shape[:2] + (4 if translation is None else 8,))
+    q = quat.from_matrix(rot)
+    return q if translation is None else dualquat.from_rigid(q, translation)
+
+
+def _compiled_dqs(plan, p, m, n):
+    """DQS by the compiled kernel: (points, normals or None), or None when a vertex's blended
+    stretch is singular (its normal has no inverse transpose)."""
+    rot, stretch = _joint_rotations(m)
+    dq = _joint_quaternions(plan, rot, m[..., :3, 3])
+    rigid = m
+    if stretch is not None:  # the single-influence vertices move by [R t], the stretch applied first
+        rigid = m.copy()
+        rigid[..., :3, :3] = rot
+        stretch = _frame_minor(stretch)
+    src, points_per_frame = _vertex_arrays(p, p.dtype)
+    nsrc, normals_per_frame = _vertex_arrays(n, p.dtype)
+    shape = (m.shape[0], plan.vertex_count, 3)
+    out = np.empty(shape, p.dtype)
+    out_n = None if n is None else np.empty(shape, p.dtype)
+    regular = _native.dual_quaternion(*_kernel_args(plan, m), _frame_minor(dq), _frame_minor(rigid[..., :3, :]),
+                                      stretch, src, points_per_frame, nsrc, normals_per_frame, out, out_n,
+                                      p.dtype == np.float64)
+    return (out, out_n) if regular else None
+
+
+@_serial
+def _numpy_dqs(plan, p, m, n):
+    """DQS by the NumPy path (the compiled kernel's reference): (points, normals or None)."""
     dtype = p.dtype
     frames = m.shape[0]
     # Everything is computed in plan order (contiguous blocks) and put in vertex order once.
@@ -751,7 +870,7 @@ def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
         out[chunk, rest] = pc[..., plan.weightless, :]  # no influence: stays put, as in UsdSkel
         blended = None
         if rows.size:
-            dq = dualquat.from_rigid(quat.from_matrix(rot), translation).astype(dtype)  # (F, Ju, 8)
+            dq = _joint_quaternions(plan, rot, translation).astype(dtype)  # (F, Ju, 8)
             blended = _blend_by_pivot(plan, dq)  # (8, F, Vm)
             _in_frame_blocks(_dual_quaternion_components, blended, _components(src, rows), out[chunk, plan.multi])
         if n is not None:
@@ -763,7 +882,7 @@ def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
                 _in_frame_blocks(_rotate_components, blended[:4], _components(nsrc, rows), out_n[chunk, plan.multi])
     out = _to_vertex_order(plan, out)
     out_n = None if out_n is None else _to_vertex_order(plan, out_n)
-    return frames_result(out, out_n, single_frame)
+    return out, out_n
 
 
 # ---------------------------------------------------------------------------------------------
@@ -781,7 +900,6 @@ def _check_centers(centers, count):
     return c
 
 
-@_serial
 def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normalize_weights=False):
     """Center-of-rotation skinning (Le & Hodgins 2016): v' = R(q)(v − p*) + LBS(p*), q the blend
     of the joints' rotation quaternions, each flipped into the hemisphere of the vertex's
@@ -793,6 +911,30 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
     ``skin_xforms`` (F, J, 4, 4) of the same F, or one (J, 4, 4) set for every frame)."""
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     c = _check_centers(centers, p.shape[-2])
+    if _native is not None:
+        return frames_result(*_compiled_cor(plan, p, m, n, c), single_frame, unit_normals=True)
+    return frames_result(*_numpy_cor(plan, p, m, n, c), single_frame)
+
+
+def _compiled_cor(plan, p, m, n, c):
+    """CoR by the compiled kernel: (points, normals or None)."""
+    rot, _ = _joint_rotations(m)
+    quats = _joint_quaternions(plan, rot)
+    normal_mats = None if n is None else _frame_minor(xform.normal_matrix(m))
+    src, points_per_frame = _vertex_arrays(p, p.dtype)
+    nsrc, normals_per_frame = _vertex_arrays(n, p.dtype)
+    shape = (m.shape[0], plan.vertex_count, 3)
+    out = np.empty(shape, p.dtype)
+    out_n = None if n is None else np.empty(shape, p.dtype)
+    _native.center_of_rotation(*_kernel_args(plan, m), _frame_minor(m[..., :3, :]), _frame_minor(quats),
+                               normal_mats, np.ascontiguousarray(c), src, points_per_frame, nsrc, normals_per_frame,
+                               out, out_n, p.dtype == np.float64)
+    return out, out_n
+
+
+@_serial
+def _numpy_cor(plan, p, m, n, c):
+    """CoR by the NumPy path (the compiled kernel's reference): (points, normals or None)."""
     dtype = p.dtype
     rows = plan.multi_vertices
     has_center = np.isfinite(c[rows]).all(axis=1)
@@ -814,7 +956,7 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
 
         for chunk in _chunks(m.shape[0], plan.vertex_count * 16):
             rot, _ = _joint_rotations(m[chunk])
-            q = _blend_by_pivot(plan, quat.from_matrix(rot).astype(dtype))  # (4, F, Vm)
+            q = _blend_by_pivot(plan, _joint_quaternions(plan, rot).astype(dtype))  # (4, F, Vm)
             # A zero blend (weights that cancel) leaves the offset unrotated: _rotate_components.
             _in_frame_blocks(_rotate_components, q, frames_of(offsets, chunk), block[chunk], add=True)
             if n is not None:
@@ -823,4 +965,4 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
                 out_n[chunk, plan.multi] = np.where(has_center[:, None], rotated, out_n[chunk, plan.multi])
     out = _to_vertex_order(plan, out)
     out_n = None if out_n is None else _to_vertex_order(plan, out_n)
-    return frames_result(out, out_n, single_frame)
+    return out, out_n
