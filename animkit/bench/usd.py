@@ -6,6 +6,12 @@ skinning), USD by opening a stage over the asset and running ``UsdSkel.BakeSkinn
 writes the points into an in-memory layer; reading them back is not timed, which favours USD).
 Medians of interleaved repeated runs in the same process; the error column is animkit's deviation from
 USD's bake (max over frames and points, as a fraction of the bounding-box diagonal).
+
+Besides the shared assets (``DATA/usd``), every run writes two bigger characters through pxr
+(``usd.write_skinned_mesh``: a 35k-point tube with 4 influences per point and a 100-frame clip,
+classic and dual-quaternion skinning) into a temporary folder, so that the goal is measured on
+more than CesiumMan. Both sides open the file cold in each run: for a big text (.usda) asset the
+parse, paid by both, dominates and bounds the ratio.
 """
 
 import statistics
