@@ -23,8 +23,8 @@ from animkit.math.mesh import bounding_box
 from . import container, entropy, predict, quantize, traversal
 from .faces import encode_faces
 
-#: zstd level: 16 (btopt) gave smaller files than 17 (btultra) on the shared horse and samba, at
-#: 1.2-2.4x its speed; 9-12 would be faster still but 1.5-2.5% larger (measured by stream).
+#: zstd level: 16, which entropy.compress_residuals tunes for the residual planes (stock 16 gave
+#: smaller files than 17 and 19 on the shared horse and samba; 9-12 are 1.5-3% larger).
 DEFAULT_LEVEL = 16
 DEFAULT_NORMAL_BITS = 12
 UV_BITS = 16
@@ -149,11 +149,11 @@ def encode_group(x, first_frame, tables, *, level=DEFAULT_LEVEL, normals=None,
     """
     choice = choose_predictors(x, tables, spatial=spatial, temporal=temporal)
     data, planes = entropy.to_planes(residual_stream(group_residuals(x, tables, choice)))
-    stream = entropy.compress(data, level)
+    stream = entropy.compress_residuals(data, level)
     normal_part, normal_planes = b"", 0
     if normals is not None:
         ndata, normal_planes = entropy.to_planes(residual_stream(_normal_residuals(normals)))
-        nstream = entropy.compress(ndata, level)
+        nstream = entropy.compress_residuals(ndata, level)
         normal_part = STREAM_LEN.pack(len(nstream)) + nstream
     motion = tuple(motion_code(k, s) for k, s in zip(choice.orders, choice.spatial))
     head = GROUP_HEAD.pack(first_frame, x.shape[1], *choice.key, *motion, planes, normal_planes)
@@ -324,7 +324,13 @@ def _check_positions(positions, what="positions"):
 def rank_major(frames, tables):
     """(n, V, D) frames in vertex order → (V, n, D) in traversal rank order, the layout
     ``encode_group`` takes (every encoder, serial or parallel, hands groups over this way)."""
-    return frames[:, tables.t.order].transpose(1, 0, 2)
+    if _native is not None:
+        frames = np.ascontiguousarray(frames, dtype=np.int64)
+        out = np.empty((frames.shape[1], frames.shape[0], frames.shape[2]), dtype=np.int64)
+        _native.rank_major(frames, tables.order, frames.shape[0], out)
+        return out
+    # One gather into a C-contiguous array: every kernel downstream reads it without a copy.
+    return np.asarray(frames).transpose(1, 0, 2)[tables.t.order]
 
 
 class Encoder:

@@ -61,10 +61,33 @@ def from_planes(data, count, shape):
     return unzigzag(z).T
 
 
+#: zstd level 16 (animkit's default) tuned for the groups' residual byte planes: btultra's
+#: optimal parsing, which is what makes level 16 smaller than level 12 on them, with 64K-entry
+#: match tables, a shallow search (2^4 candidates), matches of at least 6 bytes and a 64-byte
+#: target, instead of the level's 4M-entry tables, 2^5 candidates and 5 / 48. The planes hold few
+#: long repeats: on the shared horse and samba streams this is as small (-0.01% and -0.6%) and
+#: 1.8 and 3x faster (tried against btopt, 14- to 18-bit tables, search 3 to 5).
+RESIDUAL_LEVELS = {16: dict(strategy=zstandard.STRATEGY_BTULTRA, chain_log=16, hash_log=16, search_log=4,
+                            min_match=6, target_length=64)}
+
+
 def compress(data, level):
+    """One zstd frame of ``data`` at zstd ``level`` (content size written, no checksum)."""
     params = zstandard.ZstdCompressionParameters.from_level(
         level, source_size=len(data), write_content_size=True, write_checksum=False
     )
+    return zstandard.ZstdCompressor(compression_params=params).compress(data)
+
+
+def compress_residuals(data, level):
+    """compress() for a group's residual byte planes: the levels in RESIDUAL_LEVELS use their
+    tuned parameters (window as the level picks it for the size), the others stock zstd."""
+    tuned = RESIDUAL_LEVELS.get(level)
+    if tuned is None:
+        return compress(data, level)
+    base = zstandard.ZstdCompressionParameters.from_level(level, source_size=len(data))
+    params = zstandard.ZstdCompressionParameters(window_log=base.window_log, write_content_size=True,
+                                                 write_checksum=False, **tuned)
     return zstandard.ZstdCompressor(compression_params=params).compress(data)
 
 

@@ -219,6 +219,14 @@ class SpatialTables:
 def temporal_forward(x, orders, picks=None):
     """Frames 1..n-1 of ``x`` (V, n, D) as temporal residual sources (V, n-1, D), per axis order;
     with ``picks`` (sorted motion indices) only those columns, reading only the frames they need."""
+    if _native is not None and x.shape[1] >= 2:
+        x = np.ascontiguousarray(x, dtype=np.int64)
+        picks = np.arange(x.shape[1] - 1) if picks is None else picks
+        picks = np.ascontiguousarray(picks, dtype=np.int64)
+        out = np.empty((x.shape[0], picks.size, x.shape[2]), dtype=np.int64)
+        if picks.size:
+            _native.temporal_forward(x, x.shape[1], tuple(int(k) for k in orders), picks, out)
+        return out
     if picks is not None:
         picks = np.asarray(picks)
         cur = x[:, picks]

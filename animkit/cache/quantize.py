@@ -9,7 +9,11 @@ import dataclasses
 
 import numpy as np
 
+from animkit import native
 from animkit.errors import InputError
+
+#: The compiled quantizer (animkit/native/_codec.c), or None (NumPy path).
+_native = native.load("_codec")
 
 MIN_BITS = 1
 MAX_BITS = 16
@@ -88,6 +92,14 @@ def first_non_finite(values, what, first_frame=0):
 def quantize(values, grid, *, what="positions", first_frame=0):
     """(F, V, D) floats → (F, V, D) int64 grid indices; values outside the grid raise InputError."""
     values = np.asarray(values)
+    if (_native is not None and grid.step > 0 and values.dtype in (np.float32, np.float64) and values.ndim == 3
+            and values.shape[2] == grid.lo.size):
+        # One compiled pass (the same binary64 formula); a bad value is named by the NumPy path.
+        flat = np.ascontiguousarray(values)
+        q = np.empty(values.shape, dtype=np.int64)
+        if _native.quantize(flat, flat.dtype == np.float64, np.ascontiguousarray(grid.lo, dtype=np.float64),
+                            float(grid.step), grid.max_q, q) < 0:
+            return q
     first_non_finite(values, what, first_frame)
     if grid.step == 0.0:
         outside = np.abs(values - grid.lo) > 0

@@ -84,20 +84,41 @@ typedef struct {
     Py_ssize_t N, V, n;
 } Planes;
 
-static inline i64 plane_value(const Planes *s, int axis, Py_ssize_t i)
+static inline i64 unzigzag(u64 z) { return (i64)(z >> 1) ^ -(i64)(z & 1); }
+
+/* count consecutive stream values from index i of an axis into dst[0], dst[3], dst[6], ... */
+static inline void plane_values(const Planes *s, int axis, Py_ssize_t i, Py_ssize_t count, i64 *dst)
 {
-    const unsigned char *planes = s->raw + (Py_ssize_t)axis * s->P * s->N + i;
-    u64 z = planes[0];
-    for (int p = 1; p < s->P; p++) z |= (u64)planes[p * s->N] << (8 * p);
-    return (i64)(z >> 1) ^ -(i64)(z & 1);
+    const Py_ssize_t N = s->N;
+    const unsigned char *p = s->raw + (Py_ssize_t)axis * s->P * N + i;
+    switch (s->P) {  /* one loop per plane count, so each is a plain unrolled gather */
+    case 1:
+        for (Py_ssize_t j = 0; j < count; j++) dst[3 * j] = unzigzag(p[j]);
+        break;
+    case 2:
+        for (Py_ssize_t j = 0; j < count; j++) dst[3 * j] = unzigzag(p[j] | (u64)p[N + j] << 8);
+        break;
+    case 3:
+        for (Py_ssize_t j = 0; j < count; j++)
+            dst[3 * j] = unzigzag(p[j] | (u64)p[N + j] << 8 | (u64)p[2 * N + j] << 16);
+        break;
+    default:
+        for (Py_ssize_t j = 0; j < count; j++)
+            dst[3 * j] = unzigzag(p[j] | (u64)p[N + j] << 8 | (u64)p[2 * N + j] << 16 | (u64)p[3 * N + j] << 24);
+    }
 }
 
 /* Residuals of rank r, frames t0..t1-1, into dst[(t - t0)*3 + axis]. */
 static void plane_row(const Planes *s, Py_ssize_t r, Py_ssize_t t0, Py_ssize_t t1, i64 *dst)
 {
-    for (int a = 0; a < 3; a++)
-        for (Py_ssize_t t = t0; t < t1; t++)
-            dst[(t - t0) * 3 + a] = plane_value(s, a, t == 0 ? r : s->V + r * (s->n - 1) + t - 1);
+    for (int a = 0; a < 3; a++) {
+        Py_ssize_t t = t0;
+        if (t == 0) {
+            plane_values(s, a, r, 1, dst + a);
+            t = 1;
+        }
+        if (t < t1) plane_values(s, a, s->V + r * (s->n - 1) + t - 1, t1 - t, dst + (t - t0) * 3 + a);
+    }
 }
 
 /* ---------------------------------------------------------------------------------------------
@@ -233,11 +254,7 @@ static inline double to_grid(double p)
 
 /* The triangle frames of (a, b, c) in every frame, as _entries in predict.py computes them,
  * accumulated into total (n, 3). Each step is a loop over frames, so the square roots and
- * divisions of different frames overlap instead of waiting on each other. math-errno is off
- * here: sqrt only sees sums of squares, so it never sets errno anyway. */
-#if defined(__GNUC__) && !defined(__clang__)
-__attribute__((optimize("no-math-errno")))
-#endif
+ * divisions of different frames overlap instead of waiting on each other. */
 static void rigid_triangle(const i64 *xa, const i64 *xb, const i64 *xc, const double *c, Py_ssize_t n,
                            double *s, i64 *total)
 {
@@ -738,10 +755,147 @@ done:
     return result;
 }
 
+/* quantize(values (N, D) float32 or float64, is_double, lo (D), step, max_q, out (N, D) int64)
+ * -> -1, or the flat index of the first value that is not finite or falls outside 0..max_q
+ * (the caller then lets quantize.quantize's NumPy path name it). q = rint((value - lo) / step)
+ * in binary64, as NumPy computes it; step > 0. */
+static PyObject *py_quantize(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer values, lo, out;
+    int is_double;
+    double step;
+    long long max_q;
+    if (!PyArg_ParseTuple(args, "y*py*dLw*", &values, &is_double, &lo, &step, &max_q, &out)) return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t item = is_double ? 8 : 4, D = lo.len / 8;
+    const Py_ssize_t count = values.len / item;
+    if (D < 1 || lo.len % 8 || values.len % (item * D) || out.len != count * 8 || !(step > 0)) {
+        PyErr_SetString(PyExc_ValueError, "quantize: inconsistent buffer sizes or step <= 0");
+        goto done;
+    }
+    const double *l = lo.buf;
+    i64 *q = out.buf;
+    Py_ssize_t bad = -1;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < count; i++) {
+        const double v = is_double ? ((const double *)values.buf)[i] : (double)((const float *)values.buf)[i];
+        const double x = rint((v - l[i % D]) / step);
+        if (!(x >= 0 && x <= (double)max_q)) {  /* also NaN and the infinities */
+            bad = i;
+            break;
+        }
+        q[i] = (i64)x;
+    }
+    Py_END_ALLOW_THREADS
+    result = PyLong_FromSsize_t(bad);
+done:
+    PyBuffer_Release(&values);
+    PyBuffer_Release(&lo);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* temporal_forward(x (V, n, D) int64, orders (D), picks (m) int64, out (V, m, D) int64): the
+ * encoder column of akc.md §Temporal orders for the motion frames t = picks[j] + 1, as
+ * predict.temporal_forward computes them (order 2 as (X_t - X_t-1) - (X_t-1 - X_t-2), the
+ * second term 0 for t = 1). */
+static PyObject *py_temporal_forward(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer x, picks, out;
+    Py_ssize_t n;
+    PyObject *orders_obj;
+    if (!PyArg_ParseTuple(args, "y*nOy*w*", &x, &n, &orders_obj, &picks, &out)) return NULL;
+    PyObject *result = NULL;
+    int orders[8];
+    const Py_ssize_t m = picks.len / 8;
+    Py_ssize_t D = 0, V = 0;
+    if (n >= 2 && picks.len % 8 == 0 && m > 0 && x.len % (n * 8) == 0) {
+        D = PySequence_Size(orders_obj);
+        if (D < 0) goto done;
+        V = D >= 1 && D <= 8 && x.len % (n * D * 8) == 0 ? x.len / (n * D * 8) : 0;
+    }
+    if (V < 1 || out.len != V * m * D * 8) {
+        PyErr_SetString(PyExc_ValueError, "temporal_forward: expected x (V, n >= 2, D), picks (m >= 1), out (V, m, D)");
+        goto done;
+    }
+    if (!get_modes(orders_obj, (int)D, orders, 2, "temporal orders")) goto done;
+    const i64 *pk = picks.buf;
+    for (Py_ssize_t j = 0; j < m; j++)
+        if (pk[j] < 0 || pk[j] > n - 2) {
+            PyErr_SetString(PyExc_ValueError, "temporal_forward: a pick outside 0..n-2");
+            goto done;
+        }
+    const i64 *xv = x.buf;
+    i64 *o = out.buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t r = 0; r < V; r++) {
+        const i64 *row = xv + r * n * D;
+        i64 *dst = o + r * m * D;
+        for (Py_ssize_t j = 0; j < m; j++) {
+            const i64 *cur = row + (pk[j] + 1) * D, *prev = row + pk[j] * D;
+            const i64 *prev2 = row + (pk[j] > 0 ? pk[j] - 1 : 0) * D;
+            for (Py_ssize_t a = 0; a < D; a++) {
+                const i64 motion = wsub(cur[a], prev[a]);
+                dst[j * D + a] = orders[a] == 0 ? cur[a]
+                               : orders[a] == 1 ? motion
+                               : wsub(motion, pk[j] > 0 ? wsub(prev[a], prev2[a]) : 0);
+            }
+        }
+    }
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&x);
+    PyBuffer_Release(&picks);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* rank_major(frames (n, V, D) int64, order (V) int64, out (V, n, D) int64): out[r, t] = frames[t, order[r]]. */
+static PyObject *py_rank_major(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer src, order, out;
+    Py_ssize_t n;
+    if (!PyArg_ParseTuple(args, "y*y*nw*", &src, &order, &n, &out)) return NULL;
+    PyObject *result = NULL;
+    const Py_ssize_t V = order.len / 8;
+    if (n < 1 || V < 1 || order.len % 8 || src.len % (n * V * 8) || src.len != out.len) {
+        PyErr_SetString(PyExc_ValueError, "rank_major: expected frames (n, V, D) and out (V, n, D) int64");
+        goto done;
+    }
+    const Py_ssize_t D = src.len / (n * V * 8);
+    const i64 *ov = order.buf, *sv = src.buf;
+    i64 *o = out.buf;
+    int ok = 1;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t r = 0; r < V && ok; r++) ok = ov[r] >= 0 && ov[r] < V;
+    if (ok)
+        for (Py_ssize_t r = 0; r < V; r++)
+            for (Py_ssize_t t = 0; t < n; t++)
+                memcpy(o + (r * n + t) * D, sv + (t * V + ov[r]) * D, D * sizeof(i64));
+    Py_END_ALLOW_THREADS
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "rank_major: order holds a vertex outside 0..V-1");
+        goto done;
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&src);
+    PyBuffer_Release(&order);
+    PyBuffer_Release(&out);
+    return result;
+}
+
 /* ---------------------------------------------------------------------------------------------
  * Traversal (akc.md §Traversal), the same arrays as animkit.cache.traversal.build's NumPy path:
  * neighbour pairs sorted by (rank, other), parallelograms by (rank, a, b, c), all in rank space.
+ * Work arrays are int32 (the caller uses the NumPy path beyond 2^31 - 1 vertices or corners),
+ * which halves the memory the build touches.
  */
+typedef int32_t i32;
+
 static int cmp_i64(const void *x, const void *y)
 {
     const i64 a = *(const i64 *)x, b = *(const i64 *)y;
@@ -756,22 +910,36 @@ static int cmp_triple(const void *x, const void *y)
     return 0;
 }
 
-/* Small lists (a vertex's neighbours) by insertion sort, long ones (non-manifold fans) by qsort. */
+static int cmp_i32(const void *x, const void *y)
+{
+    const i32 a = *(const i32 *)x, b = *(const i32 *)y;
+    return (a > b) - (a < b);
+}
+
+/* Short lists (a vertex's neighbours) by insertion sort, long ones (non-manifold fans) by qsort. */
+#define INSERTION_SORT(T, v, count)                                                                 \
+    do {                                                                                           \
+        for (i64 i_ = 1; i_ < (count); i_++) {                                                     \
+            const T x_ = (v)[i_];                                                                  \
+            i64 j_ = i_ - 1;                                                                       \
+            while (j_ >= 0 && (v)[j_] > x_) {                                                      \
+                (v)[j_ + 1] = (v)[j_];                                                             \
+                j_--;                                                                              \
+            }                                                                                      \
+            (v)[j_ + 1] = x_;                                                                      \
+        }                                                                                          \
+    } while (0)
+
 static void sort_i64(i64 *v, i64 count)
 {
-    if (count > 32) {
-        qsort(v, (size_t)count, sizeof(i64), cmp_i64);
-        return;
-    }
-    for (i64 i = 1; i < count; i++) {
-        const i64 x = v[i];
-        i64 j = i - 1;
-        while (j >= 0 && v[j] > x) {
-            v[j + 1] = v[j];
-            j--;
-        }
-        v[j + 1] = x;
-    }
+    if (count > 32) qsort(v, (size_t)count, sizeof(i64), cmp_i64);
+    else INSERTION_SORT(i64, v, count);
+}
+
+static void sort_i32(i32 *v, i64 count)
+{
+    if (count > 32) qsort(v, (size_t)count, sizeof(i32), cmp_i32);
+    else INSERTION_SORT(i32, v, count);
 }
 
 typedef struct {
@@ -780,7 +948,7 @@ typedef struct {
 } TraversalOut;
 
 /* Index of w in the sorted list v[0..count-1] (present by construction). */
-static i64 find_sorted(const i64 *v, i64 count, i64 w)
+static i64 find_sorted(const i32 *v, i64 count, i32 w)
 {
     i64 lo = 0, hi = count - 1;
     while (lo < hi) {
@@ -797,52 +965,65 @@ static i64 find_sorted(const i64 *v, i64 count, i64 w)
         if (!(ptr)) goto fail;                                                                   \
     } while (0)
 
-/* Returns 0 on success, -1 when out of memory. Faces are checked in 0..V-1 by the caller. */
+/* Offsets from counts: ptr[0] = 0, ptr[i + 1] = ptr[i] + count[i] (counts stored in ptr[1..]). */
+static void prefix_sum(i64 *ptr, Py_ssize_t n)
+{
+    ptr[0] = 0;
+    for (Py_ssize_t i = 0; i < n; i++) ptr[i + 1] += ptr[i];
+}
+
+static inline int good_triangle(const i64 *tri) { return tri[0] != tri[1] && tri[1] != tri[2] && tri[2] != tri[0]; }
+
+/* Returns 0 on success, -1 when out of memory. Faces are in 0..V-1 (checked by the caller).
+ *
+ * Parallelograms are never listed: (v, a, b, c) is a corner (v, a, b) of one triangle and the
+ * opposite corner c of another triangle on the same edge {a, b}, so they are enumerated from
+ * the corners of each vertex and the opposite vertices of each edge. An edge is named by its
+ * index in the adjacency list of min(a, b). */
 static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOut *out)
 {
     int status = -1;
-    i64 *deg = NULL, *aptr = NULL, *adj = NULL, *nptr = NULL, *corner_edge = NULL, *eptr = NULL, *by_edge = NULL;
-    i64 *quads = NULL, *cptr = NULL, *cq = NULL, *level = NULL, *cur = NULL, *next = NULL, *bnd = NULL,
-        *bnd2 = NULL, *rank = NULL, *vptr = NULL, *vq = NULL, *queue = NULL;
-    unsigned char *visited = NULL, *inb = NULL;
-    i64 *mark = NULL;
+    i64 *aptr = NULL, *nptr = NULL, *fill = NULL, *cptr = NULL, *gptr = NULL;
+    i32 *adj = NULL, *good = NULL, *tri_edge = NULL, *corners = NULL, *group = NULL, *level = NULL, *cur = NULL,
+        *next = NULL, *bnd = NULL, *bnd2 = NULL, *rank = NULL, *queue = NULL, *mark = NULL;
+    unsigned char *visited = NULL, *inb = NULL, *seen = NULL;
     memset(out, 0, sizeof(*out));
 
-    /* 1. Neighbours: unique sorted adjacency lists (nptr, adj). */
-    TALLOC(deg, V + 1);
-    memset(deg, 0, (V + 1) * sizeof(i64));
+    /* 1. Neighbours: unique sorted adjacency lists adj[nptr[v]..nptr[v+1]]. */
+    TALLOC(aptr, V + 1);
+    memset(aptr, 0, (V + 1) * sizeof(i64));
     for (Py_ssize_t t = 0; t < T; t++)
         for (int k = 0; k < 3; k++) {
             const i64 a = f[3 * t + k], b = f[3 * t + (k + 1) % 3];
             if (a != b) {
-                deg[a]++;
-                deg[b]++;
+                aptr[a + 1]++;
+                aptr[b + 1]++;
             }
         }
-    TALLOC(aptr, V + 1);
-    aptr[0] = 0;
-    for (Py_ssize_t v = 0; v < V; v++) aptr[v + 1] = aptr[v] + deg[v];
+    prefix_sum(aptr, V);
     TALLOC(adj, aptr[V]);
-    memset(deg, 0, (V + 1) * sizeof(i64));
+    TALLOC(fill, V + 1);
+    memcpy(fill, aptr, (V + 1) * sizeof(i64));
     for (Py_ssize_t t = 0; t < T; t++)
         for (int k = 0; k < 3; k++) {
             const i64 a = f[3 * t + k], b = f[3 * t + (k + 1) % 3];
             if (a != b) {
-                adj[aptr[a] + deg[a]++] = b;
-                adj[aptr[b] + deg[b]++] = a;
+                adj[fill[a]++] = (i32)b;
+                adj[fill[b]++] = (i32)a;
             }
         }
     TALLOC(nptr, V + 1);
     nptr[0] = 0;
     for (Py_ssize_t v = 0; v < V; v++) {
-        i64 *list = adj + aptr[v];
+        i32 *list = adj + aptr[v];
         const i64 count = aptr[v + 1] - aptr[v];
-        sort_i64(list, count);
+        sort_i32(list, count);
         i64 kept = 0;
-        for (i64 i = 0; i < count; i++)
+        for (i64 i = 0; i < count; i++)  /* compacting in place: nptr[v] <= aptr[v] */
             if (kept == 0 || list[i] != adj[nptr[v] + kept - 1]) adj[nptr[v] + kept++] = list[i];
-        nptr[v + 1] = nptr[v] + kept;  /* compacting in place: nptr[v] <= aptr[v] */
+        nptr[v + 1] = nptr[v] + kept;
     }
+    const Py_ssize_t E = nptr[V];
 
     /* 2. Seeds: the smallest vertex of each component (a flood fill started in index order). */
     TALLOC(level, V);
@@ -856,10 +1037,10 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
         level[s] = 0;
         seeds++;
         Py_ssize_t head = 0, tail = 0;
-        queue[tail++] = s;
+        queue[tail++] = (i32)s;
         visited[s] = 1;
         while (head < tail) {
-            const i64 u = queue[head++];
+            const i32 u = queue[head++];
             for (i64 e = nptr[u]; e < nptr[u + 1]; e++)
                 if (!visited[adj[e]]) {
                     visited[adj[e]] = 1;
@@ -868,82 +1049,54 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
         }
     }
 
-    /* 3. Parallelograms: corners (v, a, b) of triangles with three distinct corners, grouped by
-     * the unordered edge {a, b} (its index in the adjacency of min(a, b)), paired within a group. */
-    Py_ssize_t good = 0;
+    /* 3. Triangles with three distinct corners: the edge opposite each corner, the corners of
+     * each vertex (as 3 * triangle + k) and the opposite vertices of each edge. */
+    Py_ssize_t G = 0;
+    TALLOC(good, T);
     for (Py_ssize_t t = 0; t < T; t++)
-        good += f[3 * t] != f[3 * t + 1] && f[3 * t + 1] != f[3 * t + 2] && f[3 * t + 2] != f[3 * t];
-    const Py_ssize_t C = 3 * good, E = nptr[V];
-    TALLOC(corner_edge, C);
-    TALLOC(by_edge, 3 * C);
-    TALLOC(eptr, E + 1);
-    memset(eptr, 0, (E + 1) * sizeof(i64));
-    Py_ssize_t ci = 0;
-    for (Py_ssize_t t = 0; t < T; t++) {
-        const i64 *tri = f + 3 * t;
-        if (tri[0] == tri[1] || tri[1] == tri[2] || tri[2] == tri[0]) continue;
-        for (int k = 0; k < 3; k++, ci++) {
+        if (good_triangle(f + 3 * t)) good[G++] = (i32)t;
+    TALLOC(tri_edge, 3 * G);
+    TALLOC(gptr, E + 1);
+    TALLOC(cptr, V + 1);
+    memset(gptr, 0, (E + 1) * sizeof(i64));
+    memset(cptr, 0, (V + 1) * sizeof(i64));
+    for (Py_ssize_t g = 0; g < G; g++) {
+        const i64 *tri = f + 3 * (i64)good[g];
+        for (int k = 0; k < 3; k++) {
             const i64 a = tri[(k + 1) % 3], b = tri[(k + 2) % 3];
             const i64 lo = a < b ? a : b, hi = a < b ? b : a;
-            corner_edge[ci] = nptr[lo] + find_sorted(adj + nptr[lo], nptr[lo + 1] - nptr[lo], hi);
-            eptr[corner_edge[ci] + 1]++;
+            const i64 edge = nptr[lo] + find_sorted(adj + nptr[lo], nptr[lo + 1] - nptr[lo], (i32)hi);
+            tri_edge[3 * g + k] = (i32)edge;
+            gptr[edge + 1]++;
+            cptr[tri[k] + 1]++;
         }
     }
-    for (Py_ssize_t e = 0; e < E; e++) eptr[e + 1] += eptr[e];
+    prefix_sum(gptr, E);
+    prefix_sum(cptr, V);
+    TALLOC(group, 3 * G);
+    TALLOC(corners, 3 * G);
     {
-        i64 *fill;
-        TALLOC(fill, E + 1);
-        memcpy(fill, eptr, (E + 1) * sizeof(i64));
-        ci = 0;
-        for (Py_ssize_t t = 0; t < T; t++) {
-            const i64 *tri = f + 3 * t;
-            if (tri[0] == tri[1] || tri[1] == tri[2] || tri[2] == tri[0]) continue;
-            for (int k = 0; k < 3; k++, ci++) {
-                i64 *slot = by_edge + 3 * fill[corner_edge[ci]]++;
-                slot[0] = tri[k];
-                slot[1] = tri[(k + 1) % 3];
-                slot[2] = tri[(k + 2) % 3];
-            }
-        }
-        free(fill);
-    }
-    u64 qcount = 0;
-    for (Py_ssize_t e = 0; e < E; e++) {
-        const u64 m = (u64)(eptr[e + 1] - eptr[e]);
-        if (m >= 2) qcount += m * (m - 1);  /* an upper bound: c == v pairs are dropped below */
-        if (qcount > (u64)PY_SSIZE_T_MAX / 64) goto fail;
-    }
-    TALLOC(quads, 4 * qcount);
-    Py_ssize_t Q = 0;
-    for (Py_ssize_t e = 0; e < E; e++)
-        for (i64 i = eptr[e]; i < eptr[e + 1]; i++)
-            for (i64 j = eptr[e]; j < eptr[e + 1]; j++) {
-                const i64 *ci_ = by_edge + 3 * i, *cj = by_edge + 3 * j;
-                if (i == j || cj[0] == ci_[0]) continue;
-                i64 *q = quads + 4 * Q++;
-                q[0] = ci_[0];
-                q[1] = ci_[1];
-                q[2] = ci_[2];
-                q[3] = cj[0];
-            }
-
-    /* 4. Levels: a parallelogram can only complete when one of a, b, c is visited, so each level
-     * checks those of the vertices the previous level added; the fallback set (unvisited
-     * neighbours of visited vertices) is kept up to date the same way. */
-    TALLOC(cptr, V + 1);
-    memset(cptr, 0, (V + 1) * sizeof(i64));
-    for (Py_ssize_t q = 0; q < Q; q++)
-        for (int k = 1; k < 4; k++) cptr[quads[4 * q + k] + 1]++;
-    for (Py_ssize_t v = 0; v < V; v++) cptr[v + 1] += cptr[v];
-    TALLOC(cq, 3 * Q);
-    {
-        i64 *fill;
-        TALLOC(fill, V + 1);
+        i64 *gfill;
+        TALLOC(gfill, E + 1);
+        memcpy(gfill, gptr, (E + 1) * sizeof(i64));
         memcpy(fill, cptr, (V + 1) * sizeof(i64));
-        for (Py_ssize_t q = 0; q < Q; q++)
-            for (int k = 1; k < 4; k++) cq[fill[quads[4 * q + k]]++] = q;
-        free(fill);
+        for (Py_ssize_t g = 0; g < G; g++) {
+            const i64 *tri = f + 3 * (i64)good[g];
+            for (int k = 0; k < 3; k++) {
+                group[gfill[tri_edge[3 * g + k]]++] = (i32)tri[k];
+                corners[fill[tri[k]]++] = (i32)(3 * g + k);
+            }
+        }
+        free(gfill);
     }
+
+    /* 4. Levels. A parallelogram (v, a, b, c) completes when the other triangle, the one with
+     * corners a, b, c, has all three visited; so each vertex a level adds counts itself into
+     * its triangles, and a triangle reaching 3 makes the opposite vertices v != c across each of
+     * its edges the next level's candidates. The fallback set (unvisited neighbours of visited
+     * vertices) is kept up to date the same way. */
+    TALLOC(seen, G);
+    memset(seen, 0, G);
     TALLOC(cur, V);
     TALLOC(next, V);
     TALLOC(bnd, V);
@@ -957,50 +1110,55 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     }
     Py_ssize_t ncur = 0, nb = 0;
     for (Py_ssize_t v = 0; v < V; v++)
-        if (level[v] == 0) cur[ncur++] = v;
-    for (Py_ssize_t i = 0; i < ncur; i++)
-        for (i64 e = nptr[cur[i]]; e < nptr[cur[i] + 1]; e++)
-            if (!visited[adj[e]] && !inb[adj[e]]) {
-                inb[adj[e]] = 1;
-                bnd[nb++] = adj[e];
-            }
+        if (level[v] == 0) cur[ncur++] = (i32)v;
     Py_ssize_t remaining = V - seeds, L = 0;
-    while (remaining > 0) {
+    for (;;) {
         Py_ssize_t nnext = 0;
-        for (Py_ssize_t i = 0; i < ncur; i++)
-            for (i64 e = cptr[cur[i]]; e < cptr[cur[i] + 1]; e++) {
-                const i64 *q = quads + 4 * cq[e];
-                if (!visited[q[0]] && visited[q[1]] && visited[q[2]] && visited[q[3]] && mark[q[0]] != L + 1) {
-                    mark[q[0]] = L + 1;
-                    next[nnext++] = q[0];
+        for (Py_ssize_t i = 0; i < ncur; i++) {
+            const i32 u = cur[i];
+            for (i64 e = cptr[u]; e < cptr[u + 1]; e++) {
+                const i32 g = corners[e] / 3;
+                if (++seen[g] != 3) continue;
+                const i64 *tri = f + 3 * (i64)good[g];
+                for (int k = 0; k < 3; k++) {
+                    const i32 edge = tri_edge[3 * g + k], c = (i32)tri[k];
+                    for (i64 j = gptr[edge]; j < gptr[edge + 1]; j++) {
+                        const i32 v = group[j];
+                        if (v != c && !visited[v] && mark[v] != L + 1) {
+                            mark[v] = (i32)(L + 1);
+                            next[nnext++] = v;
+                        }
+                    }
                 }
             }
-        if (nnext == 0) {
-            memcpy(next, bnd, nb * sizeof(i64));
-            nnext = nb;
         }
-        if (nnext == 0) goto fail; /* impossible: every component has a visited seed */
-        L++;
-        for (Py_ssize_t i = 0; i < nnext; i++) {
-            level[next[i]] = L;
-            visited[next[i]] = 1;
-        }
-        remaining -= nnext;
         Py_ssize_t nb2 = 0;
         for (Py_ssize_t i = 0; i < nb; i++) {
             if (!visited[bnd[i]]) bnd2[nb2++] = bnd[i];
             else inb[bnd[i]] = 0;
         }
-        for (Py_ssize_t i = 0; i < nnext; i++)
-            for (i64 e = nptr[next[i]]; e < nptr[next[i] + 1]; e++)
+        for (Py_ssize_t i = 0; i < ncur; i++)
+            for (i64 e = nptr[cur[i]]; e < nptr[cur[i] + 1]; e++)
                 if (!visited[adj[e]] && !inb[adj[e]]) {
                     inb[adj[e]] = 1;
                     bnd2[nb2++] = adj[e];
                 }
-        i64 *swap = bnd;
+        i32 *swap = bnd;
         bnd = bnd2;
         bnd2 = swap;
         nb = nb2;
+        if (remaining == 0) break;
+        if (nnext == 0) {
+            memcpy(next, bnd, nb * sizeof(i32));
+            nnext = nb;
+        }
+        if (nnext == 0) goto fail; /* impossible: every component has a visited seed */
+        L++;
+        for (Py_ssize_t i = 0; i < nnext; i++) {
+            level[next[i]] = (i32)L;
+            visited[next[i]] = 1;
+        }
+        remaining -= nnext;
         swap = cur;
         cur = next;
         next = swap;
@@ -1014,21 +1172,16 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     TALLOC(rank, V);
     memset(out->level_starts, 0, (L + 2) * sizeof(i64));
     for (Py_ssize_t v = 0; v < V; v++) out->level_starts[level[v] + 1]++;
-    for (Py_ssize_t l = 0; l <= L; l++) out->level_starts[l + 1] += out->level_starts[l];
-    {
-        i64 *fill;
-        TALLOC(fill, L + 1);
-        memcpy(fill, out->level_starts, (L + 1) * sizeof(i64));
-        for (Py_ssize_t v = 0; v < V; v++) {
-            rank[v] = fill[level[v]]++;
-            out->order[rank[v]] = v;
-        }
-        free(fill);
+    prefix_sum(out->level_starts, L + 1);
+    memcpy(fill, out->level_starts, (L + 1) * sizeof(i64));
+    for (Py_ssize_t v = 0; v < V; v++) {
+        rank[v] = (i32)fill[level[v]]++;
+        out->order[rank[v]] = v;
     }
 
     /* 6. Neighbours of earlier levels, by (rank, other rank). */
-    TALLOC(out->nbr_rank, E > 0 ? E : 1);
-    TALLOC(out->nbr_other, E > 0 ? E : 1);
+    TALLOC(out->nbr_rank, E);
+    TALLOC(out->nbr_other, E);
     Py_ssize_t nc = 0;
     for (Py_ssize_t r = 0; r < V; r++) {
         const i64 v = out->order[r], start = nc;
@@ -1041,29 +1194,33 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     }
     out->nbr_count = nc;
 
-    /* 7. Complete parallelograms of earlier levels, by (rank, a, b, c). */
-    TALLOC(vptr, V + 1);
-    memset(vptr, 0, (V + 1) * sizeof(i64));
-    for (Py_ssize_t q = 0; q < Q; q++) vptr[quads[4 * q] + 1]++;
-    for (Py_ssize_t v = 0; v < V; v++) vptr[v + 1] += vptr[v];
-    TALLOC(vq, Q);
-    {
-        i64 *fill;
-        TALLOC(fill, V + 1);
-        memcpy(fill, vptr, (V + 1) * sizeof(i64));
-        for (Py_ssize_t q = 0; q < Q; q++) vq[fill[quads[4 * q]]++] = q;
-        free(fill);
-    }
-    TALLOC(out->par_rank, Q);
-    TALLOC(out->par_abc, 3 * Q);
-    Py_ssize_t pc = 0;
+    /* 7. Complete parallelograms of earlier levels, by (rank, a, b, c): for each corner
+     * (v, a, b) of v, every opposite vertex c != v across {a, b} (one per such corner). */
+    i64 pc = 0;
+    for (Py_ssize_t v = 0; v < V; v++)
+        for (i64 e = cptr[v]; e < cptr[v + 1]; e++) {
+            const i32 edge = tri_edge[corners[e]];
+            for (i64 j = gptr[edge]; j < gptr[edge + 1]; j++) pc += group[j] != v;
+        }
+    if (pc > PY_SSIZE_T_MAX / 32) goto fail;
+    TALLOC(out->par_rank, pc);
+    TALLOC(out->par_abc, 3 * pc);
+    pc = 0;
     for (Py_ssize_t r = 0; r < V; r++) {
         const i64 v = out->order[r], start = pc;
-        for (i64 e = vptr[v]; e < vptr[v + 1]; e++) {
-            const i64 *q = quads + 4 * vq[e];
-            if (level[q[1]] < level[v] && level[q[2]] < level[v] && level[q[3]] < level[v]) {
+        for (i64 e = cptr[v]; e < cptr[v + 1]; e++) {
+            const i32 corner = corners[e], k = corner % 3;
+            const i64 *tri = f + 3 * (i64)good[corner / 3];
+            const i64 a = tri[(k + 1) % 3], b = tri[(k + 2) % 3];
+            if (level[a] >= level[v] || level[b] >= level[v]) continue;
+            const i32 edge = tri_edge[corner];
+            for (i64 j = gptr[edge]; j < gptr[edge + 1]; j++) {
+                const i32 c = group[j];
+                if (c == v || level[c] >= level[v]) continue;
                 out->par_rank[pc] = r;
-                for (int k = 0; k < 3; k++) out->par_abc[3 * pc + k] = rank[q[k + 1]];
+                out->par_abc[3 * pc] = rank[a];
+                out->par_abc[3 * pc + 1] = rank[b];
+                out->par_abc[3 * pc + 2] = rank[c];
                 pc++;
             }
         }
@@ -1072,9 +1229,9 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     out->par_count = pc;
     status = 0;
 fail:
-    free(deg); free(aptr); free(adj); free(nptr); free(corner_edge); free(eptr); free(by_edge);
-    free(quads); free(cptr); free(cq); free(level); free(cur); free(next); free(bnd); free(bnd2);
-    free(rank); free(vptr); free(vq); free(queue); free(visited); free(inb); free(mark);
+    free(aptr); free(nptr); free(fill); free(cptr); free(gptr);
+    free(adj); free(good); free(tri_edge); free(corners); free(group); free(level); free(cur); free(next);
+    free(bnd); free(bnd2); free(rank); free(queue); free(mark); free(visited); free(inb); free(seen);
     return status;
 }
 
@@ -1096,9 +1253,9 @@ static PyObject *py_traversal(PyObject *Py_UNUSED(self), PyObject *args)
     Py_buffer faces;
     Py_ssize_t V;
     if (!PyArg_ParseTuple(args, "y*n", &faces, &V)) return NULL;
-    if (V < 1 || faces.len % 24) {
+    if (V < 1 || V > INT32_MAX || faces.len % 24 || faces.len / 24 > INT32_MAX / 6) {
         PyBuffer_Release(&faces);
-        PyErr_SetString(PyExc_ValueError, "traversal: expected (T, 3) int64 faces and V >= 1");
+        PyErr_SetString(PyExc_ValueError, "traversal: expected (T, 3) int64 faces, 1 <= V < 2^31 and 6T < 2^31");
         return NULL;
     }
     const Py_ssize_t T = faces.len / 24;
@@ -1134,6 +1291,9 @@ static PyMethodDef methods[] = {
     {"rigid_predict_all", py_rigid_predict_all, METH_VARARGS, "rigid_predict_all(x, out, lists, n)"},
     {"decode_group", py_decode_group, METH_VARARGS,
      "decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out) -> 0 ok, 1 keyframe, 2 range"},
+    {"quantize", py_quantize, METH_VARARGS, "quantize(values, is_double, lo, step, max_q, out) -> -1 or first bad index"},
+    {"temporal_forward", py_temporal_forward, METH_VARARGS, "temporal_forward(x, n, orders, picks, out)"},
+    {"rank_major", py_rank_major, METH_VARARGS, "rank_major(frames, order, n, out)"},
     {"to_planes", py_to_planes, METH_VARARGS, "to_planes(residuals, D) -> (bytes, planes)"},
     {"zigzag_histogram", py_zigzag_histogram, METH_VARARGS,
      "zigzag_histogram(residuals, D, cap, counts) -> per-axis bytes of the values >= cap"},
