@@ -30,7 +30,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdSkel, Vt, Work
 
 from animkit.anim.blendshapes import BlendShape, Inbetween
 from animkit.anim.clip import Clip
@@ -690,8 +690,6 @@ def usdskel_bake_stage(path, codes, *, skinning_method=None):
 def usd_worker_threads() -> int:
     """Threads USD's parallel loops (BakeSkinning skins its meshes' points in them) may use:
     Work's concurrency limit, every core unless ``PXR_WORK_THREAD_LIMIT`` sets fewer."""
-    from pxr import Work
-
     return int(Work.GetConcurrencyLimit())
 
 
