@@ -422,13 +422,25 @@ class Encoder:
         else:
             results = [one(start) for start in starts]
         for payload, count in results:
-            self.writer.add_group(payload, self.frames_written, count)
-            self.frames_written += count
+            self._append(payload, count)
             if progress is not None:
                 progress(count)
         rest_q, rest_n = q[cut:], (oct_q[cut:] if oct_q is not None else None)
         self._pending = [(rest_q, rest_n)] if rest_q.shape[0] else []
         self._pending_frames = rest_q.shape[0]
+
+    def add_encoded_group(self, payload, first_frame, frame_count):
+        """Append a group encoded elsewhere (``encode_group``'s bytes, e.g. by a worker process)
+        after the groups written so far; ``first_frame`` must be the next frame."""
+        if self._pending_frames:
+            raise InputError("add_encoded_group: frames given to write_frames are still buffered")
+        if first_frame != self.frames_written:
+            raise InputError(f"first_frame: groups must come in order, expected {self.frames_written}, got {first_frame}")
+        self._append(payload, frame_count)
+
+    def _append(self, payload, frame_count):
+        self.writer.add_group(payload, self.frames_written, frame_count)
+        self.frames_written += frame_count
 
     def finish(self, *, progress=None):
         """Encode what is buffered, write the index and trailer; returns the file size."""

@@ -276,8 +276,8 @@ def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None,
             executor.shutdown()
         if encoder is None:
             raise InputError("positions: no frames were given")
-        size = encoder.writer.finish()
-    raw = encoder.writer.frames * encoder.vertex_count * 12
+        size = encoder.finish()
+    raw = encoder.frames_written * encoder.vertex_count * 12
     return codec.EncodeStats(str(path), size, raw, encoder.grid.bits, encoder.grid.error_bound(),
                              time.perf_counter() - start_time)
 
@@ -316,7 +316,7 @@ def _plan(encoder, normal_bits):
 
 def _write_next(encoder, pending, progress, timeout):
     future, first, count = pending.popleft()
-    encoder.writer.add_group(future.result(timeout=timeout), first, count)
+    encoder.add_encoded_group(future.result(timeout=timeout), first, count)
     if progress is not None:
         progress(count)
 

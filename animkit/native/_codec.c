@@ -23,6 +23,7 @@
 
 typedef int64_t i64;
 typedef uint64_t u64;
+typedef int32_t i32;
 
 static inline i64 wadd(i64 a, i64 b) { return (i64)((u64)a + (u64)b); }
 static inline i64 wsub(i64 a, i64 b) { return (i64)((u64)a - (u64)b); }
@@ -240,6 +241,14 @@ static void rigid_coefficients(const i64 *x, Py_ssize_t n, const Lists *L, Rigid
     }
 }
 
+/* The rigid kernel's inner loops are independent over frames; with math-errno off (sqrt only
+ * ever sees sums of squares, so errno is never set anyway) GCC turns them into SIMD loops. The
+ * IEEE operations, and so every result, are the same. */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC push_options
+#pragma GCC optimize("no-math-errno")
+#endif
+
 /* clamp(roundeven(p), -2^24, 2^24). Clamping first gives the same value and keeps |p| < 2^52,
  * where adding and removing 2^52 (with p's sign) rounds to the nearest integer, ties to even,
  * in IEEE arithmetic: no libm call, and the loop stays vectorizable. A NaN (impossible: the
@@ -256,41 +265,51 @@ static inline double to_grid(double p)
  * accumulated into total (n, 3). Each step is a loop over frames, so the square roots and
  * divisions of different frames overlap instead of waiting on each other. */
 static void rigid_triangle(const i64 *xa, const i64 *xb, const i64 *xc, const double *c, Py_ssize_t n,
-                           double *s, i64 *total)
+                           double *s, i64 *restrict total)
 {
-    double *pa = s, *e1 = s + 3 * n, *e2 = s + 6 * n, *m = s + 9 * n, *len = s + 12 * n;
-    for (Py_ssize_t t = 0; t < n; t++)
-        for (int i = 0; i < 3; i++) {
-            pa[i * n + t] = (double)xa[3 * t + i];
-            e1[i * n + t] = (double)xb[3 * t + i] - pa[i * n + t];
-            e2[i * n + t] = (double)xc[3 * t + i] - pa[i * n + t];
+    double *restrict pa = s, *restrict e1 = s + 3 * n, *restrict e2 = s + 6 * n, *restrict m = s + 9 * n,
+           *restrict len = s + 12 * n;
+    for (int i = 0; i < 3; i++)
+        for (Py_ssize_t t = 0; t < n; t++) {
+            const double a = (double)xa[3 * t + i];
+            pa[i * n + t] = a;
+            e1[i * n + t] = (double)xb[3 * t + i] - a;
+            e2[i * n + t] = (double)xc[3 * t + i] - a;
         }
+    const double *restrict e1x = e1, *restrict e1y = e1 + n, *restrict e1z = e1 + 2 * n;
+    const double *restrict e2x = e2, *restrict e2y = e2 + n, *restrict e2z = e2 + 2 * n;
+    double *restrict mx = m, *restrict my = m + n, *restrict mz = m + 2 * n;
     for (Py_ssize_t t = 0; t < n; t++) {
-        const double m0 = e1[n + t] * e2[2 * n + t] - e1[2 * n + t] * e2[n + t];
-        const double m1 = e1[2 * n + t] * e2[t] - e1[t] * e2[2 * n + t];
-        const double m2 = e1[t] * e2[n + t] - e1[n + t] * e2[t];
-        m[t] = m0;
-        m[n + t] = m1;
-        m[2 * n + t] = m2;
+        const double m0 = e1y[t] * e2z[t] - e1z[t] * e2y[t];
+        const double m1 = e1z[t] * e2x[t] - e1x[t] * e2z[t];
+        const double m2 = e1x[t] * e2y[t] - e1y[t] * e2x[t];
+        mx[t] = m0;
+        my[t] = m1;
+        mz[t] = m2;
         double l = m0 * m0;
         l += m1 * m1;
         l += m2 * m2;
-        len[t] = l;
-    }
-    for (Py_ssize_t t = 0; t < n; t++) {
-        const double l = sqrt(sqrt(len[t]));
-        /* m.m is an integer, so l > 0 means l >= 1 (NumPy: maximum(length, 1)) */
+        /* m.m is an integer, so the root is 0 or >= 1 (NumPy: maximum(length, 1)) */
+        l = sqrt(sqrt(l));
         len[t] = l < 1.0 ? 1.0 : l;
     }
-    for (int i = 0; i < 3; i++)
+    const double alpha = c[0], beta = c[1], gamma = c[2];
+    for (int i = 0; i < 3; i++) {
+        const double *restrict pai = pa + i * n, *restrict e1i = e1 + i * n, *restrict e2i = e2 + i * n,
+                     *restrict mi = m + i * n;
         for (Py_ssize_t t = 0; t < n; t++) {
-            const double e3 = m[i * n + t] / len[t];
-            double p = c[0] * e1[i * n + t] + pa[i * n + t];
-            p += c[1] * e2[i * n + t];
-            p += c[2] * e3;
-            total[3 * t + i] += (i64)to_grid(p);
+            const double e3 = mi[t] / len[t];
+            double p = alpha * e1i[t] + pai[t];
+            p += beta * e2i[t];
+            p += gamma * e3;
+            total[3 * t + i] += (i32)to_grid(p);
         }
+    }
 }
+
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC pop_options
+#endif
 
 /* pred (n, 3): predictions of rank r in frames 0..n-1, reading earlier ranks and r's keyframe. */
 static void rigid_predict(const i64 *x, Py_ssize_t n, const Lists *L, const Rigid *R, Py_ssize_t r, i64 *pred)
@@ -894,8 +913,6 @@ done:
  * Work arrays are int32 (the caller uses the NumPy path beyond 2^31 - 1 vertices or corners),
  * which halves the memory the build touches.
  */
-typedef int32_t i32;
-
 static int cmp_i64(const void *x, const void *y)
 {
     const i64 a = *(const i64 *)x, b = *(const i64 *)y;
