@@ -26,6 +26,8 @@ from animkit.cache.codec import DEFAULT_LEVEL
 from animkit.math.mesh import bounding_box
 
 ANCHOR_LEVEL = 19
+#: Decode timings are medians of at least this many runs, --quick included.
+DECODE_REPEAT = 5
 PREDICTORS = [(t, s) for t in ("intra", "previous", "extrapolate") for s in ("none", "average", "parallelogram", "rigid")]
 
 
@@ -69,11 +71,10 @@ class Measure:
         t_enc = time.perf_counter() - start
         if self.repeat > 1:
             t_enc = median_time(encode, repeat=self.repeat, warmup=0)
-        start = time.perf_counter()
-        out = decode()
-        t_dec = time.perf_counter() - start
-        if self.repeat > 1:
-            t_dec = median_time(decode, repeat=self.repeat, warmup=0)
+        out = decode()  # also the warm-up of the timed runs
+        # Decoding takes milliseconds: one sample on a shared machine is noise, so the decode
+        # side (animkit and anchors alike) is always a median of several runs.
+        t_dec = median_time(decode, repeat=max(self.repeat, DECODE_REPEAT), warmup=0)
         err = float("nan") if out is None else float(np.abs(out.astype(np.float64) - self.p).max()) / self.diagonal
         return self.raw / size, err, self.raw / t_enc / 1e6, self.raw / t_dec / 1e6
 
@@ -236,7 +237,10 @@ def run(*, data_dir, quick, report):
         "ratio = raw float32 bytes / compressed bytes (animkit: the whole file, connectivity included; "
         "meshopt and delta anchors: vertex data only; Draco: connectivity in every frame)",
         "max error / diagonal is measured against the input; Draco's is not measured (it reorders vertices)",
-        f"animkit zstd level {DEFAULT_LEVEL}; anchors zstd level {ANCHOR_LEVEL}; medians of {repeat} run(s)",
+        f"animkit zstd level {DEFAULT_LEVEL} (tuned for residual planes, entropy.RESIDUAL_LEVELS); anchors zstd "
+        f"level {ANCHOR_LEVEL}; encode: medians of {repeat} run(s), decode: of {max(repeat, DECODE_REPEAT)}",
+        "animkit's times are whole files: encode writes the file (atomically, fsync), decode opens it and builds "
+        "the traversal; the anchors work in memory",
     ]
     goals.notes.append("horse-48 repeats its 24-frame cycle exactly; horse-24 is the fair horse figure")
     for table in (goals, main, sweep):

@@ -774,6 +774,15 @@ done:
     return result;
 }
 
+/* The epilogue of the calls below: release the three buffers they parsed, pass the result on. */
+static PyObject *release3(PyObject *result, Py_buffer *a, Py_buffer *b, Py_buffer *c)
+{
+    PyBuffer_Release(a);
+    PyBuffer_Release(b);
+    PyBuffer_Release(c);
+    return result;
+}
+
 /* quantize(values (N, D) float32 or float64, is_double, lo (D), step, max_q, out (N, D) int64)
  * -> -1, or the flat index of the first value that is not finite or falls outside 0..max_q
  * (the caller then lets quantize.quantize's NumPy path name it). q = rint((value - lo) / step)
@@ -808,10 +817,7 @@ static PyObject *py_quantize(PyObject *Py_UNUSED(self), PyObject *args)
     Py_END_ALLOW_THREADS
     result = PyLong_FromSsize_t(bad);
 done:
-    PyBuffer_Release(&values);
-    PyBuffer_Release(&lo);
-    PyBuffer_Release(&out);
-    return result;
+    return release3(result, &values, &lo, &out);
 }
 
 /* temporal_forward(x (V, n, D) int64, orders (D), picks (m) int64, out (V, m, D) int64): the
@@ -865,10 +871,7 @@ static PyObject *py_temporal_forward(PyObject *Py_UNUSED(self), PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&x);
-    PyBuffer_Release(&picks);
-    PyBuffer_Release(&out);
-    return result;
+    return release3(result, &x, &picks, &out);
 }
 
 /* rank_major(frames (n, V, D) int64, order (V) int64, out (V, n, D) int64): out[r, t] = frames[t, order[r]]. */
@@ -901,10 +904,7 @@ static PyObject *py_rank_major(PyObject *Py_UNUSED(self), PyObject *args)
     result = Py_None;
     Py_INCREF(result);
 done:
-    PyBuffer_Release(&src);
-    PyBuffer_Release(&order);
-    PyBuffer_Release(&out);
-    return result;
+    return release3(result, &src, &order, &out);
 }
 
 /* ---------------------------------------------------------------------------------------------
