@@ -249,6 +249,22 @@ def _read_skeleton(skel_prim):
     return Skeleton(joints, parents, bind, rest)
 
 
+def _stacked(values, count, width):
+    """``(K, count, width)`` float64 of K Vt arrays of one type holding ``count`` elements of
+    ``width`` components each: their buffers joined as bytes and converted once (~2x faster
+    than ``np.array`` of the list, which converts each array on its own); None when they are
+    not all that (a missing or ragged key, mixed types), for the caller to name the bad key."""
+    if not values or len(set(map(type, values))) != 1 or any(v is None or len(v) != count for v in values):
+        return None
+    try:
+        flat = np.frombuffer(b"".join(values), np.asarray(values[0]).dtype)
+    except (TypeError, ValueError, BufferError):
+        return None
+    if flat.size != len(values) * count * width:
+        return None
+    return flat.astype(np.float64).reshape(len(values), count, width)
+
+
 def _read_clip(anim_prim, skeleton, tcps):
     anim = UsdSkel.Animation(anim_prim)
     name = _Name(anim_prim)
@@ -278,14 +294,10 @@ def _read_clip(anim_prim, skeleton, tcps):
             return None
         values = _values_at(attr, samples, own_codes[id(attr)]) if codes else [attr.Get(samples[0])]
         expected = count if field != "blendShapeWeights" else len(shapes)
-        # One conversion for every key; a ragged, short or missing key shows in the shape (or as
-        # a failed conversion) and is then named below.
-        try:
-            a = np.array(values, dtype=np.float64)
-        except (ValueError, TypeError):
-            a = None
-        if a is not None and a.shape[:2] == (len(samples), expected) and a.size == len(samples) * expected * width:
-            return a.reshape(len(samples), expected, width)
+        a = _stacked(values, expected, width)
+        if a is not None:
+            return a
+        # A ragged, short or missing key (or keys of mixed types): name the first bad one.
         sizes = [0 if v is None else len(v) for v in values]
         if any(n != expected for n in sizes):
             k = next(i for i, n in enumerate(sizes) if n != expected)

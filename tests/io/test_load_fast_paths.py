@@ -98,3 +98,17 @@ def test_triangles_mixed_with_polygons_take_the_fan_path():
     faces, face_of, _ = usd.triangulate([3, 4], [0, 1, 2, 3, 4, 5, 6])
     np.testing.assert_array_equal(faces, [[0, 1, 2], [3, 4, 5], [3, 5, 6]])
     np.testing.assert_array_equal(face_of, [0, 1, 1])
+
+
+def test_stacked_keys_equal_converting_each_key_and_refuse_ragged_or_mixed_keys():
+    # Joining the keys' buffers must give exactly np.array of the list (the same float32/half
+    # values widened to float64), and decline whatever that conversion would not do alike.
+    rng = np.random.default_rng(2)
+    for kind, dtype, width in ((Vt.Vec3fArray, np.float32, 3), (Vt.QuatfArray, np.float32, 4), (Vt.Vec3hArray, np.float16, 3)):
+        keys = [kind.FromNumpy(rng.normal(size=(5, width)).astype(dtype)) for _ in range(4)]
+        np.testing.assert_array_equal(usd._stacked(keys, 5, width), np.array(keys, dtype=np.float64))
+    short = [Vt.Vec3fArray.FromNumpy(np.zeros((5, 3), np.float32)), Vt.Vec3fArray.FromNumpy(np.zeros((4, 3), np.float32))]
+    mixed = [Vt.Vec3fArray.FromNumpy(np.zeros((2, 3), np.float32)), Vt.Vec3dArray.FromNumpy(np.zeros((2, 3)))]
+    assert usd._stacked(short, 5, 3) is None
+    assert usd._stacked(mixed, 2, 3) is None
+    assert usd._stacked([None], 5, 3) is None
