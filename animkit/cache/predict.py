@@ -412,9 +412,9 @@ class RigidMotion:
 def rigid_errors(tables, x):
     """The encoder's rigid-motion prediction errors ``x - pred`` (V, n, 3) of a group's frames
     ``x``, coefficients from its keyframe: one compiled pass, or RigidMotion (the reference)."""
-    if _native is None:
-        return x - RigidMotion(tables, x[:, 0]).predict_all(x)
-    x = np.ascontiguousarray(x, dtype=np.int64)
-    pred = np.empty(x.shape, dtype=np.int64)
-    _native.rigid_predict_all(x, pred, tables.lists, x.shape[1])
-    return x - pred
+    if _native is not None:
+        x = np.ascontiguousarray(x, dtype=np.int64)
+        pred = np.empty(x.shape, dtype=np.int64)
+        if _native.rigid_predict_all(x, pred, tables.lists, x.shape[1]):
+            return x - pred
+    return x - RigidMotion(tables, x[:, 0]).predict_all(x)  # values beyond 2^53 (never grid indices)

@@ -24,6 +24,7 @@
 typedef int64_t i64;
 typedef uint64_t u64;
 typedef int32_t i32;
+_Static_assert(sizeof(double) == sizeof(i64), "the rigid decoder shares one work buffer");
 
 static inline i64 wadd(i64 a, i64 b) { return (i64)((u64)a + (u64)b); }
 static inline i64 wsub(i64 a, i64 b) { return (i64)((u64)a - (u64)b); }
@@ -188,6 +189,7 @@ static void spatial_pass(const i64 *in, i64 *out, const Planes *planes, const Li
  */
 #define RIGID_CLAMP 16777216.0 /* 2^24 */
 #define TWO_52 4503599627370496.0
+#define EXACT_INT ((i64)1 << 53)
 
 typedef struct {
     double *coef;        /* (E, 3) alpha, beta, gamma */
@@ -205,8 +207,11 @@ static inline void cross3(const double *u, const double *v, double *m)
 
 static inline double dot3(const double *u, const double *v) { return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]; }
 
+/* The rigid kernels read frames as binary64 (V, n, 3): grid indices, exact below 2^53, converted
+ * once per value instead of once per use (the spec converts before any arithmetic, too). */
+
 /* Coefficients from the keyframe (frame 0 of x), as predict.RigidMotion.__init__. */
-static void rigid_coefficients(const i64 *x, Py_ssize_t n, const Lists *L, Rigid *R)
+static void rigid_coefficients(const double *x, Py_ssize_t n, const Lists *L, Rigid *R)
 {
     const Py_ssize_t row = n * 3;
     for (Py_ssize_t r = 0; r < L->V; r++) {
@@ -214,10 +219,10 @@ static void rigid_coefficients(const i64 *x, Py_ssize_t n, const Lists *L, Rigid
         for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++) {
             double pv[3], pa[3], e1[3], e2[3], m[3], e3[3], d[3], c23[3], tmp[3];
             for (int i = 0; i < 3; i++) {
-                pa[i] = (double)x[L->pa[e] * row + i];
-                e1[i] = (double)x[L->pb[e] * row + i] - pa[i];
-                e2[i] = (double)x[L->pc[e] * row + i] - pa[i];
-                pv[i] = (double)x[r * row + i];
+                pa[i] = x[L->pa[e] * row + i];
+                e1[i] = x[L->pb[e] * row + i] - pa[i];
+                e2[i] = x[L->pc[e] * row + i] - pa[i];
+                pv[i] = x[r * row + i];
             }
             cross3(e1, e2, m);
             const double length = sqrt(sqrt(dot3(m, m)));
@@ -264,17 +269,17 @@ static inline double to_grid(double p)
 /* The triangle frames of (a, b, c) in every frame, as _entries in predict.py computes them,
  * accumulated into total (n, 3). Each step is a loop over frames, so the square roots and
  * divisions of different frames overlap instead of waiting on each other. */
-static void rigid_triangle(const i64 *xa, const i64 *xb, const i64 *xc, const double *c, Py_ssize_t n,
+static void rigid_triangle(const double *xa, const double *xb, const double *xc, const double *c, Py_ssize_t n,
                            double *s, i64 *restrict total)
 {
     double *restrict pa = s, *restrict e1 = s + 3 * n, *restrict e2 = s + 6 * n, *restrict m = s + 9 * n,
            *restrict len = s + 12 * n;
     for (int i = 0; i < 3; i++)
         for (Py_ssize_t t = 0; t < n; t++) {
-            const double a = (double)xa[3 * t + i];
+            const double a = xa[3 * t + i];
             pa[i * n + t] = a;
-            e1[i * n + t] = (double)xb[3 * t + i] - a;
-            e2[i * n + t] = (double)xc[3 * t + i] - a;
+            e1[i * n + t] = xb[3 * t + i] - a;
+            e2[i * n + t] = xc[3 * t + i] - a;
         }
     const double *restrict e1x = e1, *restrict e1y = e1 + n, *restrict e1z = e1 + 2 * n;
     const double *restrict e2x = e2, *restrict e2y = e2 + n, *restrict e2z = e2 + 2 * n;
@@ -312,11 +317,11 @@ static void rigid_triangle(const i64 *xa, const i64 *xb, const i64 *xc, const do
 #endif
 
 /* pred (n, 3): predictions of rank r in frames 0..n-1, reading earlier ranks and r's keyframe. */
-static void rigid_predict(const i64 *x, Py_ssize_t n, const Lists *L, const Rigid *R, Py_ssize_t r, i64 *pred)
+static void rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const Rigid *R, Py_ssize_t r, i64 *pred)
 {
     const Py_ssize_t row = n * 3;
     const i64 u = R->count[r];
-    const i64 *key = x + r * row;
+    const double *key = x + r * row;
     if (u > 0) {
         /* |q| <= 2^24 per triangle: the sums cannot overflow, and the mean by 2 is a shift. */
         memset(pred, 0, row * sizeof(i64));
@@ -336,10 +341,10 @@ static void rigid_predict(const i64 *x, Py_ssize_t n, const Lists *L, const Rigi
         for (int i = 0; i < 3; i++) {
             i64 total = 0;
             for (i64 e = L->nptr[r]; e < L->nptr[r + 1]; e++) {
-                const i64 *w = x + L->nother[e] * row;
-                total = wadd(total, wsub(w[3 * t + i], w[i]));
+                const double *w = x + L->nother[e] * row;
+                total = wadd(total, wsub((i64)w[3 * t + i], (i64)w[i]));
             }
-            pred[3 * t + i] = nn > 0 ? wadd(key[i], rounded_mean(total, nn)) : key[i];
+            pred[3 * t + i] = nn > 0 ? wadd((i64)key[i], rounded_mean(total, nn)) : (i64)key[i];
         }
     }
 }
@@ -476,7 +481,8 @@ done:
     return result;
 }
 
-/* rigid_predict_all(x, pred_out, lists, n): predictions of every rank in every frame of x. */
+/* rigid_predict_all(x, pred_out, lists, n) -> True: predictions of every rank in every frame of
+ * x; False (nothing computed) when a value is beyond 2^53, where binary64 is no longer exact. */
 static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer x, out;
@@ -487,6 +493,7 @@ static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
     ListBuffers lb = {.held = 0};
     Lists L;
     Rigid R = {NULL, NULL, NULL, NULL};
+    double *xd = NULL;
     if (n < 1 || x.len % (n * 3 * 8) || x.len != out.len) {
         PyErr_SetString(PyExc_ValueError, "rigid_predict_all: buffers must hold (V, n, 3) int64");
         goto done;
@@ -497,13 +504,26 @@ static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
         PyErr_NoMemory();
         goto done;
     }
+    xd = malloc((size_t)V * n * 3 * sizeof(double));
+    if (!xd) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    int exact = 1;
     Py_BEGIN_ALLOW_THREADS
-    rigid_coefficients(x.buf, n, &L, &R);
-    for (Py_ssize_t r = 0; r < V; r++) rigid_predict(x.buf, n, &L, &R, r, (i64 *)out.buf + r * n * 3);
+    const i64 *xi = x.buf;
+    for (Py_ssize_t i = 0; i < V * n * 3 && exact; i++) {
+        exact = xi[i] >= -EXACT_INT && xi[i] <= EXACT_INT;
+        xd[i] = (double)xi[i];
+    }
+    if (exact) {
+        rigid_coefficients(xd, n, &L, &R);
+        for (Py_ssize_t r = 0; r < V; r++) rigid_predict(xd, n, &L, &R, r, (i64 *)out.buf + r * n * 3);
+    }
     Py_END_ALLOW_THREADS
-    result = Py_None;
-    Py_INCREF(result);
+    result = PyBool_FromLong(exact);
 done:
+    free(xd);
     rigid_free(&R);
     release_lists(&lb);
     PyBuffer_Release(&x);
@@ -560,24 +580,32 @@ static void temporal_inverse_row(const i64 *y, i64 *x, Py_ssize_t n, const int *
 }
 
 /* Returns 0, or 1 if the keyframe of a rigid group leaves the grid, 2 if any decoded index does.
- * w (V, n, 3) is work memory; tmp holds 2 n 3 integers. */
+ * w is work memory: (V, n, 3) int64, or for the rigid mode (V, n, 3) binary64 and (V, 3) int64;
+ * tmp holds 3 n 3 integers. */
 static int decode_group(const Planes *s, const int *key, const int *orders, const int *spatial, const Lists *L,
-                        const Output *o, i64 *w, i64 *tmp, Rigid *R)
+                        const Output *o, void *w, i64 *tmp, Rigid *R)
 {
     const Py_ssize_t n = s->n, V = s->V, row = n * 3;
     if (n > 1 && spatial[0] == 3) {
-        spatial_pass(w, w, s, L, n, 3, key, key, 0, 1, 1, tmp, tmp + 3);
+        /* The keyframe by its spatial modes, checked, then each rank's frames carried along:
+         * every value a later rank reads has been checked to lie on the grid. */
+        double *x = w;
+        i64 *keyframe = (i64 *)(x + V * row);
+        spatial_pass(keyframe, keyframe, s, L, 1, 3, key, key, 0, 1, 1, tmp, tmp + 3);
         for (Py_ssize_t r = 0; r < V; r++)
-            for (int a = 0; a < 3; a++)
-                if (w[r * row + a] < 0 || w[r * row + a] > o->top) return 1;
-        rigid_coefficients(w, n, L, R);
+            for (int a = 0; a < 3; a++) {
+                if (keyframe[3 * r + a] < 0 || keyframe[3 * r + a] > o->top) return 1;
+                x[r * row + a] = (double)keyframe[3 * r + a];
+            }
+        rigid_coefficients(x, n, L, R);
+        i64 *pred = tmp, *y = tmp + row, *q = tmp + 2 * row;
         for (Py_ssize_t r = 0; r < V; r++) {
-            i64 *x = w + r * row, *pred = tmp, *y = tmp + row;
             plane_row(s, r, 1, n, y);
-            rigid_predict(w, n, L, R, r, pred);
+            rigid_predict(x, n, L, R, r, pred);
             /* The residuals are the temporal transform of E = X - pred, anchored at E_0. */
             for (int a = 0; a < 3; a++) {
-                i64 e = wsub(x[a], pred[a]), velocity = 0;
+                q[a] = keyframe[3 * r + a];
+                i64 e = wsub(q[a], pred[a]), velocity = 0;
                 for (Py_ssize_t t = 1; t < n; t++) {
                     const i64 yt = y[3 * (t - 1) + a];
                     if (orders[a] == 0) {
@@ -588,18 +616,20 @@ static int decode_group(const Planes *s, const int *key, const int *orders, cons
                         velocity = wadd(velocity, yt);
                         e = wadd(e, velocity);
                     }
-                    x[3 * t + a] = wadd(pred[3 * t + a], e);
+                    q[3 * t + a] = wadd(pred[3 * t + a], e);
                 }
             }
-            if (emit_row(o, x, r, n, V)) return 2;
+            if (emit_row(o, q, r, n, V)) return 2;
+            for (Py_ssize_t j = 3; j < row; j++) x[r * row + j] = (double)q[j];
         }
         return 0;
     }
+    i64 *y = w;
     /* The spatial step on every frame (Y of the motion frames, which later ranks predict from),
      * then each rank's frames by the temporal step. */
-    spatial_pass(w, w, s, L, n, 3, key, spatial, 0, n, 1, tmp, tmp + row);
+    spatial_pass(y, y, s, L, n, 3, key, spatial, 0, n, 1, tmp, tmp + row);
     for (Py_ssize_t r = 0; r < V; r++) {
-        temporal_inverse_row(w + r * row, tmp, n, orders);
+        temporal_inverse_row(y + r * row, tmp, n, orders);
         if (emit_row(o, tmp, r, n, V)) return 2;
     }
     return 0;
@@ -644,8 +674,8 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
             PyErr_SetString(PyExc_ValueError, "decode_group: order holds a vertex outside 0..V-1");
             goto done;
         }
-    work = malloc((size_t)V * n * 3 * sizeof(i64));
-    tmp = malloc(2 * (size_t)n * 3 * sizeof(i64));
+    work = malloc((size_t)V * (n + 1) * 3 * sizeof(i64));
+    tmp = malloc(3 * (size_t)n * 3 * sizeof(i64));
     if (!work || !tmp || (spatial[0] == 3 && !rigid_alloc(&R, V, L.pptr[V], n))) {
         PyErr_NoMemory();
         goto done;

@@ -247,3 +247,14 @@ def test_compiled_quantizer_equals_numpy_and_names_bad_values_the_same_way(dtype
         quantize.quantize(bad, grid, first_frame=10)
     assert str(compiled.value) == str(reference.value)
     assert "frame 12, vertex 17" in str(compiled.value)
+
+
+def test_compiled_rigid_errors_hand_values_beyond_binary64_to_the_reference():
+    # Grid indices never exceed 2^16, but the encoder's function accepts any int64: past 2^53,
+    # where binary64 stops being exact, it must give the NumPy reference's answer.
+    positions, faces = collapsed_keyframe_wave(4)
+    tables = predict.SpatialTables(traversal.build(faces, positions.shape[1]))
+    x = codec.rank_major(np.rint(positions * 1000).astype(np.int64) + 2**60, tables)
+    with numpy_path():
+        expected = predict.rigid_errors(tables, x)
+    np.testing.assert_array_equal(predict.rigid_errors(tables, x), expected)
