@@ -101,7 +101,7 @@ def run(*, data_dir, quick, report):
     )
     table.notes.append(
         "both sides open the file cold in every run (no stage or layer outlives a run); one warm-up "
-        f"run each, then {'9 (3' if quick else '21 (7'} for > 1e6 point-frames) interleaved rounds, medians; "
+        f"run each, then {'15 (3' if quick else '31 (7'} for > 1e6 point-frames) interleaved rounds, medians; "
         f"USD ran its skinning on {usd.usd_worker_threads()} worker threads (Work's limit), animkit on one"
     )
     table.notes.append(
@@ -123,11 +123,12 @@ def _measure(path, quick, table, misses):
     codes = usd.time_codes(scene)
     seconds = codes / scene.frames_per_second
     points = sum(m.vertex_count for m in scene.meshes)
-    # Small assets take milliseconds a round: even --quick affords enough rounds for a median
-    # that one busy moment of the shared machine does not decide. Big ones take 0.1-1 s a
-    # round: fewer rounds give as stable a median there.
+    # Small assets take milliseconds a round, and on a shared machine a run descheduled for a
+    # time slice (~20 ms) is several times slower: enough rounds that such runs stay a minority
+    # of the median's samples, even with --quick. Big ones take 0.1-1 s a round, where a lost
+    # slice matters little: fewer rounds give as stable a median there.
     small = points * codes.size < 1e6
-    repeat = (9 if small else 3) if quick else (21 if small else 7)
+    repeat = (15 if small else 3) if quick else (31 if small else 7)
     t_load, t_bake, t_total, t_usd = _interleaved_medians([
         lambda: usd.load(path),
         lambda: _bake_scene(scene, seconds),
