@@ -602,25 +602,31 @@ static int decode_group(const Planes *s, const int *key, const int *orders, cons
         for (Py_ssize_t r = 0; r < V; r++) {
             plane_row(s, r, 1, n, y);
             rigid_predict(x, n, L, R, r, pred);
-            /* The residuals are the temporal transform of E = X - pred, anchored at E_0. */
+            /* The residuals are the temporal transform of E = X - pred, anchored at E_0: E
+             * first (it does not depend on the predictions), then X = pred + E. */
             for (int a = 0; a < 3; a++) {
+                i64 e = wsub(keyframe[3 * r + a], pred[a]), velocity = 0;
                 q[a] = keyframe[3 * r + a];
-                i64 e = wsub(q[a], pred[a]), velocity = 0;
-                for (Py_ssize_t t = 1; t < n; t++) {
-                    const i64 yt = y[3 * (t - 1) + a];
-                    if (orders[a] == 0) {
-                        e = yt;
-                    } else if (orders[a] == 1) {
-                        e = wadd(e, yt);
-                    } else {
-                        velocity = wadd(velocity, yt);
-                        e = wadd(e, velocity);
+                switch (orders[a]) {
+                case 0:
+                    for (Py_ssize_t t = 1; t < n; t++) q[3 * t + a] = y[3 * (t - 1) + a];
+                    break;
+                case 1:
+                    for (Py_ssize_t t = 1; t < n; t++) q[3 * t + a] = e = wadd(e, y[3 * (t - 1) + a]);
+                    break;
+                default:
+                    for (Py_ssize_t t = 1; t < n; t++) {
+                        velocity = wadd(velocity, y[3 * (t - 1) + a]);
+                        q[3 * t + a] = e = wadd(e, velocity);
                     }
-                    q[3 * t + a] = wadd(pred[3 * t + a], e);
                 }
             }
+            double *xr = x + r * row;
+            for (Py_ssize_t j = 3; j < row; j++) {
+                q[j] = wadd(q[j], pred[j]);
+                xr[j] = (double)q[j];
+            }
             if (emit_row(o, q, r, n, V)) return 2;
-            for (Py_ssize_t j = 3; j < row; j++) x[r * row + j] = (double)q[j];
         }
         return 0;
     }
