@@ -230,7 +230,8 @@ class SkinPlan:
     multi_weights_t: np.ndarray  # (Ju, Vm) float64 weights of the multi block, transposed
     align: tuple                # (joint, reference joint) pairs: hemisphere alignment order
     csr: tuple                  # the compiled kernels' influences: row starts (V + 1,) int64,
-                                # compact joints (nnz,) int32, weights (nnz,) float64, pivot (V,) int32
+                                # compact joints (nnz,) int32, pivot (V,) int32, weights (nnz,)
+                                # float64 and float32 (a kernel computes in the points' type)
 
     @property
     def multi_vertices(self) -> np.ndarray:
@@ -358,8 +359,8 @@ def _new_plan(key, idx, given, joint_count, normalize_weights):
     inverse[perm] = np.arange(v)
     multi_t = np.ascontiguousarray(dense[multi].T)
     rows, cols = np.nonzero(used)  # row-major: each vertex's non-zero influences, joints ascending
-    csr = (np.concatenate([[0], np.cumsum(count)]).astype(np.int64), cols.astype(np.int32),
-           np.ascontiguousarray(dense[rows, cols]), pivot.astype(np.int32))
+    csr = (np.concatenate([[0], np.cumsum(count)]).astype(np.int64), cols.astype(np.int32), pivot.astype(np.int32),
+           np.ascontiguousarray(dense[rows, cols]), dense[rows, cols].astype(np.float32))
     plan = SkinPlan(key, v, joints, dense, perm, bounds, dense[single, pivot[single]],
                     slice(single.size, single.size + multi.size), tuple(groups), tuple(group_weights), weightless,
                     inverse, multi_t, _alignment_tree(np.abs(dense[multi])), csr)
@@ -598,9 +599,11 @@ def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
 # the compiled kernels (animkit/native/_skin.c): one fused pass per vertex and frame
 
 
-def _kernel_args(plan, m):
-    """The influence arguments every compiled kernel starts with: CSR influences, V, Ju, F."""
-    return (*plan.csr, plan.vertex_count, m.shape[1], m.shape[0])
+def _kernel_args(plan, m, dtype):
+    """The influence arguments every compiled kernel starts with: CSR influences (weights in
+    the kernel's ``dtype``), V, Ju, F."""
+    start, joint, pivot, w64, w32 = plan.csr
+    return (start, joint, w64 if dtype == np.float64 else w32, pivot, plan.vertex_count, m.shape[1], m.shape[0])
 
 
 def _vertex_arrays(a, dtype):
@@ -611,10 +614,11 @@ def _vertex_arrays(a, dtype):
     return np.ascontiguousarray(a, dtype=dtype), a.ndim == 3
 
 
-def _frame_minor(a):
-    """Per-frame joint data (F, Ju, ...) as the kernels read it: (Ju, ..., F) contiguous float64
-    (a vertex's joints are the same in every frame, so its work runs along the frames)."""
-    return np.ascontiguousarray(np.moveaxis(a, 0, -1), dtype=np.float64)
+def _frame_minor(a, dtype):
+    """Per-frame joint data (F, Ju, ...) as the kernels read it: (Ju, ..., F) contiguous in the
+    kernel's ``dtype`` (a vertex's joints are the same in every frame, so its work runs along
+    the frames, in SIMD lanes: 4 float32 or 2 float64 at a time)."""
+    return np.ascontiguousarray(np.moveaxis(a, 0, -1), dtype=dtype)
 
 
 def _compiled_linear(plan, v, mats, *, translate):
@@ -622,7 +626,7 @@ def _compiled_linear(plan, v, mats, *, translate):
     (F, Ju, 4, 4) for points (``translate``) or (F, Ju, 3, 3) for normals (then renormalized)."""
     src, per_frame = _vertex_arrays(v, v.dtype)
     out = np.empty((mats.shape[0], plan.vertex_count, 3), v.dtype)
-    _native.linear(*_kernel_args(plan, mats), _frame_minor(mats[..., :3, :]), translate, src,
+    _native.linear(*_kernel_args(plan, mats, v.dtype), _frame_minor(mats[..., :3, :], v.dtype), translate, src,
                    per_frame, out, v.dtype == np.float64, not translate)
     return out
 
@@ -837,13 +841,14 @@ def _compiled_dqs(plan, p, m, n):
     if stretch is not None:  # the single-influence vertices move by [R t], the stretch applied first
         rigid = m.copy()
         rigid[..., :3, :3] = rot
-        stretch = _frame_minor(stretch)
+        stretch = _frame_minor(stretch, p.dtype)
     src, points_per_frame = _vertex_arrays(p, p.dtype)
     nsrc, normals_per_frame = _vertex_arrays(n, p.dtype)
     shape = (m.shape[0], plan.vertex_count, 3)
     out = np.empty(shape, p.dtype)
     out_n = None if n is None else np.empty(shape, p.dtype)
-    regular = _native.dual_quaternion(*_kernel_args(plan, m), _frame_minor(dq), _frame_minor(rigid[..., :3, :]),
+    regular = _native.dual_quaternion(*_kernel_args(plan, m, p.dtype), _frame_minor(dq, p.dtype),
+                                      _frame_minor(rigid[..., :3, :], p.dtype),
                                       stretch, src, points_per_frame, nsrc, normals_per_frame, out, out_n,
                                       p.dtype == np.float64)
     return (out, out_n) if regular else None
@@ -920,14 +925,15 @@ def _compiled_cor(plan, p, m, n, c):
     """CoR by the compiled kernel: (points, normals or None)."""
     rot, _ = _joint_rotations(m)
     quats = _joint_quaternions(plan, rot)
-    normal_mats = None if n is None else _frame_minor(xform.normal_matrix(m))
+    normal_mats = None if n is None else _frame_minor(xform.normal_matrix(m), p.dtype)
     src, points_per_frame = _vertex_arrays(p, p.dtype)
     nsrc, normals_per_frame = _vertex_arrays(n, p.dtype)
     shape = (m.shape[0], plan.vertex_count, 3)
     out = np.empty(shape, p.dtype)
     out_n = None if n is None else np.empty(shape, p.dtype)
-    _native.center_of_rotation(*_kernel_args(plan, m), _frame_minor(m[..., :3, :]), _frame_minor(quats),
-                               normal_mats, np.ascontiguousarray(c), src, points_per_frame, nsrc, normals_per_frame,
+    _native.center_of_rotation(*_kernel_args(plan, m, p.dtype), _frame_minor(m[..., :3, :], p.dtype),
+                               _frame_minor(quats, p.dtype), normal_mats, np.ascontiguousarray(c, dtype=p.dtype), src,
+                               points_per_frame, nsrc, normals_per_frame,
                                out, out_n, p.dtype == np.float64)
     return out, out_n
 

@@ -1,5 +1,6 @@
-"""`animkit bench skin`: skinning throughput against UsdSkel, the blend strategies behind it, the
-volume error of each method, and the center-of-rotation precomputation.
+"""`animkit bench skin`: skinning throughput against UsdSkel, the compiled kernels against the
+NumPy path they replace (and that path's blend strategies), the volume error of each method,
+and the center-of-rotation precomputation.
 
 Rigs: every skinned mesh of ``DATA/usd`` (loaded with ``animkit.io.usd.load``; CesiumMan is the
 one that matters) and a synthetic 35,042-vertex joint chain (``animkit.anim.synthetic``).
@@ -131,18 +132,52 @@ def run(*, data_dir, quick, report):
                             "All columns of a rig are timed in alternating rounds (median of round medians).")
     throughput.notes.append("CoR excludes its one-time precomputation (see the CoR precompute table).")
     throughput.notes.append(
-        "BLAS threads: animkit's skinning runs its (small) BLAS products on one thread by itself "
-        "(anim.skinning.serial_blas), so its column is single-threaded like USD's serial one.")
+        "Same work and threads: both sides skin float32 bind-pose points only (no normals) with the same "
+        "float64 transforms and influences (USD gets all k slots and skips zero weights itself); animkit "
+        f"runs {'its compiled kernels (animkit/native/_skin.c)' if skinning._native is not None else 'its NumPy path'} "
+        "on one thread (no threads of its own, no BLAS product), so the goals are read against USD serial; "
+        "USD threaded (WorkParallelForN over the machine's cores) is shown beside it.")
 
+    _compiled_table(report, rigs, repeat)
     _strategy_table(report, rigs, quick, repeat)
     _kernel_table(report, rigs, repeat)
     _quality_table(report, rigs, repeat)
     _precompute_table(report, rigs, quick)
 
 
+class _numpy_path:
+    """Inside the block lbs/dqs/cor run their NumPy path (the compiled kernels' reference)."""
+
+    def __enter__(self):
+        self.saved, skinning._native = skinning._native, None
+
+    def __exit__(self, *exc):
+        skinning._native = self.saved
+
+
+def _compiled_table(report, rigs, repeat):
+    """The compiled kernels against the NumPy path they replace (same call, same inputs)."""
+    table = report.add(Table(
+        "Compiled kernels (animkit/native/_skin.c) vs the NumPy path",
+        ["rig", "method", "compiled ms", "NumPy ms", "speed-up"],
+    ))
+    if skinning._native is None:
+        table.notes.append("The compiled kernels are not built (or ANIMKIT_NO_NATIVE=1): nothing to compare.")
+        return
+    for name, points, faces, indices, weights, xforms in [r for r in rigs if r[1].shape[0] > 1000]:
+        c = cor_module.centers_of_rotation(points, faces, indices, weights)
+        fns = {"lbs": lambda: lbs(points, indices, weights, xforms), "dqs": lambda: dqs(points, indices, weights, xforms),
+               "cor": lambda: cor(points, indices, weights, xforms, c)}
+        for method, fn in fns.items():
+            compiled = median_time(fn, repeat=repeat)
+            with _numpy_path():
+                reference = median_time(fn, repeat=repeat)
+            table.add(name, method, compiled * 1e3, reference * 1e3, reference / compiled)
+
+
 def _strategy_table(report, rigs, quick, repeat):
     table = report.add(Table(
-        "LBS blend strategy: one dense product, per-pivot blocks, or gathering k influences",
+        "LBS blend strategy of the NumPy path: one dense product, per-pivot blocks, or gathering k influences",
         ["rig", "used joints", "dense ms", "blocks ms", "gather ms", "chosen"],
     ))
     many = _synthetic_rig(quick, joints=120)
@@ -150,21 +185,23 @@ def _strategy_table(report, rigs, quick, repeat):
     try:
         for name, points, _, indices, weights, xforms in [r for r in rigs if r[1].shape[0] > 1000] + [many]:
             used = np.unique(indices[weights != 0]).size
-            skinning.DENSE_JOINTS = 10**9
-            dense = median_time(lambda: lbs(points, indices, weights, xforms), repeat=repeat)
-            skinning.DENSE_JOINTS = -1
-            blocks = median_time(lambda: lbs(points, indices, weights, xforms), repeat=repeat)
-            skinning.DENSE_JOINTS = saved
+            with _numpy_path():
+                skinning.DENSE_JOINTS = 10**9
+                dense = median_time(lambda: lbs(points, indices, weights, xforms), repeat=repeat)
+                skinning.DENSE_JOINTS = -1
+                blocks = median_time(lambda: lbs(points, indices, weights, xforms), repeat=repeat)
+                skinning.DENSE_JOINTS = saved
             gather = median_time(lambda: _gather_lbs(points, indices, weights, xforms), repeat=repeat)
             table.add(name, used, dense * 1e3, blocks * 1e3, gather * 1e3,
                       "dense" if used <= saved else "blocks")
     finally:
         skinning.DENSE_JOINTS = saved
-    table.notes.append(f"animkit uses the dense product up to DENSE_JOINTS = {saved} used joints, blocks beyond.")
+    table.notes.append(f"The NumPy path (without compiled kernels) uses the dense product up to DENSE_JOINTS = {saved} "
+                       "used joints, blocks beyond.")
 
 
 def _kernel_table(report, rigs, repeat):
-    """Why DQS/CoR use their own structure-of-arrays kernel (see skinning._rotate_components)."""
+    """Why the NumPy path of DQS/CoR uses its own structure-of-arrays kernel (skinning._rotate_components)."""
     table = report.add(Table(
         "DQS per-vertex kernel: math.dualquat.transform_points vs the structure-of-arrays kernel",
         ["rig", "vertex-frames", "dualquat API ms", "SoA kernel ms", "speed-up"],

@@ -5,10 +5,11 @@
  * normal) once. Influences arrive as a CSR matrix built by the skin plan: per vertex the
  * compact joints with a non-zero weight (zero-weight slots never reach the kernel) and the
  * pivot, the joint of largest |weight| whose hemisphere the blended quaternions follow.
- * Joint data is float64 (transforms are), laid out frame-minor so that one vertex's work over a
- * block of frames is contiguous loops the compiler vectorizes (its joints and weights are the
- * same in every frame); points and normals are float32 or float64, read and written in that
- * type, all arithmetic in double (float32 results are the float64 result rounded once).
+ * Joint data is laid out frame-minor so that one vertex's work over a block of frames is
+ * contiguous loops the compiler vectorizes (its joints and weights are the same in every
+ * frame). Every kernel computes in the points' type T, like the NumPy path: float32 points,
+ * weights and joint data give 4 SIMD lanes, twice float64's (LBS kernel measured at ~13 ns per
+ * vertex-frame against ~23 ns in double on CesiumMan and the 35k chain); float64 stays float64.
  *
  * The Python wrapper prepares contiguous buffers; every length and every index is checked
  * here again before any read (a wrong buffer raises ValueError, never reads out of bounds).
@@ -23,7 +24,7 @@ typedef struct {
     Py_ssize_t vertices, joints, frames;
     const int64_t *start;   /* (V + 1,) CSR: vertex v's influences are [start[v], start[v + 1]) */
     const int32_t *joint;   /* (nnz,) compact joint index, in [0, joints) */
-    const double *weight;   /* (nnz,) non-zero weights, used as given */
+    const void *weight;     /* (nnz,) non-zero weights, used as given, in the points' type */
     const int32_t *pivot;   /* (V,) compact joint of the largest |weight| */
 } Influences;
 
@@ -69,7 +70,8 @@ static void *take(Buffers *b, PyObject *obj, int writable, Py_ssize_t bytes, con
 
 /* Reads the CSR influences and checks their structure and every joint index. */
 static int take_influences(Buffers *b, Influences *in, PyObject *start, PyObject *joint, PyObject *weight,
-                           PyObject *pivot, Py_ssize_t vertices, Py_ssize_t joints, Py_ssize_t frames)
+                           PyObject *pivot, Py_ssize_t vertices, Py_ssize_t joints, Py_ssize_t frames,
+                           Py_ssize_t item)
 {
     int ok;
     if (vertices < 0 || joints < 0 || frames < 0) {
@@ -100,7 +102,7 @@ static int take_influences(Buffers *b, Influences *in, PyObject *start, PyObject
     }
     in->joint = take(b, joint, 0, (Py_ssize_t)nnz * (Py_ssize_t)sizeof(int32_t), "joint", 0, &ok);
     if (!ok) return 0;
-    in->weight = take(b, weight, 0, (Py_ssize_t)nnz * (Py_ssize_t)sizeof(double), "weight", 0, &ok);
+    in->weight = take(b, weight, 0, (Py_ssize_t)nnz * item, "weight", 0, &ok);
     if (!ok) return 0;
     for (int64_t e = 0; e < nnz; e++) {
         if (in->joint[e] < 0 || in->joint[e] >= joints) {
@@ -130,7 +132,7 @@ static void *take_vertices(Buffers *b, PyObject *obj, int writable, const Influe
     return take(b, obj, writable, frames * in->vertices * 3 * item, name, optional, ok);
 }
 
-/* ----- per-vertex math over a block of frames (double) -------------------------------------
+/* ----- per-vertex math over a block of frames, in T (the points' type) ----------------------
  *
  * Joint data is frame-minor: entry c of joint j at frame f is data[(j * C + c) * F + f] (C = 12
  * for 3x4 row-major [A t], 9 for 3x3, 8 for dual quaternions, 4 for quaternions). A vertex's
@@ -140,149 +142,155 @@ static void *take_vertices(Buffers *b, PyObject *obj, int writable, const Influe
 
 #define FB 32
 
-/* acc[c] += w (A x + t)[c] over the frames of the block, ``r`` = joint's 3x4 entries at f0. */
-static inline void add_affine(double *restrict acc, const double *restrict r, Py_ssize_t F, double w,
-                              const double *restrict x, int fb)
-{
-    for (int c = 0; c < 3; c++) {
-        const double *r0 = r + 4 * c * F, *r1 = r0 + F, *r2 = r1 + F, *r3 = r2 + F;
-        double *a = acc + c * FB;
-        for (int i = 0; i < fb; i++) a[i] += w * (r0[i] * x[i] + r1[i] * x[FB + i] + r2[i] * x[2 * FB + i] + r3[i]);
-    }
-}
+#define MATH(T)                                                                                                         \
+                                                                                                                        \
+/* acc[c] += w (A x + t)[c] over the frames of the block, ``r`` = joint's 3x4 entries at f0. */                         \
+static inline void add_affine_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, T w,                              \
+                              const T *restrict x, int fb)                                                              \
+{                                                                                                                       \
+    for (int c = 0; c < 3; c++) {                                                                                       \
+        const T *r0 = r + 4 * c * F, *r1 = r0 + F, *r2 = r1 + F, *r3 = r2 + F;                                          \
+        T *a = acc + c * FB;                                                                                            \
+        for (int i = 0; i < fb; i++) a[i] += w * (r0[i] * x[i] + r1[i] * x[FB + i] + r2[i] * x[2 * FB + i] + r3[i]);    \
+    }                                                                                                                   \
+}                                                                                                                       \
+                                                                                                                        \
+/* add_affine for a point x that is the same in every frame (bind-pose points, CoR centers):                            \
+ * the weighted point is formed once and the loop reads only the joint's entries. */                                    \
+static inline void add_affine_at_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, T w,                           \
+                                 const T x[3], int fb)                                                                  \
+{                                                                                                                       \
+    const T x0 = w * x[0], x1 = w * x[1], x2 = w * x[2];                                                                \
+    for (int c = 0; c < 3; c++) {                                                                                       \
+        const T *r0 = r + 4 * c * F, *r1 = r0 + F, *r2 = r1 + F, *r3 = r2 + F;                                          \
+        T *a = acc + c * FB;                                                                                            \
+        for (int i = 0; i < fb; i++) a[i] += r0[i] * x0 + r1[i] * x1 + r2[i] * x2 + r3[i] * w;                          \
+    }                                                                                                                   \
+}                                                                                                                       \
+                                                                                                                        \
+/* add_linear for an x that is the same in every frame. */                                                              \
+static inline void add_linear_at_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, int row, T w,                  \
+                                 const T x[3], int fb)                                                                  \
+{                                                                                                                       \
+    const T x0 = w * x[0], x1 = w * x[1], x2 = w * x[2];                                                                \
+    for (int c = 0; c < 3; c++) {                                                                                       \
+        const T *r0 = r + row * c * F, *r1 = r0 + F, *r2 = r1 + F;                                                      \
+        T *a = acc + c * FB;                                                                                            \
+        for (int i = 0; i < fb; i++) a[i] += r0[i] * x0 + r1[i] * x1 + r2[i] * x2;                                      \
+    }                                                                                                                   \
+}                                                                                                                       \
+                                                                                                                        \
+/* acc[c] += w (A x)[c] for the 3x3 A whose row c starts at entry ``row * c`` (row = 3 for a                            \
+ * 3x3, 4 for the linear part of a 3x4). */                                                                             \
+static inline void add_linear_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, int row, T w,                     \
+                              const T *restrict x, int fb)                                                              \
+{                                                                                                                       \
+    for (int c = 0; c < 3; c++) {                                                                                       \
+        const T *r0 = r + row * c * F, *r1 = r0 + F, *r2 = r1 + F;                                                      \
+        T *a = acc + c * FB;                                                                                            \
+        for (int i = 0; i < fb; i++) a[i] += w * (r0[i] * x[i] + r1[i] * x[FB + i] + r2[i] * x[2 * FB + i]);            \
+    }                                                                                                                   \
+}                                                                                                                       \
+                                                                                                                        \
+/* acc[c] += w s Q[c] for ``width`` components, s = -1 in the frames where the joint's                                  \
+ * quaternion (its first 4 components) lies in the other hemisphere than the pivot's ``p``                              \
+ * (q and -q are one rotation; Kavan et al.'s antipodality rule). */                                                    \
+static inline void add_aligned_##T(T *restrict acc, int width, const T *restrict r, const T *restrict p,                \
+                               Py_ssize_t F, T w, int fb)                                                               \
+{                                                                                                                       \
+    T sw[FB];                                                                                                           \
+    for (int i = 0; i < fb; i++) {                                                                                      \
+        const T side = r[i] * p[i] + r[F + i] * p[F + i] + r[2 * F + i] * p[2 * F + i] + r[3 * F + i] * p[3 * F + i];   \
+        sw[i] = side < 0 ? -w : w;                                                                                      \
+    }                                                                                                                   \
+    for (int c = 0; c < width; c++)                                                                                     \
+        for (int i = 0; i < fb; i++) acc[c * FB + i] += sw[i] * r[c * F + i];                                           \
+}                                                                                                                       \
+                                                                                                                        \
+/* out = v rotated by the (not necessarily unit) quaternions q: v + s (w c + q_v × c),                                  \
+ * c = q_v × v, s = 2/|q|^2 (a zero q, a blend whose weights cancel, leaves v unrotated). */                            \
+static inline void rotate_##T(const T *restrict q, const T *restrict v, T *restrict out, int fb)                        \
+{                                                                                                                       \
+    for (int i = 0; i < fb; i++) {                                                                                      \
+        const T x = q[i], y = q[FB + i], z = q[2 * FB + i], w = q[3 * FB + i];                                          \
+        const T v0 = v[i], v1 = v[FB + i], v2 = v[2 * FB + i];                                                          \
+        const T n2 = x * x + y * y + z * z + w * w;                                                                     \
+        const T s = 2 / (n2 + (n2 == 0)); /* q = 0: s = 2 times zero terms; no branch (vectorizes) */                   \
+        const T c0 = y * v2 - z * v1, c1 = z * v0 - x * v2, c2 = x * v1 - y * v0;                                       \
+        const T e0 = y * c2 - z * c1, e1 = z * c0 - x * c2, e2 = x * c1 - y * c0;                                       \
+        const T o0 = v0 + s * (w * c0 + e0), o1 = v1 + s * (w * c1 + e1), o2 = v2 + s * (w * c2 + e2);                  \
+        out[i] = o0;                                                                                                    \
+        out[FB + i] = o1;                                                                                               \
+        out[2 * FB + i] = o2;                                                                                           \
+    }                                                                                                                   \
+}                                                                                                                       \
+                                                                                                                        \
+/* The rigid motion of blended dual quaternions b applied to p: R(q) p + t, t the vector part                           \
+ * of 2 d q* / |q|^2. With e = q_v × p + d_v: p' = p + s (w e + q_v × e - d_w q_v). */                                  \
+static inline void dual_quaternion_apply_##T(const T *restrict b, const T *restrict p, T *restrict out,                 \
+                                         int fb)                                                                        \
+{                                                                                                                       \
+    for (int i = 0; i < fb; i++) {                                                                                      \
+        const T x = b[i], y = b[FB + i], z = b[2 * FB + i], w = b[3 * FB + i];                                          \
+        const T p0 = p[i], p1 = p[FB + i], p2 = p[2 * FB + i];                                                          \
+        const T n2 = x * x + y * y + z * z + w * w;                                                                     \
+        const T s = 2 / (n2 + (n2 == 0)); /* q = 0: s = 2 times zero terms; no branch (vectorizes) */                   \
+        const T e0 = y * p2 - z * p1 + b[4 * FB + i];                                                                   \
+        const T e1 = z * p0 - x * p2 + b[5 * FB + i];                                                                   \
+        const T e2 = x * p1 - y * p0 + b[6 * FB + i];                                                                   \
+        const T f0 = y * e2 - z * e1, f1 = z * e0 - x * e2, f2 = x * e1 - y * e0;                                       \
+        const T dw = b[7 * FB + i];                                                                                     \
+        out[i] = p0 + s * (w * e0 + f0 - dw * x);                                                                       \
+        out[FB + i] = p1 + s * (w * e1 + f1 - dw * y);                                                                  \
+        out[2 * FB + i] = p2 + s * (w * e2 + f2 - dw * z);                                                              \
+    }                                                                                                                   \
+}                                                                                                                       \
+                                                                                                                        \
+/* n through the inverse transpose of the 3x3 matrices a (9, FB) (cofactors / det). Returns 0                           \
+ * if one is singular by animkit.math.xform's test (|det| <= 1e-14 max|a|^3, det finite): the                           \
+ * caller then reports the error through the NumPy path. */                                                             \
+static inline int inverse_transpose_apply_##T(const T *restrict a, const T *restrict n, T *restrict out,                \
+                                          int fb)                                                                       \
+{                                                                                                                       \
+    int regular = 1;                                                                                                    \
+    for (int i = 0; i < fb; i++) {                                                                                      \
+        double m[9], scale = 0; /* in double, whatever T: the singularity test is xform's */                            \
+        for (int k = 0; k < 9; k++) {                                                                                   \
+            m[k] = a[k * FB + i];                                                                                       \
+            scale = fmax(scale, fabs(m[k]));                                                                            \
+        }                                                                                                               \
+        const double c00 = m[4] * m[8] - m[5] * m[7], c01 = m[5] * m[6] - m[3] * m[8], c02 = m[3] * m[7] - m[4] * m[6]; \
+        const double c10 = m[2] * m[7] - m[1] * m[8], c11 = m[0] * m[8] - m[2] * m[6], c12 = m[1] * m[6] - m[0] * m[7]; \
+        const double c20 = m[1] * m[5] - m[2] * m[4], c21 = m[2] * m[3] - m[0] * m[5], c22 = m[0] * m[4] - m[1] * m[3]; \
+        const double det = m[0] * c00 + m[1] * c01 + m[2] * c02;                                                        \
+        if (!(fabs(det) > 1e-14 * scale * scale * scale) && isfinite(det)) regular = 0;                                 \
+        const double n0 = n[i], n1 = n[FB + i], n2 = n[2 * FB + i];                                                     \
+        out[i] = (c00 * n0 + c01 * n1 + c02 * n2) / det;                                                                \
+        out[FB + i] = (c10 * n0 + c11 * n1 + c12 * n2) / det;                                                           \
+        out[2 * FB + i] = (c20 * n0 + c21 * n1 + c22 * n2) / det;                                                       \
+    }                                                                                                                   \
+    return regular;                                                                                                     \
+}                                                                                                                       \
+                                                                                                                        \
+static inline void unit_##T(T *restrict n, int fb)                                                                      \
+{                                                                                                                       \
+    for (int i = 0; i < fb; i++) {                                                                                      \
+        const T length = sqrt(n[i] * n[i] + n[FB + i] * n[FB + i] + n[2 * FB + i] * n[2 * FB + i]);                     \
+        const T s = length > 0 ? 1 / length : 1;                                                                        \
+        n[i] *= s;                                                                                                      \
+        n[FB + i] *= s;                                                                                                 \
+        n[2 * FB + i] *= s;                                                                                             \
+    }                                                                                                                   \
+}                                                                                                                       \
+                                                                                                                        \
+static inline void zero_##T(T *restrict a, int components)                                                              \
+{                                                                                                                       \
+    for (int i = 0; i < components * FB; i++) a[i] = 0;                                                                 \
+}                                                                                                                       \
+                                                                                                                        
 
-/* add_affine for a point x that is the same in every frame (bind-pose points, CoR centers):
- * the weighted point is formed once and the loop reads only the joint's entries. */
-static inline void add_affine_at(double *restrict acc, const double *restrict r, Py_ssize_t F, double w,
-                                 const double x[3], int fb)
-{
-    const double x0 = w * x[0], x1 = w * x[1], x2 = w * x[2];
-    for (int c = 0; c < 3; c++) {
-        const double *r0 = r + 4 * c * F, *r1 = r0 + F, *r2 = r1 + F, *r3 = r2 + F;
-        double *a = acc + c * FB;
-        for (int i = 0; i < fb; i++) a[i] += r0[i] * x0 + r1[i] * x1 + r2[i] * x2 + r3[i] * w;
-    }
-}
-
-/* add_linear for an x that is the same in every frame. */
-static inline void add_linear_at(double *restrict acc, const double *restrict r, Py_ssize_t F, int row, double w,
-                                 const double x[3], int fb)
-{
-    const double x0 = w * x[0], x1 = w * x[1], x2 = w * x[2];
-    for (int c = 0; c < 3; c++) {
-        const double *r0 = r + row * c * F, *r1 = r0 + F, *r2 = r1 + F;
-        double *a = acc + c * FB;
-        for (int i = 0; i < fb; i++) a[i] += r0[i] * x0 + r1[i] * x1 + r2[i] * x2;
-    }
-}
-
-/* acc[c] += w (A x)[c] for the 3x3 A whose row c starts at entry ``row * c`` (row = 3 for a
- * 3x3, 4 for the linear part of a 3x4). */
-static inline void add_linear(double *restrict acc, const double *restrict r, Py_ssize_t F, int row, double w,
-                              const double *restrict x, int fb)
-{
-    for (int c = 0; c < 3; c++) {
-        const double *r0 = r + row * c * F, *r1 = r0 + F, *r2 = r1 + F;
-        double *a = acc + c * FB;
-        for (int i = 0; i < fb; i++) a[i] += w * (r0[i] * x[i] + r1[i] * x[FB + i] + r2[i] * x[2 * FB + i]);
-    }
-}
-
-/* acc[c] += w s Q[c] for ``width`` components, s = -1 in the frames where the joint's
- * quaternion (its first 4 components) lies in the other hemisphere than the pivot's ``p``
- * (q and -q are one rotation; Kavan et al.'s antipodality rule). */
-static inline void add_aligned(double *restrict acc, int width, const double *restrict r, const double *restrict p,
-                               Py_ssize_t F, double w, int fb)
-{
-    double sw[FB];
-    for (int i = 0; i < fb; i++) {
-        const double side = r[i] * p[i] + r[F + i] * p[F + i] + r[2 * F + i] * p[2 * F + i] + r[3 * F + i] * p[3 * F + i];
-        sw[i] = side < 0 ? -w : w;
-    }
-    for (int c = 0; c < width; c++)
-        for (int i = 0; i < fb; i++) acc[c * FB + i] += sw[i] * r[c * F + i];
-}
-
-/* out = v rotated by the (not necessarily unit) quaternions q: v + s (w c + q_v × c),
- * c = q_v × v, s = 2/|q|^2 (a zero q, a blend whose weights cancel, leaves v unrotated). */
-static inline void rotate(const double *restrict q, const double *restrict v, double *restrict out, int fb)
-{
-    for (int i = 0; i < fb; i++) {
-        const double x = q[i], y = q[FB + i], z = q[2 * FB + i], w = q[3 * FB + i];
-        const double v0 = v[i], v1 = v[FB + i], v2 = v[2 * FB + i];
-        const double n2 = x * x + y * y + z * z + w * w;
-        const double s = 2 / (n2 + (n2 == 0)); /* q = 0: s = 2 times zero terms; no branch (vectorizes) */
-        const double c0 = y * v2 - z * v1, c1 = z * v0 - x * v2, c2 = x * v1 - y * v0;
-        const double e0 = y * c2 - z * c1, e1 = z * c0 - x * c2, e2 = x * c1 - y * c0;
-        const double o0 = v0 + s * (w * c0 + e0), o1 = v1 + s * (w * c1 + e1), o2 = v2 + s * (w * c2 + e2);
-        out[i] = o0;
-        out[FB + i] = o1;
-        out[2 * FB + i] = o2;
-    }
-}
-
-/* The rigid motion of blended dual quaternions b applied to p: R(q) p + t, t the vector part
- * of 2 d q* / |q|^2. With e = q_v × p + d_v: p' = p + s (w e + q_v × e - d_w q_v). */
-static inline void dual_quaternion_apply(const double *restrict b, const double *restrict p, double *restrict out,
-                                         int fb)
-{
-    for (int i = 0; i < fb; i++) {
-        const double x = b[i], y = b[FB + i], z = b[2 * FB + i], w = b[3 * FB + i];
-        const double p0 = p[i], p1 = p[FB + i], p2 = p[2 * FB + i];
-        const double n2 = x * x + y * y + z * z + w * w;
-        const double s = 2 / (n2 + (n2 == 0)); /* q = 0: s = 2 times zero terms; no branch (vectorizes) */
-        const double e0 = y * p2 - z * p1 + b[4 * FB + i];
-        const double e1 = z * p0 - x * p2 + b[5 * FB + i];
-        const double e2 = x * p1 - y * p0 + b[6 * FB + i];
-        const double f0 = y * e2 - z * e1, f1 = z * e0 - x * e2, f2 = x * e1 - y * e0;
-        const double dw = b[7 * FB + i];
-        out[i] = p0 + s * (w * e0 + f0 - dw * x);
-        out[FB + i] = p1 + s * (w * e1 + f1 - dw * y);
-        out[2 * FB + i] = p2 + s * (w * e2 + f2 - dw * z);
-    }
-}
-
-/* n through the inverse transpose of the 3x3 matrices a (9, FB) (cofactors / det). Returns 0
- * if one is singular by animkit.math.xform's test (|det| <= 1e-14 max|a|^3, det finite): the
- * caller then reports the error through the NumPy path. */
-static inline int inverse_transpose_apply(const double *restrict a, const double *restrict n, double *restrict out,
-                                          int fb)
-{
-    int regular = 1;
-    for (int i = 0; i < fb; i++) {
-        double m[9], scale = 0;
-        for (int k = 0; k < 9; k++) {
-            m[k] = a[k * FB + i];
-            scale = fmax(scale, fabs(m[k]));
-        }
-        const double c00 = m[4] * m[8] - m[5] * m[7], c01 = m[5] * m[6] - m[3] * m[8], c02 = m[3] * m[7] - m[4] * m[6];
-        const double c10 = m[2] * m[7] - m[1] * m[8], c11 = m[0] * m[8] - m[2] * m[6], c12 = m[1] * m[6] - m[0] * m[7];
-        const double c20 = m[1] * m[5] - m[2] * m[4], c21 = m[2] * m[3] - m[0] * m[5], c22 = m[0] * m[4] - m[1] * m[3];
-        const double det = m[0] * c00 + m[1] * c01 + m[2] * c02;
-        if (!(fabs(det) > 1e-14 * scale * scale * scale) && isfinite(det)) regular = 0;
-        const double n0 = n[i], n1 = n[FB + i], n2 = n[2 * FB + i];
-        out[i] = (c00 * n0 + c01 * n1 + c02 * n2) / det;
-        out[FB + i] = (c10 * n0 + c11 * n1 + c12 * n2) / det;
-        out[2 * FB + i] = (c20 * n0 + c21 * n1 + c22 * n2) / det;
-    }
-    return regular;
-}
-
-static inline void unit(double *restrict n, int fb)
-{
-    for (int i = 0; i < fb; i++) {
-        const double length = sqrt(n[i] * n[i] + n[FB + i] * n[FB + i] + n[2 * FB + i] * n[2 * FB + i]);
-        const double s = length > 0 ? 1 / length : 1;
-        n[i] *= s;
-        n[FB + i] *= s;
-        n[2 * FB + i] *= s;
-    }
-}
-
-static inline void zero(double *restrict a, int components)
-{
-    for (int i = 0; i < components * FB; i++) a[i] = 0;
-}
+MATH(float)
+MATH(double)
 
 /* ----- kernels, one per point type --------------------------------------------------------- */
 
@@ -290,15 +298,14 @@ static inline void zero(double *restrict a, int components)
  * one set serves every frame) into the local (3, FB) ``dst``. */
 #define LOAD(dst, src, stride)                                                                      \
     for (int i = 0; i < fb; i++)                                                                    \
-        for (int c = 0; c < 3; c++) (dst)[c * FB + i] = (double)(src)[(f0 + i) * (stride) + 3 * v + c]
+        for (int c = 0; c < 3; c++) (dst)[c * FB + i] = (src)[(f0 + i) * (stride) + 3 * v + c]
 /* The local (3, FB) ``src`` into the block's (FB, VB, 3) tile ``dst`` (see below). */
 #define STORE(dst, src)                                                                             \
     for (int i = 0; i < fb; i++)                                                                    \
         for (int c = 0; c < 3; c++) (dst)[(i * VB + v - v0) * 3 + c] = (src)[c * FB + i]
 
 /* Vertices per tile: results go to a (FB, VB, 3) tile first and then to the (F, V, 3) output
- * one contiguous row per frame (storing each vertex's frames straight into the output, 3 values
- * a frame apart, cost a third of the LBS kernel's time). */
+ * one contiguous run per frame, instead of 3 values a frame apart per vertex. */
 #define VB 32
 
 /* The body runs for every vertex v (influences [first, last)) of every block of frames
@@ -328,31 +335,32 @@ static inline void zero(double *restrict a, int components)
 
 /* LBS of points (3x4 [A t]) or normals (3x3 inverse transposes, then renormalized). */
 #define LINEAR(T)                                                                                   \
-    static void linear_##T(const Influences *in, const double *m, int translate, const T *p,        \
+    static void linear_##T(const Influences *in, const T *m, int translate, const T *p,        \
                            Py_ssize_t pstride, T *out, int normalize)                               \
     {                                                                                               \
         T *const out_n = NULL; /* one output */                                                     \
-        double x[3 * FB], y[3 * FB];                                                                \
+        T x[3 * FB], y[3 * FB];                                                                \
+        const T *wt = in->weight;                                                                   \
         FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, {                                          \
-            const double *at = x; /* the point of every frame, or NULL: one per frame in x */       \
+            const T *at = x; /* the point of every frame, or NULL: one per frame in x */       \
             if (pstride == 0) {                                                                     \
                 x[0] = p[3 * v], x[1] = p[3 * v + 1], x[2] = p[3 * v + 2];                          \
             } else {                                                                                \
                 LOAD(x, p, pstride);                                                                \
                 at = NULL;                                                                          \
             }                                                                                       \
-            zero(y, 3);                                                                             \
+            zero_##T(y, 3);                                                                             \
             for (int64_t e = first; e < last; e++) {                                                \
-                const double w = in->weight[e];                                                     \
+                const T w = wt[e];                                                     \
                 if (translate) {                                                                    \
-                    const double *r = JOINT(m, 12, in->joint[e]);                                   \
-                    if (at) add_affine_at(y, r, F, w, at, fb); else add_affine(y, r, F, w, x, fb);  \
+                    const T *r = JOINT(m, 12, in->joint[e]);                                   \
+                    if (at) add_affine_at_##T(y, r, F, w, at, fb); else add_affine_##T(y, r, F, w, x, fb);  \
                 } else {                                                                            \
-                    const double *r = JOINT(m, 9, in->joint[e]);                                    \
-                    if (at) add_linear_at(y, r, F, 3, w, at, fb); else add_linear(y, r, F, 3, w, x, fb); \
+                    const T *r = JOINT(m, 9, in->joint[e]);                                    \
+                    if (at) add_linear_at_##T(y, r, F, 3, w, at, fb); else add_linear_##T(y, r, F, 3, w, x, fb); \
                 }                                                                                   \
             }                                                                                       \
-            if (normalize) unit(y, fb);                                                             \
+            if (normalize) unit_##T(y, fb);                                                             \
             STORE(tile, y);                                                                         \
         })                                                                                          \
     }
@@ -363,57 +371,58 @@ static inline void zero(double *restrict a, int components)
  * Normals: the inverse transpose of the blended stretch, then the rotation. Returns 0 if a
  * blended stretch is singular (normals only). */
 #define DUAL_QUATERNION(T)                                                                          \
-    static int dual_quaternion_##T(const Influences *in, const double *dq, const double *rigid,     \
-                                   const double *stretch, const T *p, Py_ssize_t pstride,           \
+    static int dual_quaternion_##T(const Influences *in, const T *dq, const T *rigid,     \
+                                   const T *stretch, const T *p, Py_ssize_t pstride,           \
                                    const T *n, Py_ssize_t nstride, T *out, T *out_n)                \
     {                                                                                               \
-        double x[3 * FB], s[3 * FB], y[3 * FB], b[8 * FB], a[9 * FB];                               \
-        double nx[3 * FB] = {0}, ns[3 * FB] = {0}, ny[3 * FB] = {0};                                \
+        T x[3 * FB], s[3 * FB], y[3 * FB], b[8 * FB], a[9 * FB];                               \
+        T nx[3 * FB] = {0}, ns[3 * FB] = {0}, ny[3 * FB] = {0};                                \
         int regular = 1;                                                                            \
+        const T *wt = in->weight;                                                                   \
         FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, {                                                         \
             LOAD(x, p, pstride);                                                                    \
             if (n != NULL) { LOAD(nx, n, nstride); }                                                \
             if (last == first) {                                                                    \
                 STORE(tile, x);                                                                   \
-                if (n != NULL) { unit(nx, fb); STORE(tile_n, nx); }                               \
+                if (n != NULL) { unit_##T(nx, fb); STORE(tile_n, nx); }                               \
                 continue;                                                                           \
             }                                                                                       \
-            const double *src = x, *nsrc = nx;                                                      \
+            const T *src = x, *nsrc = nx;                                                      \
             if (stretch != NULL) {                                                                  \
-                zero(s, 3);                                                                         \
+                zero_##T(s, 3);                                                                         \
                 for (int64_t e = first; e < last; e++)                                              \
-                    add_linear(s, JOINT(stretch, 9, in->joint[e]), F, 3, in->weight[e], x, fb);     \
+                    add_linear_##T(s, JOINT(stretch, 9, in->joint[e]), F, 3, wt[e], x, fb);     \
                 src = s;                                                                            \
                 if (n != NULL) {                                                                    \
-                    zero(a, 9);                                                                     \
+                    zero_##T(a, 9);                                                                     \
                     for (int64_t e = first; e < last; e++) {                                        \
-                        const double *r = JOINT(stretch, 9, in->joint[e]), w = in->weight[e];       \
+                        const T *r = JOINT(stretch, 9, in->joint[e]), w = wt[e];       \
                         for (int k = 0; k < 9; k++)                                                 \
                             for (int i = 0; i < fb; i++) a[k * FB + i] += w * r[k * F + i];         \
                     }                                                                               \
-                    regular &= inverse_transpose_apply(a, nx, ns, fb);                              \
+                    regular &= inverse_transpose_apply_##T(a, nx, ns, fb);                              \
                     nsrc = ns;                                                                      \
                 }                                                                                   \
             }                                                                                       \
             if (last - first == 1) {                                                                \
-                const double *r = JOINT(rigid, 12, in->joint[first]);                               \
-                zero(y, 3);                                                                         \
-                add_affine(y, r, F, 1, src, fb);                                                    \
+                const T *r = JOINT(rigid, 12, in->joint[first]);                               \
+                zero_##T(y, 3);                                                                         \
+                add_affine_##T(y, r, F, 1, src, fb);                                                    \
                 if (n != NULL) {                                                                    \
-                    zero(ny, 3);                                                                    \
-                    add_linear(ny, r, F, 4, 1, nsrc, fb);                                           \
+                    zero_##T(ny, 3);                                                                    \
+                    add_linear_##T(ny, r, F, 4, 1, nsrc, fb);                                           \
                 }                                                                                   \
             } else {                                                                                \
-                const double *pivot = JOINT(dq, 8, in->pivot[v]);                                   \
-                zero(b, 8);                                                                         \
+                const T *pivot = JOINT(dq, 8, in->pivot[v]);                                   \
+                zero_##T(b, 8);                                                                         \
                 for (int64_t e = first; e < last; e++)                                              \
-                    add_aligned(b, 8, JOINT(dq, 8, in->joint[e]), pivot, F, in->weight[e], fb);     \
-                dual_quaternion_apply(b, src, y, fb);                                               \
-                if (n != NULL) rotate(b, nsrc, ny, fb);                                          \
+                    add_aligned_##T(b, 8, JOINT(dq, 8, in->joint[e]), pivot, F, wt[e], fb);     \
+                dual_quaternion_apply_##T(b, src, y, fb);                                               \
+                if (n != NULL) rotate_##T(b, nsrc, ny, fb);                                          \
             }                                                                                       \
             STORE(tile, y);                                                                       \
             if (n != NULL) {                                                                        \
-                unit(ny, fb);                                                                       \
+                unit_##T(ny, fb);                                                                       \
                 STORE(tile_n, ny);                                                                \
             }                                                                                       \
         })                                                                                          \
@@ -425,42 +434,43 @@ static inline void zero(double *restrict a, int components)
  * (one pass over the influences blends both), and its normal rotates by q; every other vertex
  * is skinned by LBS (normals by the blended inverse transposes). Normals are renormalized. */
 #define CENTER_OF_ROTATION(T)                                                                       \
-    static void center_of_rotation_##T(const Influences *in, const double *m, const double *quats,  \
-                                       const double *normal_m, const double *centers, const T *p,   \
+    static void center_of_rotation_##T(const Influences *in, const T *m, const T *quats,  \
+                                       const T *normal_m, const T *centers, const T *p,   \
                                        Py_ssize_t pstride, const T *n, Py_ssize_t nstride, T *out,  \
                                        T *out_n)                                                    \
     {                                                                                               \
-        double x[3 * FB], y[3 * FB], q[4 * FB], d[3 * FB], r[3 * FB];                              \
-        double nx[3 * FB] = {0}, ny[3 * FB] = {0};                                                  \
+        T x[3 * FB], y[3 * FB], q[4 * FB], d[3 * FB], r[3 * FB];                              \
+        T nx[3 * FB] = {0}, ny[3 * FB] = {0};                                                  \
+        const T *wt = in->weight;                                                                   \
         FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, {                                                         \
-            const double *c = centers + 3 * v;                                                      \
+            const T *c = centers + 3 * v;                                                      \
             LOAD(x, p, pstride);                                                                    \
             if (n != NULL) { LOAD(nx, n, nstride); }                                                \
-            zero(y, 3);                                                                             \
+            zero_##T(y, 3);                                                                             \
             if (last - first >= 2 && !isnan(c[0])) {                                                \
-                const double *pivot = JOINT(quats, 4, in->pivot[v]);                                \
+                const T *pivot = JOINT(quats, 4, in->pivot[v]);                                \
                 for (int k = 0; k < 3; k++)                                                         \
                     for (int i = 0; i < fb; i++) d[k * FB + i] = x[k * FB + i] - c[k];              \
-                zero(q, 4);                                                                         \
+                zero_##T(q, 4);                                                                         \
                 for (int64_t e = first; e < last; e++) {                                            \
-                    add_affine_at(y, JOINT(m, 12, in->joint[e]), F, in->weight[e], c, fb);          \
-                    add_aligned(q, 4, JOINT(quats, 4, in->joint[e]), pivot, F, in->weight[e], fb);  \
+                    add_affine_at_##T(y, JOINT(m, 12, in->joint[e]), F, wt[e], c, fb);          \
+                    add_aligned_##T(q, 4, JOINT(quats, 4, in->joint[e]), pivot, F, wt[e], fb);  \
                 }                                                                                   \
-                rotate(q, d, r, fb);                                                                \
+                rotate_##T(q, d, r, fb);                                                                \
                 for (int i = 0; i < 3 * FB; i++) y[i] += r[i];                                                             \
-                if (n != NULL) rotate(q, nx, ny, fb);                                            \
+                if (n != NULL) rotate_##T(q, nx, ny, fb);                                            \
             } else {                                                                                \
                 for (int64_t e = first; e < last; e++)                                              \
-                    add_affine(y, JOINT(m, 12, in->joint[e]), F, in->weight[e], x, fb);             \
+                    add_affine_##T(y, JOINT(m, 12, in->joint[e]), F, wt[e], x, fb);             \
                 if (n != NULL) {                                                                    \
-                    zero(ny, 3);                                                                    \
+                    zero_##T(ny, 3);                                                                    \
                     for (int64_t e = first; e < last; e++)                                          \
-                        add_linear(ny, JOINT(normal_m, 9, in->joint[e]), F, 3, in->weight[e], nx, fb); \
+                        add_linear_##T(ny, JOINT(normal_m, 9, in->joint[e]), F, 3, wt[e], nx, fb); \
                 }                                                                                   \
             }                                                                                       \
             STORE(tile, y);                                                                       \
             if (n != NULL) {                                                                        \
-                unit(ny, fb);                                                                       \
+                unit_##T(ny, fb);                                                                       \
                 STORE(tile_n, ny);                                                                \
             }                                                                                       \
         })                                                                                          \
@@ -488,11 +498,11 @@ static PyObject *py_linear(PyObject *self, PyObject *args)
         return NULL;
     Buffers b = {.count = 0};
     Influences in;
-    int ok = take_influences(&b, &in, start, joint, weight, pivot, vertices, joints, frames);
     const Py_ssize_t item = is_double ? sizeof(double) : sizeof(float);
+    int ok = take_influences(&b, &in, start, joint, weight, pivot, vertices, joints, frames, item);
     const Py_ssize_t entries = translate ? 12 : 9;
     Py_ssize_t pstride = 0, ostride = 0;
-    const double *m = ok ? take(&b, mats, 0, frames * joints * entries * (Py_ssize_t)sizeof(double), "mats", 0, &ok) : NULL;
+    const void *m = ok ? take(&b, mats, 0, frames * joints * entries * item, "mats", 0, &ok) : NULL;
     const void *p = ok ? take_vertices(&b, points, 0, &in, per_frame, item, "points", 0, &ok, &pstride) : NULL;
     void *o = ok ? take_vertices(&b, out, 1, &in, 1, item, "out", 0, &ok, &ostride) : NULL;
     if (!ok) {
@@ -521,16 +531,17 @@ static PyObject *py_dual_quaternion(PyObject *self, PyObject *args)
         return NULL;
     Buffers b = {.count = 0};
     Influences in;
-    int ok = take_influences(&b, &in, start, joint, weight, pivot, vertices, joints, frames);
+    const Py_ssize_t item = is_double ? sizeof(double) : sizeof(float);
+    int ok = take_influences(&b, &in, start, joint, weight, pivot, vertices, joints, frames, item);
     if (ok && in.pivot == NULL) {
         PyErr_SetString(PyExc_ValueError, "_skin: dual_quaternion needs the pivot joints");
         ok = 0;
     }
-    const Py_ssize_t item = is_double ? sizeof(double) : sizeof(float), fj = frames * joints;
+    const Py_ssize_t fj = frames * joints;
     Py_ssize_t pstride = 0, nstride = 0, ostride = 0;
-    const double *q = ok ? take(&b, dq, 0, fj * 8 * (Py_ssize_t)sizeof(double), "dq", 0, &ok) : NULL;
-    const double *r = ok ? take(&b, rigid, 0, fj * 12 * (Py_ssize_t)sizeof(double), "rigid", 0, &ok) : NULL;
-    const double *s = ok ? take(&b, stretch, 0, fj * 9 * (Py_ssize_t)sizeof(double), "stretch", 1, &ok) : NULL;
+    const void *q = ok ? take(&b, dq, 0, fj * 8 * item, "dq", 0, &ok) : NULL;
+    const void *r = ok ? take(&b, rigid, 0, fj * 12 * item, "rigid", 0, &ok) : NULL;
+    const void *s = ok ? take(&b, stretch, 0, fj * 9 * item, "stretch", 1, &ok) : NULL;
     const void *p = ok ? take_vertices(&b, points, 0, &in, per_frame_points, item, "points", 0, &ok, &pstride) : NULL;
     const void *n = ok ? take_vertices(&b, normals, 0, &in, per_frame_normals, item, "normals", 1, &ok, &nstride) : NULL;
     void *o = ok ? take_vertices(&b, out, 1, &in, 1, item, "out", 0, &ok, &ostride) : NULL;
@@ -562,19 +573,20 @@ static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
         return NULL;
     Buffers b = {.count = 0};
     Influences in;
-    int ok = take_influences(&b, &in, start, joint, weight, pivot, vertices, joints, frames);
+    const Py_ssize_t item = is_double ? sizeof(double) : sizeof(float);
+    int ok = take_influences(&b, &in, start, joint, weight, pivot, vertices, joints, frames, item);
     if (ok && in.pivot == NULL) {
         PyErr_SetString(PyExc_ValueError, "_skin: center_of_rotation needs the pivot joints");
         ok = 0;
     }
-    const Py_ssize_t item = is_double ? sizeof(double) : sizeof(float), fj = frames * joints;
+    const Py_ssize_t fj = frames * joints;
     Py_ssize_t pstride = 0, nstride = 0, ostride = 0;
-    const double *m = ok ? take(&b, mats, 0, fj * 12 * (Py_ssize_t)sizeof(double), "mats", 0, &ok) : NULL;
-    const double *q = ok ? take(&b, quats, 0, fj * 4 * (Py_ssize_t)sizeof(double), "quats", 0, &ok) : NULL;
-    const double *c = ok ? take(&b, centers, 0, vertices * 3 * (Py_ssize_t)sizeof(double), "centers", 0, &ok) : NULL;
+    const void *m = ok ? take(&b, mats, 0, fj * 12 * item, "mats", 0, &ok) : NULL;
+    const void *q = ok ? take(&b, quats, 0, fj * 4 * item, "quats", 0, &ok) : NULL;
+    const void *c = ok ? take(&b, centers, 0, vertices * 3 * item, "centers", 0, &ok) : NULL;
     const void *p = ok ? take_vertices(&b, points, 0, &in, per_frame_points, item, "points", 0, &ok, &pstride) : NULL;
     const void *n = ok ? take_vertices(&b, normals, 0, &in, per_frame_normals, item, "normals", 1, &ok, &nstride) : NULL;
-    const double *nm = ok ? take(&b, normal_mats, 0, fj * 9 * (Py_ssize_t)sizeof(double), "normal_mats", n == NULL, &ok) : NULL;
+    const void *nm = ok ? take(&b, normal_mats, 0, fj * 9 * item, "normal_mats", n == NULL, &ok) : NULL;
     void *o = ok ? take_vertices(&b, out, 1, &in, 1, item, "out", 0, &ok, &ostride) : NULL;
     void *on = ok ? take_vertices(&b, out_n, 1, &in, 1, item, "out_n", n == NULL, &ok, &ostride) : NULL;
     if (ok && n != NULL && (nm == NULL || on == NULL)) {

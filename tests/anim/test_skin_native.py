@@ -66,12 +66,13 @@ def _reference(method, *args):
 @pytest.mark.parametrize("scale", [False, True])
 @pytest.mark.parametrize("per_frame", [False, True])
 @given(seed=st.integers(0, 2**32 - 1))
-def test_compiled_float32_is_the_float64_reference_rounded_once(method, scale, per_frame, seed):
-    # The kernels read float32 points but compute in double and round once at the end, so they
-    # must equal the NumPy path run in float64 on the same values up to that one rounding (half
-    # an ulp of the result, 2^-24 relative) plus double round-off of ~50 operations on terms of
-    # magnitude <= 50 (points ~4, translations ~4, scales <= 2, |weights| summed <= 4):
-    # 50 * 50 * 1.1e-16 ~ 3e-13, bounded at 1e-11.
+def test_compiled_float32_stays_within_float32_round_off_of_the_float64_reference(method, scale, per_frame, seed):
+    # The kernels compute float32 input in float32 (4 SIMD lanes), like the NumPy path does. The
+    # NumPy path run in float64 on the same values is the reference: each result depends on
+    # ~30 float32 operations (blend of <= 4 influences, the rotation) on terms of magnitude
+    # <= 20 (points ~4, translations ~4, scales <= 2, |weights| summed <= 4), each rounding by
+    # at most 2^-24 relative: 30 * 20 * 6e-8 = 3.6e-5, bounded at 4e-5. Unit normals: the same
+    # 30 roundings of 6e-8, amplified at most 4x by a stretch's inverse (scales 0.5-2): 1e-5.
     points, normals, indices, weights, xforms, centers = _rig(seed, scale=scale, per_frame=per_frame)
     if method == "dqs" and scale:
         weights = np.abs(weights)  # a blend of stretches that cancels has no inverse (tested below)
@@ -79,15 +80,15 @@ def test_compiled_float32_is_the_float64_reference_rounded_once(method, scale, p
     got_p, got_n = _run(method, *args)
     want_p, want_n = _reference(method, *args)
     assert got_p.dtype == got_n.dtype == np.float32
-    np.testing.assert_allclose(got_p, want_p, rtol=2**-23, atol=1e-11)
-    np.testing.assert_allclose(got_n, want_n, rtol=2**-23, atol=1e-11)
+    np.testing.assert_allclose(got_p, want_p, rtol=0, atol=4e-5)
+    np.testing.assert_allclose(got_n, want_n, rtol=0, atol=1e-5)
 
 
 @pytest.mark.parametrize("method", ["lbs", "dqs", "cor"])
 @pytest.mark.parametrize("per_frame", [False, True])
 def test_compiled_float64_matches_the_numpy_path(method, per_frame):
     # Same arithmetic in double, summed in another order: round-off of ~50 operations on terms
-    # <= 50 (see above), ~3e-13; bounded at 1e-11.
+    # <= 20 (see above), 50 * 20 * 1.1e-16 ~ 1e-13; bounded at 1e-11.
     points, normals, indices, weights, xforms, centers = _rig(7, scale=True, per_frame=per_frame)
     points, normals = points.astype(np.float64), normals.astype(np.float64)
     weights = np.abs(weights)
@@ -145,14 +146,14 @@ def _kernel_inputs():
     points, _, indices, weights, xforms, _ = _rig(3)
     plan = skinning.skin_plan(indices, weights, xforms.shape[1])
     m = xforms[:, plan.joints]
-    mats = skinning._frame_minor(m[..., :3, :])
+    mats = skinning._frame_minor(m[..., :3, :], np.float32)
     out = np.empty((m.shape[0], points.shape[0], 3), np.float32)
     return plan, m, mats, points, out
 
 
 def test_kernel_rejects_buffers_of_the_wrong_length():
     plan, m, mats, points, out = _kernel_inputs()
-    args = skinning._kernel_args(plan, m)
+    args = skinning._kernel_args(plan, m, np.float32)
     skinning._native.linear(*args, mats, True, points, False, out, False, False)  # the right sizes pass
     with pytest.raises(ValueError, match="mats holds"):
         skinning._native.linear(*args, mats[:-1], True, points, False, out, False, False)
@@ -160,13 +161,13 @@ def test_kernel_rejects_buffers_of_the_wrong_length():
         skinning._native.linear(*args, mats, True, points[:-1], False, out, False, False)
     with pytest.raises(ValueError, match="out holds"):
         skinning._native.linear(*args, mats, True, points, False, out[:-1], False, False)
-    with pytest.raises(ValueError, match="points holds"):  # float32 data declared as float64
+    with pytest.raises(ValueError, match="holds"):  # float32 data declared as float64
         skinning._native.linear(*args, mats, True, points, False, out, True, False)
 
 
 def test_kernel_rejects_influences_out_of_range():
     plan, m, mats, points, out = _kernel_inputs()
-    start, joint, weight, pivot = plan.csr
+    start, joint, weight, pivot = skinning._kernel_args(plan, m, np.float32)[:4]
     sizes = (plan.vertex_count, m.shape[1], m.shape[0])
     bad_joint = joint.copy()
     bad_joint[5] = m.shape[1]
