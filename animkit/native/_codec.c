@@ -989,6 +989,23 @@ static void sort_i64(i64 *v, i64 count)
     else INSERTION_SORT(i64, v, count);
 }
 
+/* (a, b, c) triples in lexicographic order; a vertex has a handful, a fan vertex many. */
+static void sort_triples(i64 *v, i64 count)
+{
+    if (count > 16) {
+        qsort(v, (size_t)count, 3 * sizeof(i64), cmp_triple);
+        return;
+    }
+    for (i64 i = 1; i < count; i++) {
+        i64 x[3] = {v[3 * i], v[3 * i + 1], v[3 * i + 2]}, j = i - 1;
+        while (j >= 0 && cmp_triple(v + 3 * j, x) > 0) {
+            memcpy(v + 3 * (j + 1), v + 3 * j, sizeof(x));
+            j--;
+        }
+        memcpy(v + 3 * (j + 1), x, sizeof(x));
+    }
+}
+
 static void sort_i32(i32 *v, i64 count)
 {
     if (count > 32) qsort(v, (size_t)count, sizeof(i32), cmp_i32);
@@ -1066,14 +1083,20 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
             }
         }
     TALLOC(nptr, V + 1);
+    TALLOC(mark, V);
+    for (Py_ssize_t v = 0; v < V; v++) mark[v] = -1;
     nptr[0] = 0;
     for (Py_ssize_t v = 0; v < V; v++) {
-        i32 *list = adj + aptr[v];
-        const i64 count = aptr[v + 1] - aptr[v];
-        sort_i32(list, count);
+        /* Drop repeats (an interior edge comes from both its triangles), then sort what is left;
+         * compacting in place works because nptr[v] <= aptr[v]. */
+        i32 *list = adj + nptr[v];
         i64 kept = 0;
-        for (i64 i = 0; i < count; i++)  /* compacting in place: nptr[v] <= aptr[v] */
-            if (kept == 0 || list[i] != adj[nptr[v] + kept - 1]) adj[nptr[v] + kept++] = list[i];
+        for (i64 i = aptr[v]; i < aptr[v + 1]; i++)
+            if (mark[adj[i]] != v) {
+                mark[adj[i]] = (i32)v;
+                list[kept++] = adj[i];
+            }
+        sort_i32(list, kept);
         nptr[v + 1] = nptr[v] + kept;
     }
     const Py_ssize_t E = nptr[V];
@@ -1105,16 +1128,19 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     /* 3. Triangles with three distinct corners: the edge opposite each corner, the corners of
      * each vertex (as 3 * triangle + k) and the opposite vertices of each edge. */
     Py_ssize_t G = 0;
-    TALLOC(good, T);
+    TALLOC(good, 3 * T);  /* the corners of those triangles, compacted */
     for (Py_ssize_t t = 0; t < T; t++)
-        if (good_triangle(f + 3 * t)) good[G++] = (i32)t;
+        if (good_triangle(f + 3 * t)) {
+            for (int k = 0; k < 3; k++) good[3 * G + k] = (i32)f[3 * t + k];
+            G++;
+        }
     TALLOC(tri_edge, 3 * G);
     TALLOC(gptr, E + 1);
     TALLOC(cptr, V + 1);
     memset(gptr, 0, (E + 1) * sizeof(i64));
     memset(cptr, 0, (V + 1) * sizeof(i64));
     for (Py_ssize_t g = 0; g < G; g++) {
-        const i64 *tri = f + 3 * (i64)good[g];
+        const i32 *tri = good + 3 * g;
         for (int k = 0; k < 3; k++) {
             const i64 a = tri[(k + 1) % 3], b = tri[(k + 2) % 3];
             const i64 lo = a < b ? a : b, hi = a < b ? b : a;
@@ -1134,9 +1160,9 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
         memcpy(gfill, gptr, (E + 1) * sizeof(i64));
         memcpy(fill, cptr, (V + 1) * sizeof(i64));
         for (Py_ssize_t g = 0; g < G; g++) {
-            const i64 *tri = f + 3 * (i64)good[g];
+            const i32 *tri = good + 3 * g;
             for (int k = 0; k < 3; k++) {
-                group[gfill[tri_edge[3 * g + k]]++] = (i32)tri[k];
+                group[gfill[tri_edge[3 * g + k]]++] = tri[k];
                 corners[fill[tri[k]]++] = (i32)(3 * g + k);
             }
         }
@@ -1155,7 +1181,6 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     TALLOC(bnd, V);
     TALLOC(bnd2, V);
     TALLOC(inb, V);
-    TALLOC(mark, V);
     memset(inb, 0, V);
     for (Py_ssize_t v = 0; v < V; v++) {
         visited[v] = level[v] == 0;
@@ -1172,9 +1197,9 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
             for (i64 e = cptr[u]; e < cptr[u + 1]; e++) {
                 const i32 g = corners[e] / 3;
                 if (++seen[g] != 3) continue;
-                const i64 *tri = f + 3 * (i64)good[g];
+                const i32 *tri = good + 3 * g;
                 for (int k = 0; k < 3; k++) {
-                    const i32 edge = tri_edge[3 * g + k], c = (i32)tri[k];
+                    const i32 edge = tri_edge[3 * g + k], c = tri[k];
                     for (i64 j = gptr[edge]; j < gptr[edge + 1]; j++) {
                         const i32 v = group[j];
                         if (v != c && !visited[v] && mark[v] != L + 1) {
@@ -1249,13 +1274,11 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
 
     /* 7. Complete parallelograms of earlier levels, by (rank, a, b, c): for each corner
      * (v, a, b) of v, every opposite vertex c != v across {a, b} (one per such corner). */
-    i64 pc = 0;
-    for (Py_ssize_t v = 0; v < V; v++)
-        for (i64 e = cptr[v]; e < cptr[v + 1]; e++) {
-            const i32 edge = tri_edge[corners[e]];
-            for (i64 j = gptr[edge]; j < gptr[edge + 1]; j++) pc += group[j] != v;
-        }
-    if (pc > PY_SSIZE_T_MAX / 32) goto fail;
+    i64 pc = 0;  /* at most the sum of squared edge group sizes (untouched memory costs nothing) */
+    for (Py_ssize_t e = 0; e < E; e++) {
+        pc += (gptr[e + 1] - gptr[e]) * (gptr[e + 1] - gptr[e]);
+        if (pc > PY_SSIZE_T_MAX / 32) goto fail;
+    }
     TALLOC(out->par_rank, pc);
     TALLOC(out->par_abc, 3 * pc);
     pc = 0;
@@ -1263,8 +1286,8 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
         const i64 v = out->order[r], start = pc;
         for (i64 e = cptr[v]; e < cptr[v + 1]; e++) {
             const i32 corner = corners[e], k = corner % 3;
-            const i64 *tri = f + 3 * (i64)good[corner / 3];
-            const i64 a = tri[(k + 1) % 3], b = tri[(k + 2) % 3];
+            const i32 *tri = good + 3 * (corner / 3);
+            const i32 a = tri[(k + 1) % 3], b = tri[(k + 2) % 3];
             if (level[a] >= level[v] || level[b] >= level[v]) continue;
             const i32 edge = tri_edge[corner];
             for (i64 j = gptr[edge]; j < gptr[edge + 1]; j++) {
@@ -1277,7 +1300,7 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
                 pc++;
             }
         }
-        if (pc - start > 1) qsort(out->par_abc + 3 * start, (size_t)(pc - start), 3 * sizeof(i64), cmp_triple);
+        sort_triples(out->par_abc + 3 * start, pc - start);
     }
     out->par_count = pc;
     status = 0;
