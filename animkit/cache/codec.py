@@ -495,5 +495,9 @@ def encode(path, positions, faces, *, bits=16, keyframe_interval=32, max_error=N
 
 def bounding_box_named(positions):
     """bounding_box, with non-finite input reported as (frame, vertex)."""
-    quantize.first_non_finite(positions, "positions")
-    return bounding_box(positions)
+    try:
+        return bounding_box(positions)
+    except InputError:
+        # Only on failure: the (frame, vertex) message costs a second pass over the input.
+        quantize.first_non_finite(positions, "positions")
+        raise
