@@ -471,7 +471,7 @@ def _pose(scene, mesh, t, to_world):
     by_rig = _RIG_JOINTS.setdefault(scene, {})
     joints = by_rig.get(rig_index)
     if joints is None:
-        # A mask, not np.unique: unique costs 10x on the used joints' read-only arrays.
+        # A mask over the skeleton's joints: sorted and unique by construction.
         mask = np.zeros(rig.skeleton.joint_count, dtype=bool)
         for m in scene.meshes:
             if m.rig == rig_index and m.skin is not None:
