@@ -1055,7 +1055,7 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     int status = -1;
     i64 *aptr = NULL, *nptr = NULL, *fill = NULL, *cptr = NULL, *gptr = NULL;
     i32 *adj = NULL, *good = NULL, *tri_edge = NULL, *corners = NULL, *group = NULL, *level = NULL, *cur = NULL,
-        *next = NULL, *bnd = NULL, *bnd2 = NULL, *rank = NULL, *queue = NULL, *mark = NULL;
+        *next = NULL, *bnd = NULL, *rank = NULL, *queue = NULL, *mark = NULL;
     unsigned char *visited = NULL, *inb = NULL, *seen = NULL;
     memset(out, 0, sizeof(*out));
 
@@ -1179,7 +1179,6 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     TALLOC(cur, V);
     TALLOC(next, V);
     TALLOC(bnd, V);
-    TALLOC(bnd2, V);
     TALLOC(inb, V);
     memset(inb, 0, V);
     for (Py_ssize_t v = 0; v < V; v++) {
@@ -1210,25 +1209,20 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
                 }
             }
         }
-        Py_ssize_t nb2 = 0;
-        for (Py_ssize_t i = 0; i < nb; i++) {
-            if (!visited[bnd[i]]) bnd2[nb2++] = bnd[i];
-            else inb[bnd[i]] = 0;
-        }
+        /* Each vertex joins the fallback list once, when a neighbour is visited; entries that
+         * were visited since are dropped only when the list is used, which empties it, so the
+         * whole traversal stays O(V + E) however many levels it has. */
         for (Py_ssize_t i = 0; i < ncur; i++)
             for (i64 e = nptr[cur[i]]; e < nptr[cur[i] + 1]; e++)
                 if (!visited[adj[e]] && !inb[adj[e]]) {
                     inb[adj[e]] = 1;
-                    bnd2[nb2++] = adj[e];
+                    bnd[nb++] = adj[e];
                 }
-        i32 *swap = bnd;
-        bnd = bnd2;
-        bnd2 = swap;
-        nb = nb2;
         if (remaining == 0) break;
         if (nnext == 0) {
-            memcpy(next, bnd, nb * sizeof(i32));
-            nnext = nb;
+            for (Py_ssize_t i = 0; i < nb; i++)
+                if (!visited[bnd[i]]) next[nnext++] = bnd[i];
+            nb = 0;
         }
         if (nnext == 0) goto fail; /* impossible: every component has a visited seed */
         L++;
@@ -1237,7 +1231,7 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
             visited[next[i]] = 1;
         }
         remaining -= nnext;
-        swap = cur;
+        i32 *swap = cur;
         cur = next;
         next = swap;
         ncur = nnext;
@@ -1307,7 +1301,7 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
 fail:
     free(aptr); free(nptr); free(fill); free(cptr); free(gptr);
     free(adj); free(good); free(tri_edge); free(corners); free(group); free(level); free(cur); free(next);
-    free(bnd); free(bnd2); free(rank); free(queue); free(mark); free(visited); free(inb); free(seen);
+    free(bnd); free(rank); free(queue); free(mark); free(visited); free(inb); free(seen);
     return status;
 }
 
