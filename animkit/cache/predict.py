@@ -6,6 +6,10 @@ so both compute exactly the same integers. Formulas are normative (data_formats/
 §Prediction). Arrays are *rank-major*, ``(V, n, D)`` int64 with axis 0 in the traversal's decoding
 order (so gathering a neighbour copies one contiguous row of all its frames) and D coordinates;
 the mode arrays give one predictor per axis.
+
+With the compiled kernels (animkit/native/_codec.c) the same formulas run rank by rank in C, a
+whole group's frames per call (ranks are sorted by level, so every rank reads only earlier ones);
+the NumPy code below, level by level, is the reference they are tested against bit for bit.
 """
 
 import functools
