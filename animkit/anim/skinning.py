@@ -618,7 +618,7 @@ def _frame_minor(a, dtype):
     """Per-frame joint data (F, Ju, ...) as the kernels read it: (Ju, ..., F) contiguous in the
     kernel's ``dtype`` (a vertex's joints are the same in every frame, so its work runs along
     the frames, in SIMD lanes: 4 float32 or 2 float64 at a time)."""
-    return np.ascontiguousarray(np.moveaxis(a, 0, -1), dtype=dtype)
+    return np.ascontiguousarray(a.transpose(tuple(range(1, a.ndim)) + (0,)), dtype=dtype)  # moveaxis costs more
 
 
 def _compiled_linear(plan, v, mats, *, translate):

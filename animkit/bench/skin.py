@@ -79,13 +79,15 @@ def _gather_lbs(points, indices, weights, xforms):
     return np.einsum("fvij,vj->fvi", blended[..., :3], points) + blended[..., 3]
 
 
-def _interleaved(fns, *, rounds, repeat):
+def _interleaved(fns, *, rounds, repeat, min_time=0.02):
     """Median time of each callable of ``fns`` (name → fn), measured in alternating rounds so
-    that a change of machine load mid-run hits every column alike (medians of medians)."""
+    that a change of machine load mid-run hits every column alike (medians of medians). Each
+    median takes at least ``min_time`` seconds of samples: a 0.1 ms call judged on 3 samples
+    swung by 3x between runs on the shared machine."""
     samples = {name: [] for name in fns}
     for _ in range(rounds):
         for name, fn in fns.items():
-            samples[name].append(median_time(fn, repeat=repeat))
+            samples[name].append(median_time(fn, repeat=repeat, min_time=min_time))
     return {name: float(np.median(v)) for name, v in samples.items()}
 
 
@@ -112,7 +114,7 @@ def run(*, data_dir, quick, report):
             for method in ("lbs", "dqs"):
                 fns[f"usd {method} serial"] = anchor(method, points, indices, weights, xforms, serial=True)
                 fns[f"usd {method} threaded"] = anchor(method, points, indices, weights, xforms, serial=False)
-        times = _interleaved(fns, rounds=1 if quick else 3, repeat=repeat)
+        times = _interleaved(fns, rounds=3, repeat=repeat)
         cor_ratio[name] = times["cor"] / times["lbs"]
         for method in ("lbs", "dqs", "cor"):
             t = times[method]

@@ -43,11 +43,17 @@ def from_rigid(q, t):
     dtype = result_dtype(q, t)
     q = quat.normalize(as_float_array(q, "q", 4, dtype, "quaternions (x, y, z, w)"))
     t = as_float_array(t, "t", 3, dtype, "translations")
-    tq = np.zeros(np.broadcast_shapes(q.shape[:-1], t.shape[:-1]) + (4,), dtype)
-    tq[..., :3] = t
-    out = np.empty(tq.shape[:-1] + (8,), dtype)
+    out = np.empty(np.broadcast_shapes(q.shape[:-1], t.shape[:-1]) + (8,), dtype)
     out[..., :4] = q
-    out[..., 4:] = 0.5 * quat.multiply(tq, q)
+    # ½ (t, 0) q written out (t has no scalar part; skinning calls this on every call):
+    # vector part ½ (w t + t × q_v), scalar part −½ t · q_v.
+    x, y, z, w = (q[..., i] for i in range(4))
+    tx, ty, tz = (t[..., i] for i in range(3))
+    out[..., 4] = w * tx + (ty * z - tz * y)
+    out[..., 5] = w * ty + (tz * x - tx * z)
+    out[..., 6] = w * tz + (tx * y - ty * x)
+    out[..., 7] = -(tx * x + ty * y + tz * z)
+    out[..., 4:] *= 0.5
     return out
 
 

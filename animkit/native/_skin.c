@@ -199,9 +199,13 @@ static inline void add_aligned_##T(T *restrict acc, int width, const T *restrict
                                Py_ssize_t F, T w, int fb)                                                               \
 {                                                                                                                       \
     T sw[FB];                                                                                                           \
-    for (int i = 0; i < fb; i++) {                                                                                      \
-        const T side = r[i] * p[i] + r[F + i] * p[F + i] + r[2 * F + i] * p[2 * F + i] + r[3 * F + i] * p[3 * F + i];   \
-        sw[i] = side < 0 ? -w : w;                                                                                      \
+    if (r == p) { /* the pivot itself: always in its own hemisphere */                                                  \
+        for (int i = 0; i < fb; i++) sw[i] = w;                                                                         \
+    } else {                                                                                                            \
+        for (int i = 0; i < fb; i++) {                                                                                  \
+            const T side = r[i] * p[i] + r[F + i] * p[F + i] + r[2 * F + i] * p[2 * F + i] + r[3 * F + i] * p[3 * F + i];\
+            sw[i] = side < 0 ? -w : w;                                                                                  \
+        }                                                                                                               \
     }                                                                                                                   \
     for (int c = 0; c < width; c++)                                                                                     \
         for (int i = 0; i < fb; i++) acc[c * FB + i] += sw[i] * r[c * F + i];                                           \
