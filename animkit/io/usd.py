@@ -390,22 +390,16 @@ def _primvar_values(prim, names, attr_fallback=None):
     return None, None
 
 
-def _read_mesh(prim, tcps, up, rig_of, xform_times=None):
+def _read_mesh(prim, tcps, up, rig_of, xform_times=None, *, geometry=True):
+    """A ``Mesh`` of ``prim``. ``geometry=False`` (``bake``, which returns points only) reads
+    what the points need and nothing else: no faces, normals or UVs (the mesh gets empty
+    connectivity and none of them), which is most of a mesh's read time."""
     mesh = UsdGeom.Mesh(prim)
     name = _Name(prim)
-    counts = _array(mesh.GetFaceVertexCountsAttr().Get(_FIRST), np.int64)
-    corner_points = _array(mesh.GetFaceVertexIndicesAttr().Get(_FIRST), np.int64)
-    if counts is None or corner_points is None:
-        raise FormatError(f"mesh {name}: faceVertexCounts/faceVertexIndices are not authored")
-    if counts.size and counts.min() < 0:
-        raise FormatError(f"mesh {name}: 'faceVertexCounts' has a negative count")
-    if counts.sum() != corner_points.size:
-        raise FormatError(
-            f"mesh {name}: 'faceVertexCounts' sums to {int(counts.sum())} but 'faceVertexIndices' has {corner_points.size}"
-        )
+    topology = _read_topology(mesh, name) if geometry else None
     points_attr = mesh.GetPointsAttr()
     codes = list(points_attr.GetTimeSamples())
-    point_samples = point_times = normal_samples = None
+    point_samples = point_times = None
     if len(codes) > 1:
         frames = _values_at(points_attr, codes)  # one pxr read per sample (or all at once), one conversion
         sizes = {0 if f is None else len(f) for f in frames}
@@ -420,6 +414,46 @@ def _read_mesh(prim, tcps, up, rig_of, xform_times=None):
             raise FormatError(f"mesh {name}: 'points' is not authored")
         points = _array(value, np.float32, 3)
     count = points.shape[0]
+    surface = _NO_SURFACE if topology is None else _read_surface(
+        prim, mesh, name, count, topology, codes if point_samples is not None else None)
+    rig, skin = rig_of(prim, count)
+    blend_shapes = _read_blend_shapes(prim, count) if rig is not None else ()
+    return Mesh(
+        path=str(prim.GetPath()), points=points, local_to_world=_world_track(prim, tcps, up, xform_times),
+        point_times=point_times, point_samples=point_samples, rig=rig, skin=skin, blend_shapes=blend_shapes,
+        **surface,
+    )
+
+
+def _read_only(a):
+    a.flags.writeable = False
+    return a
+
+
+#: The surface fields of a mesh read without its geometry (``_read_mesh(geometry=False)``).
+_NO_SURFACE = {"faces": _read_only(np.zeros((0, 3), np.int32)), "triangle_face": _read_only(np.zeros(0, np.int32)),
+               "corners": _read_only(np.zeros((0, 3), np.int32)), "corner_points": _read_only(np.zeros(0, np.int32))}
+
+
+def _read_topology(mesh, name):
+    """``(counts, corner_points)`` int64 of a mesh, checked as far as they can be without the points."""
+    counts = _array(mesh.GetFaceVertexCountsAttr().Get(_FIRST), np.int64)
+    corner_points = _array(mesh.GetFaceVertexIndicesAttr().Get(_FIRST), np.int64)
+    if counts is None or corner_points is None:
+        raise FormatError(f"mesh {name}: faceVertexCounts/faceVertexIndices are not authored")
+    if counts.size and counts.min() < 0:
+        raise FormatError(f"mesh {name}: 'faceVertexCounts' has a negative count")
+    if counts.sum() != corner_points.size:
+        raise FormatError(
+            f"mesh {name}: 'faceVertexCounts' sums to {int(counts.sum())} but 'faceVertexIndices' has {corner_points.size}"
+        )
+    return counts, corner_points
+
+
+def _read_surface(prim, mesh, name, count, topology, codes):
+    """``Mesh`` keyword arguments of ``prim``'s surface of ``count`` points: triangulated
+    connectivity, normals (time-sampled too when the points are: ``codes``, else None) and UVs."""
+    counts, corner_points = topology
     if corner_points.size and (corner_points.min() < 0 or corner_points.max() >= count):
         bad = int(np.flatnonzero((corner_points < 0) | (corner_points >= count))[0])
         raise FormatError(f"mesh {name}: 'faceVertexIndices' entry {bad} is {int(corner_points[bad])}, expected [0, {count})")
@@ -427,14 +461,14 @@ def _read_mesh(prim, tcps, up, rig_of, xform_times=None):
     if mesh.GetOrientationAttr().Get(_FIRST) == UsdGeom.Tokens.leftHanded:
         faces, corners = faces[:, [0, 2, 1]], corners[:, [0, 2, 1]]  # keep counter-clockwise fronts
 
-    normals = normals_interp = None
+    normals = normals_interp = normal_samples = None
     source, interp = _primvar_values(prim, ["normals"], (mesh.GetNormalsAttr(), mesh.GetNormalsInterpolation()))
     if source is not None:
         flat = source.ComputeFlattened(_FIRST) if isinstance(source, UsdGeom.Primvar) else source.Get(_FIRST)
         if flat is not None and len(flat):
             normals, normals_interp = _interpolated(prim, "normals", flat, interp, count, counts, corner_points, 3)
             attr = source.GetAttr() if isinstance(source, UsdGeom.Primvar) else source
-            if point_samples is not None and attr.GetNumTimeSamples() > 1:
+            if codes is not None and attr.GetNumTimeSamples() > 1:
                 normal_samples = np.stack([
                     _interpolated(prim, "normals", (source.ComputeFlattened(t) if isinstance(source, UsdGeom.Primvar) else source.Get(t)),
                                   interp, count, counts, corner_points, 3)[0]
@@ -446,16 +480,10 @@ def _read_mesh(prim, tcps, up, rig_of, xform_times=None):
         flat = pv.ComputeFlattened(_FIRST)
         if flat is not None and len(flat):
             uvs, uvs_interp = _interpolated(prim, "primvars:st", flat, interp, count, counts, corner_points, 2)
-
-    rig, skin = rig_of(prim, count)
-    blend_shapes = _read_blend_shapes(prim, count) if rig is not None else ()
-    return Mesh(
-        path=str(prim.GetPath()), points=points, faces=faces, triangle_face=triangle_face, corners=corners,
-        corner_points=corner_points.astype(np.int32), local_to_world=_world_track(prim, tcps, up, xform_times),
-        normals=normals, normals_interpolation=normals_interp or VERTEX, uvs=uvs,
-        uvs_interpolation=uvs_interp or VERTEX, point_times=point_times, point_samples=point_samples,
-        normal_samples=normal_samples, rig=rig, skin=skin, blend_shapes=blend_shapes,
-    )
+    return {"faces": faces, "triangle_face": triangle_face, "corners": corners,
+            "corner_points": corner_points.astype(np.int32), "normals": normals,
+            "normals_interpolation": normals_interp or VERTEX, "uvs": uvs,
+            "uvs_interpolation": uvs_interp or VERTEX, "normal_samples": normal_samples}
 
 
 def _read_blend_shapes(prim, count):
@@ -637,6 +665,12 @@ def load(path) -> Scene:
     ``Skin`` (and their rig in ``Scene.rigs``) and/or blend shapes. Bad bindings raise
     ``FormatError`` naming the prim and the field; a missing file ``InputError``.
     """
+    return _read_scene(path)
+
+
+def _read_scene(path, *, geometry=True):
+    """``load``'s work; ``geometry=False`` leaves the meshes' faces, normals and UVs unread
+    (see ``_read_mesh``), for callers that need the points only."""
     stage = _open(path)
     tcps = float(stage.GetTimeCodesPerSecond()) or 24.0
     up = Z_UP_TO_Y_UP if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else np.eye(4)
@@ -644,7 +678,7 @@ def load(path) -> Scene:
     meshes = []
     for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()):
         if prim.IsA(UsdGeom.Mesh):
-            meshes.append(_read_mesh(prim, tcps, up, rigs.binding, rigs.xform_times))
+            meshes.append(_read_mesh(prim, tcps, up, rigs.binding, rigs.xform_times, geometry=geometry))
     start = end = None
     if stage.HasAuthoredTimeCodeRange():
         start, end = stage.GetStartTimeCode() / tcps, stage.GetEndTimeCode() / tcps
@@ -667,8 +701,11 @@ def bake(path, times=None, method=None, *, progress=None) -> dict:
     for each mesh's own skinning method, or "lbs", "dqs", "cor". Evaluated by animkit (blend
     shapes, then skinning, then the skeleton's world transform), not by UsdSkel.
     ``progress`` is called with 1 per mesh baked.
+
+    Only what the points need is read: the meshes' faces, normals and UVs are not (nor checked,
+    as ``load`` checks them), except for "cor", whose centers of rotation need the triangles.
     """
-    scene = load(path)
+    scene = _read_scene(path, geometry=method == "cor")
     codes = time_codes(scene) if times is None else np.atleast_1d(np.asarray(times, dtype=np.float64))
     seconds = codes / scene.frames_per_second
     return {m.path: evaluate(scene, m, seconds, method=method, progress=progress) for m in scene.meshes}
