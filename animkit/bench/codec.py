@@ -11,6 +11,7 @@ sequences, decode ≥ 0.5× zstd's decompression speed of the raw float32, encod
 """
 
 import importlib
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -77,6 +78,20 @@ class Measure:
         t_dec = median_time(decode, repeat=max(self.repeat, DECODE_REPEAT), warmup=0)
         err = float("nan") if out is None else float(np.abs(out.astype(np.float64) - self.p).max()) / self.diagonal
         return self.raw / size, err, self.raw / t_enc / 1e6, self.raw / t_dec / 1e6
+
+
+def interleaved_decode_mb(m, methods, rounds=3 * DECODE_REPEAT):
+    """Decode MB/s of each (encode, decode) pair, their runs alternated round by round and the
+    medians taken, so that a shared machine's changing load falls on all of them alike."""
+    for enc, _ in methods:
+        enc()
+    times = [[] for _ in methods]
+    for _ in range(rounds):
+        for samples, (_, dec) in zip(times, methods):
+            start = time.perf_counter()
+            dec()
+            samples.append(time.perf_counter() - start)
+    return [m.raw / statistics.median(samples) / 1e6 for samples in times]
 
 
 def grid_of(positions, bits):
@@ -230,9 +245,10 @@ def run(*, data_dir, quick, report):
             ours = results[("animkit", 16)]
             anchors = {k[0]: v for k, v in results.items() if k[1] == 16 and not k[0].startswith("animkit")}
             best = max(anchors, key=lambda k: anchors[k][0])
-            zstd_dec = anchors["zstd19 raw float32"][3]
+            ours_dec, zstd_dec = interleaved_decode_mb(m, [animkit_method(m, faces, folder, bits=16, keyframe_interval=32,
+                                                                          level=DEFAULT_LEVEL), anchor_zstd_raw(m)])
             goals.add(name, ours[0], best, anchors[best][0], ours[0] / anchors[best][0], ours[0],
-                      ours[3], zstd_dec, ours[3] / zstd_dec, ours[2])
+                      ours_dec, zstd_dec, ours_dec / zstd_dec, ours[2])
     main.notes += [
         "ratio = raw float32 bytes / compressed bytes (animkit: the whole file, connectivity included; "
         "meshopt and delta anchors: vertex data only; Draco: connectivity in every frame)",
@@ -242,7 +258,9 @@ def run(*, data_dir, quick, report):
         "animkit's times are whole files: encode writes the file (atomically, fsync), decode opens it and builds "
         "the traversal; the anchors work in memory",
     ]
-    goals.notes.append("horse-48 repeats its 24-frame cycle exactly; horse-24 is the fair horse figure")
+    goals.notes += ["horse-48 repeats its 24-frame cycle exactly; horse-24 is the fair horse figure",
+                    f"decode columns: animkit's whole-file decode and the zstd anchor's decompression alternated "
+                    f"{3 * DECODE_REPEAT} times, medians (the other tables time each method on its own)"]
     for table in (goals, main, sweep):
         report.add(table)
     if _optional("matplotlib") is None:
