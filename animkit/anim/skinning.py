@@ -847,10 +847,9 @@ def _compiled_dqs(plan, p, m, n):
     shape = (m.shape[0], plan.vertex_count, 3)
     out = np.empty(shape, p.dtype)
     out_n = None if n is None else np.empty(shape, p.dtype)
-    regular = _native.dual_quaternion(*_kernel_args(plan, m, p.dtype), _frame_minor(dq, p.dtype),
-                                      _frame_minor(rigid[..., :3, :], p.dtype),
-                                      stretch, src, points_per_frame, nsrc, normals_per_frame, out, out_n,
-                                      p.dtype == np.float64)
+    regular = _native.dual_quaternion(*_kernel_args(plan, m, p.dtype), src, points_per_frame, nsrc, normals_per_frame,
+                                      out, out_n, p.dtype == np.float64,
+                                      _frame_minor(dq, p.dtype), _frame_minor(rigid[..., :3, :], p.dtype), stretch)
     return (out, out_n) if regular else None
 
 
@@ -931,10 +930,9 @@ def _compiled_cor(plan, p, m, n, c):
     shape = (m.shape[0], plan.vertex_count, 3)
     out = np.empty(shape, p.dtype)
     out_n = None if n is None else np.empty(shape, p.dtype)
-    _native.center_of_rotation(*_kernel_args(plan, m, p.dtype), _frame_minor(m[..., :3, :], p.dtype),
-                               _frame_minor(quats, p.dtype), normal_mats, np.ascontiguousarray(c, dtype=p.dtype), src,
-                               points_per_frame, nsrc, normals_per_frame,
-                               out, out_n, p.dtype == np.float64)
+    _native.center_of_rotation(*_kernel_args(plan, m, p.dtype), src, points_per_frame, nsrc, normals_per_frame,
+                               out, out_n, p.dtype == np.float64, _frame_minor(m[..., :3, :], p.dtype),
+                               _frame_minor(quats, p.dtype), normal_mats, np.ascontiguousarray(c, dtype=p.dtype))
     return out, out_n
 
 

@@ -211,43 +211,36 @@ static inline void add_aligned_##T(T *restrict acc, int width, const T *restrict
         for (int i = 0; i < fb; i++) acc[c * FB + i] += sw[i] * r[c * F + i];                                           \
 }                                                                                                                       \
                                                                                                                         \
-/* out = v rotated by the (not necessarily unit) quaternions q: v + s (w c + q_v × c),                                  \
- * c = q_v × v, s = 2/|q|^2 (a zero q, a blend whose weights cancel, leaves v unrotated). */                            \
-static inline void rotate_##T(const T *restrict q, const T *restrict v, T *restrict out, int fb)                        \
+/* out = the rigid motion of (not necessarily unit) dual quaternions (q, d) applied to p:                               \
+ * R(q) p + t, t the vector part of 2 d q* / |q|^2. With e = q_v × p + d_v:                                             \
+ * p' = p + s (w e + q_v × e - d_w q_v), s = 2/|q|^2 (a zero q, a blend whose weights                                   \
+ * cancel, leaves p where it is). ``d`` holds 4 rows FB apart. */                                                       \
+static inline void dual_quaternion_apply_##T(const T *restrict q, const T *restrict d, const T *restrict p,             \
+                                             T *restrict out, int fb)                                                   \
 {                                                                                                                       \
     for (int i = 0; i < fb; i++) {                                                                                      \
         const T x = q[i], y = q[FB + i], z = q[2 * FB + i], w = q[3 * FB + i];                                          \
-        const T v0 = v[i], v1 = v[FB + i], v2 = v[2 * FB + i];                                                          \
-        const T n2 = x * x + y * y + z * z + w * w;                                                                     \
-        const T s = 2 / (n2 + (n2 == 0)); /* q = 0: s = 2 times zero terms; no branch (vectorizes) */                   \
-        const T c0 = y * v2 - z * v1, c1 = z * v0 - x * v2, c2 = x * v1 - y * v0;                                       \
-        const T e0 = y * c2 - z * c1, e1 = z * c0 - x * c2, e2 = x * c1 - y * c0;                                       \
-        const T o0 = v0 + s * (w * c0 + e0), o1 = v1 + s * (w * c1 + e1), o2 = v2 + s * (w * c2 + e2);                  \
-        out[i] = o0;                                                                                                    \
-        out[FB + i] = o1;                                                                                               \
-        out[2 * FB + i] = o2;                                                                                           \
-    }                                                                                                                   \
-}                                                                                                                       \
-                                                                                                                        \
-/* The rigid motion of blended dual quaternions b applied to p: R(q) p + t, t the vector part                           \
- * of 2 d q* / |q|^2. With e = q_v × p + d_v: p' = p + s (w e + q_v × e - d_w q_v). */                                  \
-static inline void dual_quaternion_apply_##T(const T *restrict b, const T *restrict p, T *restrict out,                 \
-                                         int fb)                                                                        \
-{                                                                                                                       \
-    for (int i = 0; i < fb; i++) {                                                                                      \
-        const T x = b[i], y = b[FB + i], z = b[2 * FB + i], w = b[3 * FB + i];                                          \
         const T p0 = p[i], p1 = p[FB + i], p2 = p[2 * FB + i];                                                          \
         const T n2 = x * x + y * y + z * z + w * w;                                                                     \
         const T s = 2 / (n2 + (n2 == 0)); /* q = 0: s = 2 times zero terms; no branch (vectorizes) */                   \
-        const T e0 = y * p2 - z * p1 + b[4 * FB + i];                                                                   \
-        const T e1 = z * p0 - x * p2 + b[5 * FB + i];                                                                   \
-        const T e2 = x * p1 - y * p0 + b[6 * FB + i];                                                                   \
+        const T e0 = y * p2 - z * p1 + d[i];                                                                            \
+        const T e1 = z * p0 - x * p2 + d[FB + i];                                                                       \
+        const T e2 = x * p1 - y * p0 + d[2 * FB + i];                                                                   \
         const T f0 = y * e2 - z * e1, f1 = z * e0 - x * e2, f2 = x * e1 - y * e0;                                       \
-        const T dw = b[7 * FB + i];                                                                                     \
+        const T dw = d[3 * FB + i];                                                                                     \
         out[i] = p0 + s * (w * e0 + f0 - dw * x);                                                                       \
         out[FB + i] = p1 + s * (w * e1 + f1 - dw * y);                                                                  \
         out[2 * FB + i] = p2 + s * (w * e2 + f2 - dw * z);                                                              \
     }                                                                                                                   \
+}                                                                                                                       \
+                                                                                                                        \
+static const T no_translation_##T[4 * FB];                                                                              \
+                                                                                                                        \
+/* out = v rotated by the (not necessarily unit) quaternions q: the motion with d = 0,                                  \
+ * v + s (w c + q_v × c), c = q_v × v (animkit.math.quat.rotate). */                                                    \
+static inline void rotate_##T(const T *restrict q, const T *restrict v, T *restrict out, int fb)                        \
+{                                                                                                                       \
+    dual_quaternion_apply_##T(q, no_translation_##T, v, out, fb);                                                       \
 }                                                                                                                       \
                                                                                                                         \
 /* n through the inverse transpose of the 3x3 matrices a (9, FB) (cofactors / det). Returns 0                           \
@@ -307,6 +300,14 @@ MATH(double)
 #define STORE(dst, src)                                                                             \
     for (int i = 0; i < fb; i++)                                                                    \
         for (int c = 0; c < 3; c++) (dst)[(i * VB + v - v0) * 3 + c] = (src)[c * FB + i]
+
+/* The points (and, with normals, the renormalized normals) of vertex v into the tiles. */
+#define STORE_RESULTS(T, y, ny)                                                                     \
+    STORE(tile, y);                                                                                 \
+    if (n != NULL) {                                                                                \
+        unit_##T(ny, fb);                                                                           \
+        STORE(tile_n, ny);                                                                          \
+    }
 
 /* Vertices per tile: results go to a (FB, VB, 3) tile first and then to the (F, V, 3) output
  * one contiguous run per frame, instead of 3 values a frame apart per vertex. */
@@ -421,14 +422,10 @@ MATH(double)
                 zero_##T(b, 8);                                                                         \
                 for (int64_t e = first; e < last; e++)                                              \
                     add_aligned_##T(b, 8, JOINT(dq, 8, in->joint[e]), pivot, F, wt[e], fb);     \
-                dual_quaternion_apply_##T(b, src, y, fb);                                               \
+                dual_quaternion_apply_##T(b, b + 4 * FB, src, y, fb);                                               \
                 if (n != NULL) rotate_##T(b, nsrc, ny, fb);                                          \
             }                                                                                       \
-            STORE(tile, y);                                                                       \
-            if (n != NULL) {                                                                        \
-                unit_##T(ny, fb);                                                                       \
-                STORE(tile_n, ny);                                                                \
-            }                                                                                       \
+            STORE_RESULTS(T, y, ny);                                                                \
         })                                                                                          \
         return regular;                                                                             \
     }
@@ -472,11 +469,7 @@ MATH(double)
                         add_linear_##T(ny, JOINT(normal_m, 9, in->joint[e]), F, 3, wt[e], nx, fb); \
                 }                                                                                   \
             }                                                                                       \
-            STORE(tile, y);                                                                       \
-            if (n != NULL) {                                                                        \
-                unit_##T(ny, fb);                                                                       \
-                STORE(tile_n, ny);                                                                \
-            }                                                                                       \
+            STORE_RESULTS(T, y, ny);                                                                \
         })                                                                                          \
     }
 
@@ -523,91 +516,118 @@ static PyObject *py_linear(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* The per-vertex buffers of a blending kernel: points, normals (or NULL), outputs. */
+typedef struct {
+    const void *p, *n;
+    void *o, *on;
+    Py_ssize_t pstride, nstride;
+} Vertices;
+
+/* Everything a blending kernel's entry point holds: buffers, influences, vertices, the type. */
+typedef struct {
+    Buffers b;
+    Influences in;
+    Vertices x;
+    Py_ssize_t item;
+    int is_double;
+} Blend;
+
+/* A kernel-specific buffer after the shared arguments: ``entries`` values per joint and frame
+ * (0: 3 per vertex), None allowed when ``optional``. */
+typedef struct {
+    Py_ssize_t entries;
+    const char *name;
+    int optional;
+} Extra;
+
+/* Parses the arguments the blending kernels (DQS, CoR) share, (start, joint, weight, pivot, V,
+ * J, F, points, per_frame_points, normals, per_frame_normals, out, out_n, is_double), then one
+ * buffer per ``extra`` into ``data``; takes every buffer (influences with their pivots, points,
+ * optional normals, outputs: out_n required with normals). Returns 0 with an exception set. */
+#define BLEND_ARGS 14
+
+static int take_blend_inputs(PyObject *args, const Extra *extra, Py_ssize_t count, Blend *k, const void **data)
+{
+    PyObject *start, *joint, *weight, *pivot, *points, *normals, *out, *out_n;
+    Py_ssize_t vertices, joints, frames, ostride = 0;
+    int per_frame_points, per_frame_normals;
+    if (PyTuple_GET_SIZE(args) != BLEND_ARGS + count) {
+        PyErr_Format(PyExc_TypeError, "_skin: expected %zd arguments", BLEND_ARGS + count);
+        return 0;
+    }
+    PyObject *head = PyTuple_GetSlice(args, 0, BLEND_ARGS);
+    if (head == NULL) return 0;
+    int ok = PyArg_ParseTuple(head, INFLUENCE_ARGS "OpOpOOp", &start, &joint, &weight, &pivot, &vertices, &joints,
+                              &frames, &points, &per_frame_points, &normals, &per_frame_normals, &out, &out_n,
+                              &k->is_double);
+    Py_DECREF(head);  /* the objects stay alive: ``args`` holds them */
+    if (!ok) return 0;
+    const Py_ssize_t item = k->item = k->is_double ? sizeof(double) : sizeof(float);
+    Influences *in = &k->in;
+    Vertices *x = &k->x;
+    ok = take_influences(&k->b, in, start, joint, weight, pivot, vertices, joints, frames, item);
+    if (ok && in->pivot == NULL) {
+        PyErr_SetString(PyExc_ValueError, "_skin: blending needs the pivot joints");
+        return 0;
+    }
+    x->p = ok ? take_vertices(&k->b, points, 0, in, per_frame_points, item, "points", 0, &ok, &x->pstride) : NULL;
+    x->n = ok ? take_vertices(&k->b, normals, 0, in, per_frame_normals, item, "normals", 1, &ok, &x->nstride) : NULL;
+    x->o = ok ? take_vertices(&k->b, out, 1, in, 1, item, "out", 0, &ok, &ostride) : NULL;
+    x->on = ok ? take_vertices(&k->b, out_n, 1, in, 1, item, "out_n", x->n == NULL, &ok, &ostride) : NULL;
+    if (ok && x->n == NULL) x->on = NULL;
+    for (Py_ssize_t i = 0; ok && i < count; i++) {
+        const Py_ssize_t size = extra[i].entries ? frames * joints * extra[i].entries : vertices * 3;
+        data[i] = take(&k->b, PyTuple_GET_ITEM(args, BLEND_ARGS + i), 0, size * item, extra[i].name,
+                       extra[i].optional, &ok);
+    }
+    return ok;
+}
+
+/* dual_quaternion(<shared>, dq, rigid, stretch or None) -> False if a blended stretch is singular. */
 static PyObject *py_dual_quaternion(PyObject *self, PyObject *args)
 {
     (void)self;
-    PyObject *start, *joint, *weight, *pivot, *dq, *rigid, *stretch, *points, *normals, *out, *out_n;
-    Py_ssize_t vertices, joints, frames;
-    int per_frame_points, per_frame_normals, is_double;
-    if (!PyArg_ParseTuple(args, INFLUENCE_ARGS "OOOOpOpOOp", &start, &joint, &weight, &pivot, &vertices, &joints,
-                          &frames, &dq, &rigid, &stretch, &points, &per_frame_points, &normals,
-                          &per_frame_normals, &out, &out_n, &is_double))
-        return NULL;
-    Buffers b = {.count = 0};
-    Influences in;
-    const Py_ssize_t item = is_double ? sizeof(double) : sizeof(float);
-    int ok = take_influences(&b, &in, start, joint, weight, pivot, vertices, joints, frames, item);
-    if (ok && in.pivot == NULL) {
-        PyErr_SetString(PyExc_ValueError, "_skin: dual_quaternion needs the pivot joints");
-        ok = 0;
-    }
-    const Py_ssize_t fj = frames * joints;
-    Py_ssize_t pstride = 0, nstride = 0, ostride = 0;
-    const void *q = ok ? take(&b, dq, 0, fj * 8 * item, "dq", 0, &ok) : NULL;
-    const void *r = ok ? take(&b, rigid, 0, fj * 12 * item, "rigid", 0, &ok) : NULL;
-    const void *s = ok ? take(&b, stretch, 0, fj * 9 * item, "stretch", 1, &ok) : NULL;
-    const void *p = ok ? take_vertices(&b, points, 0, &in, per_frame_points, item, "points", 0, &ok, &pstride) : NULL;
-    const void *n = ok ? take_vertices(&b, normals, 0, &in, per_frame_normals, item, "normals", 1, &ok, &nstride) : NULL;
-    void *o = ok ? take_vertices(&b, out, 1, &in, 1, item, "out", 0, &ok, &ostride) : NULL;
-    void *on = ok ? take_vertices(&b, out_n, 1, &in, 1, item, "out_n", n == NULL, &ok, &ostride) : NULL;
-    if (!ok) {
-        release(&b);
+    static const Extra extra[] = {{8, "dq", 0}, {12, "rigid", 0}, {9, "stretch", 1}};
+    const void *d[3];
+    Blend k = {.b = {.count = 0}};
+    if (!take_blend_inputs(args, extra, 3, &k, d)) {
+        release(&k.b);
         return NULL;
     }
     int regular;
     Py_BEGIN_ALLOW_THREADS
-    if (is_double)
-        regular = dual_quaternion_double(&in, q, r, s, p, pstride, n, nstride, o, n == NULL ? NULL : on);
+    if (k.is_double)
+        regular = dual_quaternion_double(&k.in, d[0], d[1], d[2], k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o, k.x.on);
     else
-        regular = dual_quaternion_float(&in, q, r, s, p, pstride, n, nstride, o, n == NULL ? NULL : on);
+        regular = dual_quaternion_float(&k.in, d[0], d[1], d[2], k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o, k.x.on);
     Py_END_ALLOW_THREADS
-    release(&b);
+    release(&k.b);
     return PyBool_FromLong(regular);
 }
 
+/* center_of_rotation(<shared>, mats, quats, normal_mats (None without normals), centers). */
 static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
 {
     (void)self;
-    PyObject *start, *joint, *weight, *pivot, *mats, *quats, *normal_mats, *centers, *points, *normals, *out, *out_n;
-    Py_ssize_t vertices, joints, frames;
-    int per_frame_points, per_frame_normals, is_double;
-    if (!PyArg_ParseTuple(args, INFLUENCE_ARGS "OOOOOpOpOOp", &start, &joint, &weight, &pivot, &vertices, &joints,
-                          &frames, &mats, &quats, &normal_mats, &centers, &points, &per_frame_points, &normals,
-                          &per_frame_normals, &out, &out_n, &is_double))
-        return NULL;
-    Buffers b = {.count = 0};
-    Influences in;
-    const Py_ssize_t item = is_double ? sizeof(double) : sizeof(float);
-    int ok = take_influences(&b, &in, start, joint, weight, pivot, vertices, joints, frames, item);
-    if (ok && in.pivot == NULL) {
-        PyErr_SetString(PyExc_ValueError, "_skin: center_of_rotation needs the pivot joints");
-        ok = 0;
-    }
-    const Py_ssize_t fj = frames * joints;
-    Py_ssize_t pstride = 0, nstride = 0, ostride = 0;
-    const void *m = ok ? take(&b, mats, 0, fj * 12 * item, "mats", 0, &ok) : NULL;
-    const void *q = ok ? take(&b, quats, 0, fj * 4 * item, "quats", 0, &ok) : NULL;
-    const void *c = ok ? take(&b, centers, 0, vertices * 3 * item, "centers", 0, &ok) : NULL;
-    const void *p = ok ? take_vertices(&b, points, 0, &in, per_frame_points, item, "points", 0, &ok, &pstride) : NULL;
-    const void *n = ok ? take_vertices(&b, normals, 0, &in, per_frame_normals, item, "normals", 1, &ok, &nstride) : NULL;
-    const void *nm = ok ? take(&b, normal_mats, 0, fj * 9 * item, "normal_mats", n == NULL, &ok) : NULL;
-    void *o = ok ? take_vertices(&b, out, 1, &in, 1, item, "out", 0, &ok, &ostride) : NULL;
-    void *on = ok ? take_vertices(&b, out_n, 1, &in, 1, item, "out_n", n == NULL, &ok, &ostride) : NULL;
-    if (ok && n != NULL && (nm == NULL || on == NULL)) {
-        PyErr_SetString(PyExc_ValueError, "_skin: normals need normal_mats and out_n");
+    static const Extra extra[] = {{12, "mats", 0}, {4, "quats", 0}, {9, "normal_mats", 1}, {0, "centers", 0}};
+    const void *d[4];
+    Blend k = {.b = {.count = 0}};
+    int ok = take_blend_inputs(args, extra, 4, &k, d);
+    if (ok && k.x.n != NULL && d[2] == NULL) {
+        PyErr_SetString(PyExc_ValueError, "_skin: normals need normal_mats");
         ok = 0;
     }
     if (!ok) {
-        release(&b);
+        release(&k.b);
         return NULL;
     }
     Py_BEGIN_ALLOW_THREADS
-    if (is_double)
-        center_of_rotation_double(&in, m, q, nm, c, p, pstride, n, nstride, o, on);
+    if (k.is_double)
+        center_of_rotation_double(&k.in, d[0], d[1], d[2], d[3], k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o, k.x.on);
     else
-        center_of_rotation_float(&in, m, q, nm, c, p, pstride, n, nstride, o, on);
+        center_of_rotation_float(&k.in, d[0], d[1], d[2], d[3], k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o, k.x.on);
     Py_END_ALLOW_THREADS
-    release(&b);
+    release(&k.b);
     Py_RETURN_NONE;
 }
 
@@ -616,11 +636,11 @@ static PyMethodDef methods[] = {
      "linear(start, joint, weight, pivot, V, J, F, mats, translate, points, per_frame, out, is_double, "
      "normalize): LBS of points (4x4 mats) or normals (3x3)"},
     {"dual_quaternion", py_dual_quaternion, METH_VARARGS,
-     "dual_quaternion(start, joint, weight, pivot, V, J, F, dq, rigid, stretch, points, per_frame, normals, "
-     "per_frame_normals, out, out_n, is_double) -> False if a blended stretch is singular"},
+     "dual_quaternion(start, joint, weight, pivot, V, J, F, points, per_frame, normals, per_frame_normals, out, "
+     "out_n, is_double, dq, rigid, stretch) -> False if a blended stretch is singular"},
     {"center_of_rotation", py_center_of_rotation, METH_VARARGS,
-     "center_of_rotation(start, joint, weight, pivot, V, J, F, mats, quats, normal_mats, centers, points, "
-     "per_frame, normals, per_frame_normals, out, out_n, is_double)"},
+     "center_of_rotation(start, joint, weight, pivot, V, J, F, points, per_frame, normals, per_frame_normals, "
+     "out, out_n, is_double, mats, quats, normal_mats, centers)"},
     {NULL, NULL, 0, NULL},
 };
 
