@@ -269,6 +269,13 @@ def _check_method(method):
         raise InputError(f"method: expected one of {', '.join(METHODS)} or None (the asset's own), got {method!r}")
 
 
+def _times(times):
+    t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+    if t.ndim != 1 or not np.isfinite(t).all():
+        raise InputError(f"times: expected finite seconds of shape (F,), got shape {t.shape}")
+    return t
+
+
 def evaluate(scene: Scene, mesh: Mesh, times, *, method=None, normals=False, progress=None):
     """World-space points ``(F, V, 3)`` float32 of ``mesh`` at ``times`` (seconds).
 
@@ -283,9 +290,7 @@ def evaluate(scene: Scene, mesh: Mesh, times, *, method=None, normals=False, pro
     when the mesh is done.
     """
     _check_method(method)
-    t = np.atleast_1d(np.asarray(times, dtype=np.float64))
-    if t.ndim != 1 or not np.isfinite(t).all():
-        raise InputError(f"times: expected finite seconds of shape (F,), got shape {t.shape}")
+    t = _times(times)
     frames = t.shape[0]
     want_normals = normals and (mesh.normals is not None or mesh.normal_samples is not None)
 
@@ -399,13 +404,12 @@ def _to_bind_space(matrix, a, *, normals=False):
     return out if one is None else np.broadcast_to(out, a.shape)
 
 
-def _skin(scene, mesh, t, pts, nrm, method):
-    from animkit.anim import skinning
-
-    skin = mesh.skin
+def _rig_xforms(scene, mesh, t, method, used):
+    """``(xf (F, J, 4, 4), fold, skel_to_world (F, 4, 4))``: the skinning transforms of
+    ``mesh``'s rig at ``t`` for the joints ``used`` (any others inert), premultiplied by the
+    skeleton's world transform when ``fold`` (then skinned points are world points), else
+    ``skel_to_world`` is still to be applied to them."""
     rig = scene.rigs[mesh.rig]
-    method = method or skin.method
-    used = skin.used_joints()
     skeleton = rig.skeleton
     track = rig.local_to_world
     skel_to_world = track.at(t)
@@ -426,6 +430,15 @@ def _skin(scene, mesh, t, pts, nrm, method):
         xf = np.broadcast_to(xf, (t.shape[0],) + xf.shape[1:])
     else:
         xf = _pose(scene, mesh, t, to_world)
+    return xf, fold, skel_to_world
+
+
+def _skin(scene, mesh, t, pts, nrm, method):
+    from animkit.anim import skinning
+
+    skin = mesh.skin
+    method = method or skin.method
+    xf, fold, skel_to_world = _rig_xforms(scene, mesh, t, method, skin.used_joints())
     # geomBindTransform first: mesh space → skeleton space at bind time.
     bound = _to_bind_space(skin.geom_bind, pts)
     bound_n = None if nrm is None else _to_bind_space(skin.geom_bind, nrm, normals=True)
@@ -450,6 +463,62 @@ def _skin(scene, mesh, t, pts, nrm, method):
     out = _transform(skel_to_world, skinned)
     out_n = None if skinned_n is None else _transform_normals(skel_to_world, skinned_n)
     return out, out_n
+
+
+def evaluate_meshes(scene: Scene, times, *, method=None, progress=None) -> dict:
+    """World-space points of every mesh of ``scene``: path → ``(F, V, 3)`` float32, each what
+    ``evaluate(scene, mesh, times, method=method)`` returns.
+
+    The skinned meshes of one rig that share the skinning method (LBS or DQS) and the number of
+    influences per point, and have no blend shapes or time-sampled points (a character's usual
+    parts), are skinned in one call: one set of influences for all of them, one pass of the
+    kernel (a vertex's result depends on its own influences only, so it is the same). ``progress``
+    is called with 1 per mesh.
+    """
+    _check_method(method)
+    t = _times(times)
+    groups = {}
+    for mesh in scene.meshes:
+        chosen = method or (mesh.skin.method if mesh.skin is not None else None)
+        if mesh.skin is not None and chosen != "cor" and not mesh.blend_shapes and mesh.point_samples is None:
+            infl = mesh.skin.influences
+            groups.setdefault((mesh.rig, chosen, infl.indices.shape[1]), []).append(mesh)
+    together = {}
+    for (_, chosen, _), members in groups.items():
+        if len(members) > 1:
+            together.update(zip((id(m) for m in members), _skin_together(scene, members, t, chosen)))
+    out = {}
+    for mesh in scene.meshes:
+        if id(mesh) in together:
+            out[mesh.path] = together[id(mesh)]
+            if progress is not None:
+                progress(1)
+        else:
+            out[mesh.path] = evaluate(scene, mesh, t, method=method, progress=progress)
+    return out
+
+
+def _skin_together(scene, meshes, t, method):
+    """World points of ``meshes`` (skinned, one rig, one method, one influence count, no blend
+    shapes, rest points only) by one skinning call over all their points."""
+    from animkit.anim import skinning
+
+    frames = t.shape[0]
+    used = np.unique(np.concatenate([m.skin.used_joints() for m in meshes]))
+    xf, fold, skel_to_world = _rig_xforms(scene, meshes[0], t, method, used)
+    # The same per-mesh geomBindTransform step as evaluate's, on each mesh's one rest frame.
+    bound = np.concatenate([_static(_to_bind_space(m.skin.geom_bind, np.broadcast_to(m.points, (frames,) + m.points.shape)))
+                            for m in meshes])
+    idx = np.concatenate([m.skin.influences.indices for m in meshes])
+    w = np.concatenate([m.skin.influences.weights for m in meshes])
+    skinned, _ = _skin_frames(_skin_fn(method, skinning), np.broadcast_to(bound, (frames,) + bound.shape), None,
+                              idx, w, xf, None)
+    ends = np.cumsum([m.vertex_count for m in meshes]).tolist()
+    out = []
+    for a, b in zip([0] + ends[:-1], ends):
+        part = np.ascontiguousarray(skinned[:, a:b])
+        out.append(np.ascontiguousarray(part if fold else _transform(skel_to_world, part), dtype=np.float32))
+    return out
 
 
 #: rig → (key, skinning transforms) of its last evaluation, and scene → {rig index: joints its

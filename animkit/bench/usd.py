@@ -75,9 +75,9 @@ def _interleaved_medians(fns, repeat):
 
 
 def _bake_scene(scene, seconds):
-    from animkit.scene import evaluate
+    from animkit.scene import evaluate_meshes
 
-    return {m.path: evaluate(scene, m, seconds) for m in scene.meshes}
+    return evaluate_meshes(scene, seconds)
 
 
 def run(*, data_dir, quick, report):

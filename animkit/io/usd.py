@@ -38,7 +38,7 @@ from animkit.anim.influences import Influences
 from animkit.anim.skeleton import Skeleton
 from animkit.atomic import atomic_path
 from animkit.errors import FormatError, InputError
-from animkit.scene import CORNER, VERTEX, Mesh, Rig, Scene, Skin, TransformTrack, evaluate
+from animkit.scene import CORNER, VERTEX, Mesh, Rig, Scene, Skin, TransformTrack, evaluate_meshes
 
 _QUAT_BUFFER_IS_XYZW = bool(np.asarray(Vt.QuatfArray([Gf.Quatf(1.0, 0.0, 0.0, 0.0)]))[0, 3] == 1.0)
 
@@ -393,7 +393,8 @@ def _primvar_values(prim, names, attr_fallback=None):
 def _read_mesh(prim, tcps, up, rig_of, xform_times=None, *, geometry=True):
     """A ``Mesh`` of ``prim``. ``geometry=False`` (``bake``, which returns points only) reads
     what the points need and nothing else: no faces, normals or UVs (the mesh gets empty
-    connectivity and none of them), which is most of a mesh's read time."""
+    connectivity and none of them), which is most of a mesh's read time, and for a skinned mesh
+    no world transform (it gets the identity)."""
     mesh = UsdGeom.Mesh(prim)
     name = _Name(prim)
     topology = _read_topology(mesh, name) if geometry else None
@@ -418,8 +419,11 @@ def _read_mesh(prim, tcps, up, rig_of, xform_times=None, *, geometry=True):
         prim, mesh, name, count, topology, codes if point_samples is not None else None)
     rig, skin = rig_of(prim, count)
     blend_shapes = _read_blend_shapes(prim, count) if rig is not None else ()
+    # Skinned points never use the mesh's own transform: a points-only read leaves it unread.
+    placed = skin is None or topology is not None
     return Mesh(
-        path=str(prim.GetPath()), points=points, local_to_world=_world_track(prim, tcps, up, xform_times),
+        path=str(prim.GetPath()), points=points,
+        local_to_world=_world_track(prim, tcps, up, xform_times) if placed else _UNPLACED,
         point_times=point_times, point_samples=point_samples, rig=rig, skin=skin, blend_shapes=blend_shapes,
         **surface,
     )
@@ -429,6 +433,9 @@ def _read_only(a):
     a.flags.writeable = False
     return a
 
+
+#: The world transform given to a skinned mesh read without its geometry (unused by skinning).
+_UNPLACED = TransformTrack.constant()
 
 #: The surface fields of a mesh read without its geometry (``_read_mesh(geometry=False)``).
 _NO_SURFACE = {"faces": _read_only(np.zeros((0, 3), np.int32)), "triangle_face": _read_only(np.zeros(0, np.int32)),
@@ -703,12 +710,13 @@ def bake(path, times=None, method=None, *, progress=None) -> dict:
     ``progress`` is called with 1 per mesh baked.
 
     Only what the points need is read: the meshes' faces, normals and UVs are not (nor checked,
-    as ``load`` checks them), except for "cor", whose centers of rotation need the triangles.
+    as ``load`` checks them), except for "cor", whose centers of rotation need the triangles; nor
+    the world transform of a skinned mesh (its points live in its skeleton's space). The skinned
+    meshes of one rig are skinned together (``scene.evaluate_meshes``).
     """
     scene = _read_scene(path, geometry=method == "cor")
     codes = time_codes(scene) if times is None else np.atleast_1d(np.asarray(times, dtype=np.float64))
-    seconds = codes / scene.frames_per_second
-    return {m.path: evaluate(scene, m, seconds, method=method, progress=progress) for m in scene.meshes}
+    return evaluate_meshes(scene, codes / scene.frames_per_second, method=method, progress=progress)
 
 
 def usdskel_bake_stage(path, codes, *, skinning_method=None):

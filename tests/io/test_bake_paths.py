@@ -59,3 +59,58 @@ def test_a_points_only_read_keeps_what_evaluation_needs_and_reads_no_surface():
         np.testing.assert_array_equal(a.skin.influences.indices, b.skin.influences.indices)
         assert b.faces.shape == (0, 3) and b.normals is None and b.uvs is None
         assert a.faces.shape[0] > 0 and a.normals is not None
+
+
+def _pieces_scene(*, clip, method, geom_bind, skel_to_world, pieces=4):
+    """A Scene of ``pieces`` skinned meshes cut from one synthetic tube, all bound to one rig."""
+    from animkit.anim import synthetic
+    from animkit.scene import Mesh, Rig, Scene, TransformTrack
+
+    rig, anim = synthetic.joint_chain(rings=12, joints=6)
+    empty3, empty = np.zeros((0, 3), np.int32), np.zeros(0, np.int32)
+    meshes = []
+    for k, rows in enumerate(np.array_split(np.arange(rig.points.shape[0]), pieces)):
+        skin = Skin(Influences(rig.indices[rows], rig.weights[rows]), geom_bind, method)
+        meshes.append(Mesh(f"/Piece{k}", rig.points[rows].astype(np.float32), empty3, empty, empty3, empty,
+                           TransformTrack.constant(), rig=0, skin=skin))
+    world = TransformTrack(np.array([0.0, 2.0]), np.stack([np.eye(4), skel_to_world]))
+    return Scene(tuple(meshes), (Rig("/Skel", rig.skeleton, anim if clip else None, world),)), anim.times
+
+
+@pytest.mark.parametrize("method", ["lbs", "dqs"])
+@pytest.mark.parametrize("clip", [True, False])
+@pytest.mark.parametrize("stretched", [False, True])
+def test_meshes_of_one_rig_skinned_together_equal_each_evaluated_alone(method, clip, stretched):
+    # One skinning call over all the pieces' points: each vertex's arithmetic is its own, so
+    # the pieces must be bit-equal to evaluating each mesh on its own. A stretched skeleton
+    # transform takes DQS's path that applies it after skinning; a geomBindTransform and the
+    # rest pose (no clip) take theirs.
+    from animkit.scene import evaluate, evaluate_meshes
+
+    geom_bind = np.eye(4)
+    geom_bind[:3, 3] = [0.5, -0.25, 0.125]
+    skel_to_world = np.diag([1.0, 2.0, 1.0, 1.0]) if stretched else np.eye(4)
+    skel_to_world[:3, 3] = [1.0, 2.0, 3.0]
+    scene, keys = _pieces_scene(clip=clip, method=method, geom_bind=geom_bind, skel_to_world=skel_to_world)
+    times = np.linspace(keys[0], keys[-1], 7)
+    done = []
+    together = evaluate_meshes(scene, times, progress=done.append)
+    assert list(together) == [m.path for m in scene.meshes] and done == [1] * len(scene.meshes)
+    for mesh in scene.meshes:
+        alone = evaluate(scene, mesh, times)
+        assert together[mesh.path].dtype == np.float32 and together[mesh.path].flags.c_contiguous
+        np.testing.assert_array_equal(together[mesh.path], alone)
+
+
+def test_skinning_together_keeps_meshes_of_other_influence_counts_and_blend_shapes_apart():
+    # skel_lbs.usda: one rig, meshes of 3 and of 2 influences per point (the latter skinned
+    # together); skel_blendshapes.usda: a blend-shape mesh evaluated on its own.
+    from animkit.io import usd
+    from animkit.scene import evaluate, evaluate_meshes
+
+    for asset in ("skel_lbs.usda", "skel_blendshapes.usda"):
+        scene = usd.load(shared_file("usd", asset))
+        times = usd.time_codes(scene) / scene.frames_per_second
+        together = evaluate_meshes(scene, times)
+        for mesh in scene.meshes:
+            np.testing.assert_array_equal(together[mesh.path], evaluate(scene, mesh, times))
