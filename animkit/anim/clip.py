@@ -69,7 +69,8 @@ class Clip:
         names = tuple(str(n) for n in self.joint_names)
         t = _channel("translations", self.translations, keys, 3)
         r = _channel("rotations", self.rotations, keys, 4)
-        s = _channel("scales", self.scales, keys, 3, fill=np.ones_like(t))
+        s = _channel("scales", self.scales, keys, 3)
+        s = np.ones_like(t) if s is None else s
         for field, a in (("translations", t), ("rotations", r), ("scales", s)):
             if a.shape[1] != len(names):
                 raise InputError(f"{field}: {a.shape[1]} joints but joint_names has {len(names)}")

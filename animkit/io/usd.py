@@ -170,8 +170,10 @@ def _values_at(attr, codes, own_codes=None):
             own_codes = list(attr.GetTimeSamples())
         if len(stack) == 1 and own_codes == codes:
             samples = stack[0].GetInfo("timeSamples")
-            if sorted(samples) == codes:
-                values = [samples[c] for c in codes]
+            keys = list(samples)
+            if keys == codes or sorted(keys) == codes:
+                # pxr builds the dictionary in time order: its values are then the keys' in order.
+                values = list(samples.values()) if keys == codes else [samples[c] for c in codes]
                 kind = type(values[0]) if values else None
                 # A blocked sample or a value of another type takes the resolved path.
                 if kind is not None and kind.__module__.startswith("pxr") and len(set(map(type, values))) == 1:
@@ -254,7 +256,8 @@ def _stacked(values, count, width):
     ``width`` components each: their buffers joined as bytes and converted once (~2x faster
     than ``np.array`` of the list, which converts each array on its own); None when they are
     not all that (a missing or ragged key, mixed types), for the caller to name the bad key."""
-    if not values or len(set(map(type, values))) != 1 or any(v is None or len(v) != count for v in values):
+    # map() walks the keys in C: a generator's per-key Python step cost more than the join.
+    if not values or len(set(map(type, values))) != 1 or values[0] is None or set(map(len, values)) != {count}:
         return None
     try:
         flat = np.frombuffer(b"".join(values), np.asarray(values[0]).dtype)
@@ -284,6 +287,8 @@ def _read_clip(anim_prim, skeleton, tcps):
     samples = codes or [Usd.TimeCode.Default()]
     known = set(skeleton.names)
     keep = np.array([j in known for j in joints], dtype=bool)  # joints the skeleton lacks are ignored, as UsdSkel does
+    if keep.all():
+        keep = slice(None)  # every joint kept (the usual case): no copy of the keys
     count = len(joints)
 
     def read(field, width):
@@ -321,7 +326,8 @@ def _read_clip(anim_prim, skeleton, tcps):
     weights = read("blendShapeWeights", 1)[..., 0] if shapes else None
     seconds = np.array(codes, dtype=np.float64) / tcps if codes else np.zeros(1)
     try:
-        return Clip(seconds, tuple(j for j, k in zip(joints, keep) if k), translations, rotations, scales,
+        kept = joints if isinstance(keep, slice) else [j for j, k in zip(joints, keep) if k]
+        return Clip(seconds, tuple(kept), translations, rotations, scales,
                     tuple(shapes), weights)
     except InputError as exc:
         raise FormatError(f"animation {name}: {exc}") from None

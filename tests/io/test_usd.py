@@ -319,3 +319,23 @@ def test_unreadable_and_missing_files(tmp_path):
 def test_unknown_method_is_rejected():
     with pytest.raises(InputError, match="method"):
         usd.bake(shared_file("usd", "skinned_arm.usda"), method="quaternion")
+
+
+def test_animation_joints_the_skeleton_lacks_are_ignored_as_usdskel_does(tmp_path):
+    # An extra joint, first in the animation's order, with its own (wild) keys: UsdSkel drops
+    # it by name; the clip must neither carry it nor shift the others' channels.
+    path = author_arm(tmp_path / "ghost.usda", anim_joints=["shoulder/elbow/hand", "shoulder", "shoulder/elbow"])
+    stage = Usd.Stage.Open(str(path))
+    anim = stage.GetPrimAtPath("/Arm/Skel/Anim")
+    joints = anim.GetAttribute("joints")
+    joints.Set(["ghost"] + list(joints.Get()))
+    extra = {"translations": Gf.Vec3f(9, 9, 9), "rotations": Gf.Quatf(0, 1, 0, 0), "scales": Gf.Vec3h(3, 3, 3)}
+    for name, value in extra.items():
+        attr = anim.GetAttribute(name)
+        for t in attr.GetTimeSamples() or [Usd.TimeCode.Default()]:
+            attr.Set(type(attr.Get(t))([value] + list(attr.Get(t))), t)
+    stage.GetRootLayer().Save()
+    scene = _compare(path)
+    assert scene.rigs[0].clip.joint_names == ("shoulder/elbow/hand", "shoulder", "shoulder/elbow")
+    baked = usd.bake(path)["/Arm/Mesh"]
+    np.testing.assert_array_equal(baked, evaluate(scene, scene.meshes[0], scene.frame_times()))
