@@ -140,7 +140,7 @@ static void *take_vertices(Buffers *b, PyObject *obj, int writable, const Influe
  * loops over contiguous frames that the compiler vectorizes; per-vertex values live in
  * (components, FB) local arrays. */
 
-#define FB 32
+#define FB 16
 
 #define MATH(T)                                                                                                         \
                                                                                                                         \
@@ -322,9 +322,17 @@ MATH(double)
         const int fb = F - f0 < FB ? (int)(F - f0) : FB;                                            \
         for (Py_ssize_t v0 = 0; v0 < (in)->vertices; v0 += VB) {                                    \
             const Py_ssize_t v1 = v0 + VB < (in)->vertices ? v0 + VB : (in)->vertices;              \
-            for (Py_ssize_t v = v0; v < v1; v++) {                                                  \
-                const int64_t first = (in)->start[v], last = (in)->start[v + 1];                    \
-                __VA_ARGS__                                                                         \
+            if (fb == FB) { /* a full block: every frame loop has a constant trip count */          \
+                const int fb = FB;                                                                  \
+                for (Py_ssize_t v = v0; v < v1; v++) {                                              \
+                    const int64_t first = (in)->start[v], last = (in)->start[v + 1];                \
+                    __VA_ARGS__                                                                     \
+                }                                                                                   \
+            } else {                                                                                \
+                for (Py_ssize_t v = v0; v < v1; v++) {                                              \
+                    const int64_t first = (in)->start[v], last = (in)->start[v + 1];                \
+                    __VA_ARGS__                                                                     \
+                }                                                                                   \
             }                                                                                       \
             for (int i = 0; i < fb; i++) {                                                          \
                 memcpy((out) + (f0 + i) * vo + 3 * v0, tile + i * VB * 3, (size_t)(v1 - v0) * 3 * sizeof(T)); \
