@@ -13,7 +13,8 @@ quaternions, y up, seconds). Nothing here knows about USD.
 ``evaluate(scene, mesh, times)`` turns one mesh into world-space points ``(F, V, 3)`` float32 —
 blend shapes first, then skinning (LBS, DQS or CoR), then the rig's world transform — doing only
 the work the mesh needs (no skinning for a mesh without a skin, no blend shapes when every weight
-is 0, only the joints some vertex is bound to).
+is 0, only the joints some vertex is bound to). ``evaluate_meshes(scene, times)`` does it for every
+mesh, skinning the meshes of one rig that allow it in one call (same results, bit for bit).
 """
 
 from __future__ import annotations

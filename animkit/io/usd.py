@@ -22,7 +22,9 @@ vertex/varying → one per point, faceVarying → one per face corner, uniform/c
 corners/points), UVs from ``primvars:st`` (same rules), influences, geomBindTransform, blend
 shapes with in-betweens and the skinning method (``primvars:skel:skinningMethod``, inherited).
 Only ``Mesh`` prims are read (UsdSkel also deforms curves and rigid gprims; animkit has no use
-for them). A mesh outside every SkelRoot is not skinned, as in UsdSkel.
+for them). A mesh outside every SkelRoot is not skinned, as in UsdSkel. ``bake``, which returns
+points only, reads less: no faces (unless "cor" needs them), normals, UVs, nor a skinned mesh's
+own transform.
 """
 
 from __future__ import annotations
