@@ -16,7 +16,13 @@ Shared contract of ``lbs``, ``dqs`` and ``cor``:
 - Bad input raises InputError naming the offending vertex (indices out of range, NaN weights,
   shape mismatches) or argument (frame counts of points, normals and transforms that differ).
 
-How the work is organised: a *plan* of the influences is built once and memoized (keyed by a
+How the work is organised: with the compiled kernels (``animkit/native/_skin.c``, the default
+when built) each call is one fused pass per vertex over its non-zero influences (the plan's CSR
+``csr``), all frames at once, in the points' dtype; the joints' matrices, (dual) quaternions and
+stretches are prepared here per call. The NumPy path below is the reference and the fallback
+(``ANIMKIT_NO_NATIVE=1`` or no compiler); tests compare the two.
+
+The NumPy path: a *plan* of the influences is built once and memoized (keyed by a
 cheap checksum of indices, weights and joint count, confirmed by comparing the arrays). Joints
 that no vertex uses are dropped (their transforms are never read), zero-weight slots vanish, and the vertices are ordered into
 contiguous blocks: single-influence vertices by joint (they take a rigid path: one small
@@ -41,7 +47,7 @@ products over all frames at once:
   Single-influence vertices move rigidly by their joint (one product, no blend, no
   normalization). Results are assembled in plan order and put in vertex order by one gather.
 
-The three functions run NumPy's OpenBLAS on one thread (``serial_blas``: these products are
+The NumPy path runs NumPy's OpenBLAS on one thread (``serial_blas``: these products are
 small, and threads that wait for each other on a busy machine cost 10x), keep their big
 temporaries in per-thread work arrays (``_scratch``: fresh multi-MB arrays page-fault on every
 call) and run the per-vertex rotations by cache-sized blocks of frames (``_in_frame_blocks``).
