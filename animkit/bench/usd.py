@@ -7,10 +7,11 @@ writes the points into an in-memory layer; reading them back is not timed, which
 Medians of interleaved repeated runs in the same process; the error column is animkit's deviation from
 USD's bake (max over frames and points, as a fraction of the bounding-box diagonal).
 
-Besides the shared assets (``DATA/usd``), every run writes two bigger characters through pxr
+Besides the shared assets (``DATA/usd``), every run writes synthetic characters through pxr
 (``usd.write_skinned_mesh``: a 35k-point tube with 4 influences per point and a 100-frame clip,
-classic and dual-quaternion skinning) into a temporary folder, so that the goal is measured on
-more than CesiumMan. Both sides open the file cold in each run: for a big text (.usda) asset the
+classic and dual-quaternion skinning, and a CesiumMan-sized tube authored as 10 meshes, the
+per-mesh costs' worst case) into a temporary folder, so that the goal is measured on more than
+CesiumMan. Both sides open the file cold in each run: for a big text (.usda) asset the
 parse, paid by both, dominates and bounds the ratio.
 """
 
@@ -35,6 +36,12 @@ GOAL_MIN_POINTS = 1000
 SYNTHETIC_FRAMES = 100
 SYNTHETIC_FPS = 50.0
 
+#: The character in parts: joint_chain's tube of SYNTHETIC_PARTS_RINGS rings (3,458 points, about
+#: CesiumMan's 3,273), cut into SYNTHETIC_PARTS bands of rings, one mesh each, on one skeleton
+#: (3,904 points written: each seam's ring is in both its parts).
+SYNTHETIC_PARTS = 10
+SYNTHETIC_PARTS_RINGS = 72
+
 
 def _assets(data_dir):
     folder = Path(data_dir) / "usd"
@@ -44,17 +51,27 @@ def _assets(data_dir):
 
 
 def _synthetic_assets(folder):
-    """UsdSkel files (LBS and DQS) of a character bigger than the shared ones, authored through
-    pxr into ``folder``, so that the goal is checked beyond CesiumMan's 3,273 points."""
+    """UsdSkel files authored through pxr into ``folder``, so that the goal is checked beyond
+    CesiumMan (3,273 points in one mesh): a bigger character (LBS and DQS) and one as big as
+    CesiumMan in several meshes."""
     from animkit.anim.synthetic import joint_chain
     from animkit.io import usd
 
     rig, clip = joint_chain()
     keyed = clip.sample(np.arange(SYNTHETIC_FRAMES) / SYNTHETIC_FPS)
-    return [usd.write_skinned_mesh(Path(folder) / f"synthetic_chain_{method}.usdc", rig.points, rig.faces,
-                                   rig.skeleton, rig.indices, rig.weights, keyed, method=method,
-                                   frames_per_second=SYNTHETIC_FPS)
-            for method in ("lbs", "dqs")]
+    paths = [usd.write_skinned_mesh(Path(folder) / f"synthetic_chain_{method}.usdc", rig.points, rig.faces,
+                                    rig.skeleton, rig.indices, rig.weights, keyed, method=method,
+                                    frames_per_second=SYNTHETIC_FPS)
+             for method in ("lbs", "dqs")]
+    small, clip = joint_chain(rings=SYNTHETIC_PARTS_RINGS)
+    keyed = clip.sample(np.arange(SYNTHETIC_FRAMES) / SYNTHETIC_FPS)
+    # Bands of rings along the tube (faces in the order of their first point): neighbouring
+    # parts share only the ring at their seam, which each part then holds a copy of.
+    parts = np.array_split(np.argsort(small.faces.min(axis=1), kind="stable"), SYNTHETIC_PARTS)
+    paths.append(usd.write_skinned_mesh(Path(folder) / f"synthetic_parts{SYNTHETIC_PARTS}_lbs.usdc", small.points,
+                                        small.faces, small.skeleton, small.indices, small.weights, keyed,
+                                        frames_per_second=SYNTHETIC_FPS, parts=parts))
+    return paths
 
 
 def _interleaved_medians(fns, repeat):
@@ -106,7 +123,8 @@ def run(*, data_dir, quick, report):
     )
     table.notes.append(
         f"synthetic_chain_*: animkit.anim.synthetic.joint_chain ({SYNTHETIC_FRAMES} frames at "
-        f"{SYNTHETIC_FPS:g} fps, every frame keyed), written by usd.write_skinned_mesh into a temporary folder"
+        f"{SYNTHETIC_FPS:g} fps, every frame keyed), written by usd.write_skinned_mesh into a temporary folder; "
+        f"synthetic_parts{SYNTHETIC_PARTS}_lbs: its {SYNTHETIC_PARTS_RINGS}-ring tube as {SYNTHETIC_PARTS} meshes on one skeleton"
     )
     table.notes.append(
         f"goal: speed-up ≥ {GOAL_SPEEDUP:g}× for assets with > {GOAL_MIN_POINTS} points: "

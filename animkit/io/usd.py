@@ -937,7 +937,7 @@ def _joint_paths(skeleton):
 
 
 def write_skinned_mesh(path, points, faces, skeleton, indices, weights, clip=None, *, method="lbs",
-                       frames_per_second=24.0, meters_per_unit=0.01):
+                       frames_per_second=24.0, meters_per_unit=0.01, parts=None):
     """Write one skinned mesh with its skeleton (and animation) as a UsdSkel asset that
     ``load`` — and usdview, ``UsdSkel.BakeSkinning`` — read back.
 
@@ -948,6 +948,10 @@ def write_skinned_mesh(path, points, faces, skeleton, indices, weights, clip=Non
     or None for the rest pose. ``method`` "lbs" or "dqs" becomes
     ``primvars:skel:skinningMethod``. Layout: SkelRoot ``/Root`` with ``Skeleton``,
     ``Skeleton/Animation`` and ``Mesh``; y up. The file appears complete or not at all.
+
+    ``parts``: a character authored in pieces. A sequence of index arrays into ``faces``; part
+    ``k`` becomes its own mesh ``/Root/Mesh_<k>`` (instead of ``Mesh``) with the points its
+    faces use, in their order, and their influences.
     """
     from animkit.anim.influences import check_influences
 
@@ -961,6 +965,15 @@ def write_skinned_mesh(path, points, faces, skeleton, indices, weights, clip=Non
     if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu" or (f.size and (f.min() < 0 or f.max() >= p.shape[0])):
         raise InputError(f"faces: expected (T, 3) integer triangles indexing the {p.shape[0]} points")
     idx, w = check_influences(indices, weights, joint_count=skeleton.joint_count, vertex_count=p.shape[0])
+    meshes = [("Mesh", p, f, idx, w)]
+    if parts is not None:
+        meshes = []
+        for k, part in enumerate(parts):
+            rows = np.asarray(part)
+            if rows.ndim != 1 or rows.dtype.kind not in "iu" or (rows.size and (rows.min() < 0 or rows.max() >= f.shape[0])):
+                raise InputError(f"parts[{k}]: expected a 1-D integer array of face indices in [0, {f.shape[0]})")
+            used, corners = np.unique(f[rows], return_inverse=True)
+            meshes.append((f"Mesh_{k}", p[used], corners.reshape(-1, 3), idx[used], w[used]))
     joints = _joint_paths(skeleton)
     if clip is not None:
         missing = [n for n in clip.joint_names if n not in set(skeleton.names)]
@@ -991,19 +1004,20 @@ def write_skinned_mesh(path, points, faces, skeleton, indices, weights, clip=Non
                     for attr, kind, values in channels:
                         attr.Set(kind.FromNumpy(values[i]), code)
             UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
-        mesh = UsdGeom.Mesh.Define(stage, "/Root/Mesh")
-        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(p))
-        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(f.shape[0], 3, np.int32)))
-        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(f, dtype=np.int32).reshape(-1)))
-        binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
-        binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
-        k = idx.shape[1]
-        binding.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(np.ascontiguousarray(idx).reshape(-1)))
-        binding.CreateJointWeightsPrimvar(False, k).Set(
-            Vt.FloatArray.FromNumpy(np.ascontiguousarray(w, dtype=np.float32).reshape(-1)))
-        binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
-        if method == "dqs":
-            binding.CreateSkinningMethodAttr().Set(UsdSkel.Tokens.dualQuaternion)
+        for name, mp, mf, midx, mw in meshes:
+            mesh = UsdGeom.Mesh.Define(stage, f"/Root/{name}")
+            mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+            mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(mp)))
+            mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(mf.shape[0], 3, np.int32)))
+            mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(mf, dtype=np.int32).reshape(-1)))
+            binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+            binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
+            k = midx.shape[1]
+            binding.CreateJointIndicesPrimvar(False, k).Set(Vt.IntArray.FromNumpy(np.ascontiguousarray(midx).reshape(-1)))
+            binding.CreateJointWeightsPrimvar(False, k).Set(
+                Vt.FloatArray.FromNumpy(np.ascontiguousarray(mw, dtype=np.float32).reshape(-1)))
+            binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
+            if method == "dqs":
+                binding.CreateSkinningMethodAttr().Set(UsdSkel.Tokens.dualQuaternion)
         layer.Save()
     return path

@@ -79,3 +79,34 @@ def test_write_skinned_mesh_rejects_bad_input_naming_it(tmp_path):
     with pytest.raises(InputError, match="indices"):
         usd.write_skinned_mesh(tmp_path / "chain.usda", rig.points, rig.faces, rig.skeleton, rig.indices + 6, *args[4:])
     assert not (tmp_path / "chain.usda").exists()  # nothing half-written
+
+
+@pytest.mark.parametrize("method", ["lbs", "dqs"])
+def test_a_rig_written_in_parts_skins_each_part_as_usd_does_and_as_the_whole(tmp_path, method):
+    rig, clip = _small_chain()
+    parts = np.array_split(np.arange(rig.faces.shape[0]), 3)
+    path = usd.write_skinned_mesh(tmp_path / "parts.usdc", rig.points, rig.faces, rig.skeleton, rig.indices,
+                                  rig.weights, clip, method=method, frames_per_second=10.0, parts=parts)
+    whole = usd.bake(usd.write_skinned_mesh(tmp_path / "whole.usdc", rig.points, rig.faces, rig.skeleton,
+                                            rig.indices, rig.weights, clip, method=method,
+                                            frames_per_second=10.0))["/Root/Mesh"]
+    ours, reference = usd.bake(path), usd.usdskel_bake(path)
+    assert sorted(ours) == sorted(reference) == [f"/Root/Mesh_{k}" for k in range(3)]
+    scene = usd.load(path)
+    for k, rows in enumerate(parts):
+        used = np.unique(rig.faces[rows])
+        mesh = scene.mesh(f"/Root/Mesh_{k}")
+        # Each part holds the points its faces use, with their influences, and the same faces.
+        np.testing.assert_array_equal(mesh.points, rig.points[used].astype(np.float32))
+        np.testing.assert_array_equal(used[mesh.faces], rig.faces[rows])
+        ref, _, baked = reference[mesh.path]
+        np.testing.assert_allclose(ours[mesh.path], ref, rtol=0, atol=POINT_TOL * diagonal(ref))
+        # A vertex's skinning depends on its own influences only: exactly the whole mesh's.
+        np.testing.assert_array_equal(ours[mesh.path], whole[:, used])
+
+
+def test_parts_must_index_the_faces(tmp_path):
+    rig, clip = _small_chain()
+    with pytest.raises(InputError, match=r"parts\[1\]: expected a 1-D integer array of face indices"):
+        usd.write_skinned_mesh(tmp_path / "bad.usda", rig.points, rig.faces, rig.skeleton, rig.indices,
+                               rig.weights, parts=[np.arange(3), np.array([rig.faces.shape[0]])])
