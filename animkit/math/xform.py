@@ -36,26 +36,25 @@ def _affine(m, name, dtype):
     return m
 
 
+#: Cofactor (i, j) of a 3×3 matrix, row-major: ``a[p] a[q] − a[r] a[s]`` for the flattened
+#: indices (p, q, r, s) in row 3i + j (the 2×2 minors with their signs folded into the order).
+_COFACTOR_TERMS = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6],
+                            [2, 7, 1, 8], [0, 8, 2, 6], [1, 6, 0, 7],
+                            [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]])
+
+
 def _cofactors(a):
     """Cofactor matrix of (..., 3, 3) ``a`` and its determinant: ``a⁻¹ = cof(a)ᵀ / det``.
 
     Written out (rather than ``np.linalg.inv``) because for batches of 3×3 matrices it is
     several times faster and gives the inverse transpose (``cof / det``) without a transpose.
+    All nine cofactors come from one gather of their factors (a handful of array operations
+    instead of one per entry: most of the cost for the small batches of a skeleton).
     """
-    a00, a01, a02 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2]
-    a10, a11, a12 = a[..., 1, 0], a[..., 1, 1], a[..., 1, 2]
-    a20, a21, a22 = a[..., 2, 0], a[..., 2, 1], a[..., 2, 2]
-    c = np.empty(a.shape, a.dtype)
-    c[..., 0, 0] = a11 * a22 - a12 * a21
-    c[..., 0, 1] = a12 * a20 - a10 * a22
-    c[..., 0, 2] = a10 * a21 - a11 * a20
-    c[..., 1, 0] = a02 * a21 - a01 * a22
-    c[..., 1, 1] = a00 * a22 - a02 * a20
-    c[..., 1, 2] = a01 * a20 - a00 * a21
-    c[..., 2, 0] = a01 * a12 - a02 * a11
-    c[..., 2, 1] = a02 * a10 - a00 * a12
-    c[..., 2, 2] = a00 * a11 - a01 * a10
-    det = a00 * c[..., 0, 0] + a01 * c[..., 0, 1] + a02 * c[..., 0, 2]
+    flat = a.reshape(a.shape[:-2] + (9,))
+    f = flat[..., _COFACTOR_TERMS]
+    c = (f[..., 0] * f[..., 1] - f[..., 2] * f[..., 3]).reshape(a.shape)
+    det = flat[..., 0] * c[..., 0, 0] + flat[..., 1] * c[..., 0, 1] + flat[..., 2] * c[..., 0, 2]
     return c, det
 
 

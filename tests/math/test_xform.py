@@ -241,3 +241,27 @@ def test_non_finite_matrix_spoils_only_its_own_points():
     assert np.isnan(got[1, 0]) and np.isfinite(got[[0, 2]]).all() and np.isfinite(got[1, 1:]).all()
     inv = xform.affine_inverse(m)
     assert np.isfinite(inv[[0, 2]]).all() and np.isnan(inv[1]).any()
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_cofactors_are_the_signed_minors_and_det_their_expansion(dtype):
+    # Small integer entries: every product and difference is exact in both precisions, so the
+    # cofactors must equal the textbook (-1)^(i+j) · minor_ij exactly (any batch shape, and a
+    # transposed, non-contiguous view like the ones callers pass).
+    from animkit.math.xform import _cofactors
+
+    rng = np.random.default_rng(7)
+    a = rng.integers(-9, 10, size=(4, 5, 3, 3)).astype(dtype)
+    for view in (a, np.swapaxes(a, -1, -2)):
+        cof, det = _cofactors(view)
+        assert cof.dtype == det.dtype == dtype and cof.shape == view.shape and det.shape == view.shape[:-2]
+        for idx in np.ndindex(view.shape[:-2]):
+            m = view[idx].astype(np.int64)
+            expected = np.array([[(-1) ** (i + j) * _det2(np.delete(np.delete(m, i, axis=0), j, axis=1))
+                                  for j in range(3)] for i in range(3)])
+            np.testing.assert_array_equal(cof[idx], expected)
+            assert det[idx] == m[0] @ expected[0]  # Laplace expansion along the first row
+
+
+def _det2(m):
+    return m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
