@@ -16,12 +16,14 @@ import numpy as np
 from animkit.errors import FormatError
 
 from .entropy import MAX_EXPANSION
+from .quantize import grid_for
 
 SIGNATURE = b"\x89AKC\r\n\x1a\n"
 TRAILER_MAGIC = b"AKCTAIL\x00"
 TRAILER = struct.Struct("<Q8s")
 CHUNK_HEAD = struct.Struct("<4sQ")
 CRC = struct.Struct("<I")
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 #: Written by this version. 2.0 added the FACE chunk's cache method (data_formats/akc.md §FACE);
 #: its files are otherwise laid out as 1.0's, so this reader decodes both majors.
 VERSION = (2, 0)
@@ -77,6 +79,15 @@ class Header:
         values = np.array(lo + hi + (step, bound))
         if not np.isfinite(values).all() or step < 0 or bound < 0 or any(h < l for l, h in zip(lo, hi)):
             raise FormatError("HEAD: grid lo/hi/step/error bound must be finite with lo <= hi, step >= 0")
+        if np.abs(values[:6]).max() > FLOAT32_MAX:
+            raise FormatError("HEAD: grid lo/hi beyond the float32 range (decoded points would be infinite)")
+        # step and error_bound follow from lo, hi and bits (§Quantization); a header whose stored
+        # values disagree was not written by an encoder, and a forged step could send every
+        # decoded point to infinity while all CRCs match.
+        grid = grid_for(lo, hi, bits)
+        if step != grid.step or bound != grid.error_bound():
+            raise FormatError(f"HEAD: step {step!r} / error bound {bound!r} do not follow from lo, hi and "
+                              f"{bits} bits (expected {grid.step!r} / {grid.error_bound()!r})")
         return cls(v, t, g, bits, flags, nbits, lo, hi, step, bound, (major, minor))
 
 

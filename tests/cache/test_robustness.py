@@ -123,6 +123,22 @@ def test_forged_huge_vertex_count_is_rejected_before_allocating(tmp_path, small_
         decode_bytes(tmp_path, rewrite_chunk(small_file, b"HEAD", huge))
 
 
+@pytest.mark.parametrize("field, offset, value", [
+    ("step", 68, 1e300),            # finite, but lo + q·step overflows float32: infinite points
+    ("step", 68, 0.5),              # finite and harmless-looking, but not the grid of lo, hi, bits
+    ("error bound", 76, 1e-9),      # a bound the decoder cannot keep
+    ("lo/hi", 44, 1e39),            # hi[0] beyond float32
+])
+def test_forged_grid_that_does_not_follow_from_the_box_is_rejected(tmp_path, small_file, field, offset, value):
+    # step and error_bound are recomputed from lo, hi and bits (akc.md §HEAD); with the CRC fixed,
+    # only that check stands between a forger and infinite or out-of-bound output.
+    def forge(payload):
+        payload[offset:offset + 8] = struct.pack("<d", value)
+
+    with pytest.raises(FormatError, match="HEAD"):
+        decode_bytes(tmp_path, rewrite_chunk(small_file, b"HEAD", forge))
+
+
 def test_forged_bits_outside_range_is_rejected(tmp_path, small_file):
     def bad_bits(payload):
         payload[16] = 40
