@@ -473,8 +473,9 @@ def evaluate_meshes(scene: Scene, times, *, method=None, progress=None) -> dict:
     The skinned meshes of one rig that share the skinning method (LBS or DQS) and the number of
     influences per point, and have no blend shapes or time-sampled points (a character's usual
     parts), are skinned in one call: one set of influences for all of them, one pass of the
-    kernel (a vertex's result depends on its own influences only, so it is the same). ``progress``
-    is called with 1 per mesh.
+    kernel (a vertex's result depends on its own influences only, so it is the same); their
+    arrays are then views of that call's ``(F, ΣV, 3)`` result, not each C-contiguous.
+    ``progress`` is called with 1 per mesh.
     """
     _check_method(method)
     t = _times(times)
@@ -515,11 +516,11 @@ def _skin_together(scene, meshes, t, method):
     skinned, _ = _skin_frames(_skin_fn(method, skinning), np.broadcast_to(bound, (frames,) + bound.shape), None,
                               idx, w, xf, None)
     ends = np.cumsum([m.vertex_count for m in meshes]).tolist()
-    out = []
-    for a, b in zip([0] + ends[:-1], ends):
-        part = np.ascontiguousarray(skinned[:, a:b])
-        out.append(np.ascontiguousarray(part if fold else _transform(skel_to_world, part), dtype=np.float32))
-    return out
+    if not fold:
+        return [np.ascontiguousarray(_transform(skel_to_world, np.ascontiguousarray(skinned[:, a:b])), dtype=np.float32)
+                for a, b in zip([0] + ends[:-1], ends)]
+    # Views of the one result (a copy per mesh would cost a tenth of the skinning).
+    return [skinned[:, a:b] for a, b in zip([0] + ends[:-1], ends)]
 
 
 #: rig → (key, skinning transforms) of its last evaluation, and scene → {rig index: joints its
