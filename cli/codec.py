@@ -26,8 +26,9 @@ USD_SUFFIXES = (".usd", ".usda", ".usdc")
 @click.option("--normals/--no-normals", default=None,
               help="Store normals (the input's, or computed from the positions); default: when the input has them.")
 @click.option("--uvs/--no-uvs", default=None, help="Store UVs; default: when the input has them.")
-@click.option("--threads", type=click.IntRange(1, 64), default=1, show_default=True,
-              help="Encode groups concurrently in threads (same bytes either way).")
+@click.option("--threads", type=click.IntRange(1, 64), default=None,
+              help="Threads within the encode (groups, predictor scoring, streams); default: one per core, "
+                   "at most 2. Same bytes either way.")
 @click.option("--workers", type=click.IntRange(1, 256), default=1, show_default=True,
               help="Encode groups and files in this many local processes (same bytes either way).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
@@ -94,9 +95,12 @@ def _encode_one(input_path, output, bits, max_error, keyframe_interval, level, n
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="OUT.npz (positions, faces[, normals, uvs]) or OUT.usd/.usda/.usdc.")
 @click.option("--frames", default=None, help="Frames A:B (B exclusive) or N; default all.")
+@click.option("--threads", type=click.IntRange(1, 64), default=None,
+              help="Threads per group (its frames split between them); default: one per core, at most 2. "
+                   "Same frames either way.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @reports_errors
-def decode(input_path, output, frames, quiet):
+def decode(input_path, output, frames, threads, quiet):
     """Decode an .akc cache to .npz (or to a USD point cache)."""
     import numpy as np
 
@@ -107,7 +111,7 @@ def decode(input_path, output, frames, quiet):
     suffix = output.suffix.lower()
     if suffix not in (".npz",) + USD_SUFFIXES:
         raise UserError(f"-o {output}: expected an .npz, .usd, .usda or .usdc file name")
-    with CacheReader(input_path) as reader:
+    with CacheReader(input_path, threads=threads) as reader:
         index = np.arange(len(reader))[wanted if wanted is not None else slice(None)]
         if index.size == 0:
             raise UserError(f"--frames {frames}: selects no frame of the {len(reader)} in {input_path}")

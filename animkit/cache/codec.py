@@ -9,6 +9,7 @@ computes the box from the whole array it is given.
 """
 
 import dataclasses
+import os
 import struct
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -37,6 +38,22 @@ UV_HEAD = struct.Struct("<B2d2ddB")      # uv bits, lo[2], hi[2], step, planes
 
 #: The compiled group decoder and dequantizer (animkit/native/_codec.c), or None (NumPy path).
 _native = native.load("_codec")
+
+
+def default_threads():
+    """Threads a decode (or encode) uses unless told: one per core, at most 2 (a group's frames
+    are split between them; on the shared 2-core machine more only adds contention)."""
+    return min(2, os.cpu_count() or 1)
+
+
+def check_threads(threads):
+    """``threads`` as an int >= 1 (None: default_threads()); InputError otherwise."""
+    if threads is None:
+        return default_threads()
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise InputError(f"threads: expected an integer >= 1 or None, got {threads!r}")
+    return int(threads)
+
 
 SPATIAL_BY_NAME = {name: mode for mode, name in predict.SPATIAL_NAMES.items()}
 TEMPORAL_BY_NAME = {name: k for k, name in predict.TEMPORAL_NAMES.items()}
@@ -69,12 +86,15 @@ def _resolve(name, table, what):
     return table[name]
 
 
-def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
+def choose_predictors(x, tables, *, spatial="auto", temporal="auto", threads=1):
     """Pick, per axis, the predictors with the smallest estimated residual entropy.
 
     ``x`` is a group's quantized frames (V, n, 3), rank-major. The choice depends only on the
     group's own data, so groups stay independent and encoding stays deterministic. The rigid
-    motion mode predicts all three axes together, so it is chosen for all axes or none.
+    motion mode predicts all three axes together, so it is chosen for all axes or none. With
+    ``threads`` > 1 the rigid candidate is scored in a second thread while this one scores the
+    linear ones (the compiled kernels release the GIL); every score, and so the choice, is the
+    same either way.
     """
     force_s = _resolve(spatial, SPATIAL_BY_NAME, "spatial")
     force_k = _resolve(temporal, TEMPORAL_BY_NAME, "temporal")
@@ -90,19 +110,29 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto"):
     # Score on a few evenly spaced motion frames.
     n = x.shape[1] - 1
     picks = np.unique(np.linspace(1, n, min(n, SCORE_FRAMES)).round().astype(int)) - 1
-    options = {}
-    for k in k_candidates:
-        y = predict.temporal_forward(x, (k,) * 3, picks)
-        for mode in linear:
-            options[(k, mode)] = entropy.estimated_bits(tables.residuals(y, (mode,) * 3))
+
+    def score_rigid(kernel_threads):
+        err = predict.rigid_errors(tables, x, threads=kernel_threads)
+        return err, {k: entropy.estimated_bits(predict.temporal_forward(err, (k,) * 3, picks)) for k in k_candidates}
+
+    pool = ThreadPoolExecutor(1) if use_rigid and threads > 1 else None
+    rigid_scores = pool.submit(score_rigid, 1) if pool else None
+    try:
+        options = {}
+        for k in k_candidates:
+            y = predict.temporal_forward(x, (k,) * 3, picks)
+            for mode in linear:
+                options[(k, mode)] = entropy.estimated_bits(tables.residuals(y, (mode,) * 3))
+    finally:
+        if pool:
+            pool.shutdown(wait=True)
     chosen, total = None, np.inf
     if options:
         chosen = [min(options, key=lambda km: (options[km][a], km)) for a in range(3)]
         total = sum(options[km][a] for a, km in enumerate(chosen))
     rigid_errors = None
     if use_rigid:
-        err = predict.rigid_errors(tables, x)
-        rigid = {k: entropy.estimated_bits(predict.temporal_forward(err, (k,) * 3, picks)) for k in k_candidates}
+        err, rigid = rigid_scores.result() if rigid_scores else score_rigid(threads)
         best = [min(rigid, key=lambda k: (rigid[k][a], k)) for a in range(3)]
         if sum(rigid[k][a] for a, k in enumerate(best)) < total:
             chosen = [(k, predict.SPATIAL_RIGID) for k in best]
@@ -142,18 +172,30 @@ def stream_residuals(stream, n, v):
 
 
 def encode_group(x, first_frame, tables, *, level=DEFAULT_LEVEL, normals=None,
-                 spatial="auto", temporal="auto"):
+                 spatial="auto", temporal="auto", threads=1):
     """One GRUP payload from a group's quantized frames ``x`` (V, n, 3) int64, rank-major.
 
     ``normals`` are the group's octahedral normals (V, n, 2) int64, rank-major, or None.
+    ``threads`` > 1 scores predictors in two threads and compresses the normals stream while
+    the positions stream is chosen and compressed; the bytes do not depend on it.
     """
-    choice = choose_predictors(x, tables, spatial=spatial, temporal=temporal)
-    data, planes = entropy.to_planes(residual_stream(group_residuals(x, tables, choice)))
-    stream = entropy.compress_residuals(data, level)
+
+    def normal_stream():
+        ndata, count = entropy.to_planes(residual_stream(_normal_residuals(normals)))
+        return entropy.compress_residuals(ndata, level), count
+
+    pool = ThreadPoolExecutor(1) if normals is not None and threads > 1 else None
+    pending = pool.submit(normal_stream) if pool else None
+    try:
+        choice = choose_predictors(x, tables, spatial=spatial, temporal=temporal, threads=threads)
+        data, planes = entropy.to_planes(residual_stream(group_residuals(x, tables, choice)))
+        stream = entropy.compress_residuals(data, level)
+    finally:
+        if pool:
+            pool.shutdown(wait=True)
     normal_part, normal_planes = b"", 0
     if normals is not None:
-        ndata, normal_planes = entropy.to_planes(residual_stream(_normal_residuals(normals)))
-        nstream = entropy.compress_residuals(ndata, level)
+        nstream, normal_planes = pending.result() if pending else normal_stream()
         normal_part = STREAM_LEN.pack(len(nstream)) + nstream
     motion = tuple(motion_code(k, s) for k, s in zip(choice.orders, choice.spatial))
     head = GROUP_HEAD.pack(first_frame, x.shape[1], *choice.key, *motion, planes, normal_planes)
@@ -196,8 +238,9 @@ class DecodedGroup:
         return out
 
 
-def decode_group(payload, header, tables, expected_first, expected_count):
-    """Inverse of encode_group, validating every field before it allocates."""
+def decode_group(payload, header, tables, expected_first, expected_count, *, threads=1):
+    """Inverse of encode_group, validating every field before it allocates. The compiled decoder
+    splits the group's frames between ``threads`` threads (the output does not depend on it)."""
     what = f"GRUP at frame {expected_first}"
     if len(payload) < GROUP_HEAD.size:
         raise FormatError(f"{what}: chunk too short")
@@ -223,7 +266,7 @@ def decode_group(payload, header, tables, expected_first, expected_count):
     stream, at = _read_stream(payload, GROUP_HEAD.size, what)
     raw = entropy.decompress(stream, 3 * planes * n * v, f"{what} positions")
     choice = GroupChoice(key, tuple(orders), tuple(spatial))
-    frames = _decode_positions(raw, planes, n, header, tables, choice, what)
+    frames = _decode_positions(raw, planes, n, header, tables, choice, what, threads)
     sizes = {"positions": len(stream) + STREAM_LEN.size}
     normals = None
     if has_normals:
@@ -239,7 +282,7 @@ def decode_group(payload, header, tables, expected_first, expected_count):
     return DecodedGroup(first, frames, normals, tables.t.order, choice, sizes)
 
 
-def _decode_positions(raw, planes, n, header, tables, choice, what):
+def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1):
     """Positions (n, V, 3) float32 in vertex order from a positions stream's bytes ``raw``."""
     v, top = header.vertex_count, (1 << header.bits) - 1
     if _native is None:
@@ -253,7 +296,7 @@ def _decode_positions(raw, planes, n, header, tables, choice, what):
     out = np.empty((n, v, 3), dtype=np.float32)
     status = _native.decode_group(raw, planes, n, choice.key, choice.orders, choice.spatial, header.bits,
                                   tables.lists, tables.order, np.array(header.lo, dtype=np.float64),
-                                  float(header.step), out)
+                                  float(header.step), out, threads)
     if status == 1:
         raise FormatError(f"{what}: decoded keyframe leaves 0..{top} (corrupt residuals)")
     if status:
@@ -340,11 +383,15 @@ class Encoder:
     first pass over the data, e.g. with animkit.math.mesh.bounding_box per chunk); frames outside
     it raise InputError. Memory stays at one group (``keyframe_interval`` frames); with
     ``keyframe_interval=0`` the single group is all frames, buffered until ``finish``.
+    ``threads`` (default ``default_threads()``): the connectivity is compressed while the
+    traversal is built and the first group encoded, groups are encoded concurrently, and within a
+    group predictors are scored and streams compressed in parallel; the bytes never depend on it.
     """
 
     def __init__(self, handle, faces, vertex_count, bounds, *, bits=16, keyframe_interval=32,
                  level=DEFAULT_LEVEL, normals=False, normal_bits=DEFAULT_NORMAL_BITS, uvs=None,
-                 spatial="auto", temporal="auto", threads=1):
+                 spatial="auto", temporal="auto", threads=None):
+        threads = check_threads(threads)
         if not isinstance(keyframe_interval, (int, np.integer)) or keyframe_interval < 0 or keyframe_interval > 2**31:
             raise InputError(f"keyframe_interval: expected an integer >= 0, got {keyframe_interval!r}")
         if not isinstance(level, (int, np.integer)) or not 1 <= level <= 22:
@@ -358,10 +405,15 @@ class Encoder:
         self.grid = quantize.grid_for(bounds[0], bounds[1], bits)
         if self.grid.lo.shape != (3,):
             raise InputError(f"bounds: expected two (3,) corners, got {self.grid.lo.shape}")
+        self.level = int(level)
+        # The FACE chunk's zstd (about a tenth of a short file's encode) runs beside the rest.
+        self._faces_pool = ThreadPoolExecutor(1) if threads > 1 else None
+        self._faces_payload = (self._faces_pool.submit(encode_faces, self.faces, self.level) if self._faces_pool
+                               else encode_faces(self.faces, self.level))
         self.tables = predict.SpatialTables(traversal.build(self.faces, self.vertex_count))
         self.interval = int(keyframe_interval)
-        self.level, self.normals, self.normal_bits = int(level), bool(normals), int(normal_bits)
-        self.spatial, self.temporal, self.threads = spatial, temporal, max(1, int(threads))
+        self.normals, self.normal_bits = bool(normals), int(normal_bits)
+        self.spatial, self.temporal, self.threads = spatial, temporal, threads
         flags = (container.FLAG_NORMALS if normals else 0) | (container.FLAG_UVS if uvs is not None else 0)
         header = container.Header(
             self.vertex_count, int(self.faces.shape[0]), self.interval, self.grid.bits, flags,
@@ -374,7 +426,8 @@ class Encoder:
                 raise InputError(f"uvs: expected shape ({self.vertex_count}, 2) (one UV per vertex), got {uvs.shape}")
             quantize.first_non_finite(uvs[None], "uvs")
             uv_bytes = uvs_payload(uvs, self.tables, self.level)
-        self.writer = container.ContainerWriter(handle, header, encode_faces(self.faces, self.level), uv_bytes)
+        self._handle, self._header, self._uv_bytes = handle, header, uv_bytes
+        self._writer = None   # created with the first group, once the FACE payload is ready
         self._pending = []    # buffered (positions, normals) chunks of the group being filled
         self._pending_frames = 0
         self.frames_written = 0
@@ -413,8 +466,8 @@ class Encoder:
         def one(start):
             part = rank_major(q[start:start + size], self.tables)
             nrm = rank_major(oct_q[start:start + size], self.tables) if oct_q is not None else None
-            return encode_group(part, base + start, self.tables, level=self.level,
-                                normals=nrm, spatial=self.spatial, temporal=self.temporal), part.shape[1]
+            return encode_group(part, base + start, self.tables, level=self.level, normals=nrm,
+                                spatial=self.spatial, temporal=self.temporal, threads=self.threads), part.shape[1]
 
         if self.threads > 1 and len(starts) > 1:
             with ThreadPoolExecutor(self.threads) as pool:
@@ -437,6 +490,17 @@ class Encoder:
         if first_frame != self.frames_written:
             raise InputError(f"first_frame: groups must come in order, expected {self.frames_written}, got {first_frame}")
         self._append(payload, frame_count)
+
+    @property
+    def writer(self):
+        """The ContainerWriter (header, FACE and UVS_ chunks written when first asked for)."""
+        if self._writer is None:
+            faces_payload = self._faces_payload
+            if self._faces_pool is not None:
+                faces_payload = faces_payload.result()
+                self._faces_pool.shutdown()
+            self._writer = container.ContainerWriter(self._handle, self._header, faces_payload, self._uv_bytes)
+        return self._writer
 
     def _append(self, payload, frame_count):
         self.writer.add_group(payload, self.frames_written, frame_count)
@@ -466,14 +530,15 @@ class EncodeStats:
 
 def encode(path, positions, faces, *, bits=16, keyframe_interval=32, max_error=None,
            level=DEFAULT_LEVEL, normals=None, normal_bits=DEFAULT_NORMAL_BITS, uvs=None,
-           spatial="auto", temporal="auto", threads=1, progress=None):
+           spatial="auto", temporal="auto", threads=None, progress=None):
     """Encode positions (F, V, 3) with fixed connectivity ``faces`` (T, 3) to the .akc ``path``.
 
     ``bits`` (1..16) sets the grid; ``max_error`` instead picks the fewest bits whose bound meets
     it. ``normals`` (F, V, 3) are stored octahedral with ``normal_bits`` per component; without
     them a reader recomputes normals from the positions. ``uvs`` (V, 2) are stored once.
     ``spatial``/``temporal`` force one predictor ("auto" lets the encoder choose per group and
-    axis); ``threads`` encodes groups concurrently (the bytes do not depend on it). ``progress``
+    axis); ``threads`` as Encoder's (default ``default_threads()``; the bytes do not depend on
+    it). ``progress``
     is called with the number of frames just encoded. Returns EncodeStats.
     """
     start = time.perf_counter()

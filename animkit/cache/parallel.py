@@ -260,7 +260,8 @@ def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None,
                     encoder = codec.Encoder(handle, faces, chunk.shape[1], (lo, hi), bits=bits,
                                             keyframe_interval=keyframe_interval, level=level,
                                             normals=normals is not None, normal_bits=normal_bits,
-                                            uvs=uvs, spatial=spatial, temporal=temporal)
+                                            uvs=uvs, spatial=spatial, temporal=temporal,
+                                            threads=1)  # no thread alive when worker processes fork
                     plan = _plan(encoder, normal_bits if normals is not None else 0)
                 while len(pending) >= in_flight:
                     _write_next(encoder, pending, progress, timeout)

@@ -413,12 +413,13 @@ class RigidMotion:
         return x
 
 
-def rigid_errors(tables, x):
+def rigid_errors(tables, x, *, threads=1):
     """The encoder's rigid-motion prediction errors ``x - pred`` (V, n, 3) of a group's frames
-    ``x``, coefficients from its keyframe: one compiled pass, or RigidMotion (the reference)."""
+    ``x``, coefficients from its keyframe: one compiled pass (its frames split between
+    ``threads`` threads; the values do not depend on it), or RigidMotion (the reference)."""
     if _native is not None:
         x = np.ascontiguousarray(x, dtype=np.int64)
         pred = np.empty(x.shape, dtype=np.int64)
-        if _native.rigid_predict_all(x, pred, tables.lists, x.shape[1]):
+        if _native.rigid_predict_all(x, pred, tables.lists, x.shape[1], threads):
             return x - pred
     return x - RigidMotion(tables, x[:, 0]).predict_all(x)  # values beyond 2^53 (never grid indices)

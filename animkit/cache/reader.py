@@ -20,10 +20,13 @@ class CacheReader:
     """``len(r)`` frames; ``r[i]`` → (V, 3), ``r[a:b]`` / ``r[[i, j]]`` → (k, V, 3) float32.
 
     Iterating yields frames one by one, decoding one group at a time. Use as a context manager
-    (or call ``close``) to release the file.
+    (or call ``close``) to release the file. ``threads`` (default ``codec.default_threads()``)
+    splits each group's frames between threads in the compiled decoder; the frames decoded do
+    not depend on it (the NumPy fallback is single-threaded).
     """
 
-    def __init__(self, path):
+    def __init__(self, path, *, threads=None):
+        self.threads = codec.check_threads(threads)
         self.path = os.fspath(path)
         self._handle = open(self.path, "rb")
         try:
@@ -108,7 +111,7 @@ class CacheReader:
             return self._cached[1]
         offset, first, count = self._layout.groups[i]
         payload, _ = container.read_chunk(self._handle, offset, self._file_size, b"GRUP")
-        group = codec.decode_group(payload, self.header, self._tables, first, count)
+        group = codec.decode_group(payload, self.header, self._tables, first, count, threads=self.threads)
         self._cached = (i, group)
         return group
 
@@ -183,8 +186,9 @@ class CacheReader:
         return False
 
 
-def decode(path, frames=None):
-    """Decoded positions (F, V, 3) float32 of an .akc file; ``frames`` a slice or indices."""
-    with CacheReader(path) as reader:
+def decode(path, frames=None, *, threads=None):
+    """Decoded positions (F, V, 3) float32 of an .akc file; ``frames`` a slice or indices;
+    ``threads`` as CacheReader's."""
+    with CacheReader(path, threads=threads) as reader:
         return reader.read(frames)
 

@@ -13,10 +13,17 @@
  * Index arrays are never trusted: a predictor list entry must name an earlier rank, CSR offsets
  * must be monotone and inside the list, a face index must be in 0..V-1; a violation raises
  * ValueError before anything is read out of bounds. Loops run without the GIL.
+ *
+ * Threads (decode_group, rigid_predict_all): a group's frames are split between threads after
+ * the keyframe pass (akc.md §Rigid motion: frame t's prediction reads only frame t), so each
+ * thread runs every level for its frames with no synchronisation until the join. Every value is
+ * computed by the same operations whichever thread computes it, so the result does not depend
+ * on the thread count.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -195,7 +202,6 @@ typedef struct {
     double *coef;        /* (E, 3) alpha, beta, gamma */
     unsigned char *usable;
     i64 *count;          /* usable triangles per rank */
-    double *scratch;     /* 13 n: one triangle's frames over time, component-major */
 } Rigid;
 
 static inline void cross3(const double *u, const double *v, double *m)
@@ -316,46 +322,94 @@ static void rigid_triangle(const double *xa, const double *xb, const double *xc,
 #pragma GCC pop_options
 #endif
 
-/* pred (n, 3): predictions of rank r in frames 0..n-1, reading earlier ranks and r's keyframe. */
-static void rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const Rigid *R, Py_ssize_t r, i64 *pred)
+/* pred (t1 - t0, 3): predictions of rank r in frames t0..t1-1, reading those frames of earlier
+ * ranks and r's keyframe; scratch holds 13 (t1 - t0) doubles. */
+static void rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const Rigid *R, Py_ssize_t r, Py_ssize_t t0,
+                          Py_ssize_t t1, double *scratch, i64 *pred)
 {
-    const Py_ssize_t row = n * 3;
+    const Py_ssize_t row = n * 3, width = (t1 - t0) * 3;
     const i64 u = R->count[r];
     const double *key = x + r * row;
     if (u > 0) {
         /* |q| <= 2^24 per triangle: the sums cannot overflow, and the mean by 2 is a shift. */
-        memset(pred, 0, row * sizeof(i64));
+        memset(pred, 0, width * sizeof(i64));
         for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++)
             if (R->usable[e])
-                rigid_triangle(x + L->pa[e] * row, x + L->pb[e] * row, x + L->pc[e] * row, R->coef + 3 * e, n,
-                               R->scratch, pred);
+                rigid_triangle(x + L->pa[e] * row + 3 * t0, x + L->pb[e] * row + 3 * t0, x + L->pc[e] * row + 3 * t0,
+                               R->coef + 3 * e, t1 - t0, scratch, pred);
         if (u == 2)
-            for (Py_ssize_t j = 0; j < row; j++) pred[j] = (pred[j] + 1) >> 1;
+            for (Py_ssize_t j = 0; j < width; j++) pred[j] = (pred[j] + 1) >> 1;
         else if (u > 2)
-            for (Py_ssize_t j = 0; j < row; j++) pred[j] = rounded_mean(pred[j], u);
+            for (Py_ssize_t j = 0; j < width; j++) pred[j] = rounded_mean(pred[j], u);
         return;
     }
     /* No usable triangle: keyframe plus the earlier neighbours' mean motion since the keyframe. */
     const i64 nn = L->nptr[r + 1] - L->nptr[r];
-    for (Py_ssize_t t = 0; t < n; t++) {
+    for (Py_ssize_t t = t0; t < t1; t++) {
         for (int i = 0; i < 3; i++) {
             i64 total = 0;
             for (i64 e = L->nptr[r]; e < L->nptr[r + 1]; e++) {
                 const double *w = x + L->nother[e] * row;
                 total = wadd(total, wsub((i64)w[3 * t + i], (i64)w[i]));
             }
-            pred[3 * t + i] = nn > 0 ? wadd((i64)key[i], rounded_mean(total, nn)) : (i64)key[i];
+            pred[3 * (t - t0) + i] = nn > 0 ? wadd((i64)key[i], rounded_mean(total, nn)) : (i64)key[i];
         }
     }
 }
 
-static int rigid_alloc(Rigid *R, Py_ssize_t V, Py_ssize_t E, Py_ssize_t n)
+/* ---------------------------------------------------------------------------------------------
+ * Threads: fn(ctx, lo, hi, worker) on `threads` contiguous slices of lo..hi, slice 0 on the
+ * calling thread. A thread that cannot be started has its slice run by the caller instead (the
+ * results are the same; only the time differs).
+ */
+#define MAX_THREADS 64
+
+typedef void (*SliceFn)(void *ctx, Py_ssize_t lo, Py_ssize_t hi, int worker);
+
+typedef struct {
+    SliceFn fn;
+    void *ctx;
+    Py_ssize_t lo, hi;
+    int worker;
+} Slice;
+
+static void *run_slice(void *arg)
+{
+    const Slice *sl = arg;
+    sl->fn(sl->ctx, sl->lo, sl->hi, sl->worker);
+    return NULL;
+}
+
+/* The thread count used for `count` items: at least 1, at most one item per thread. */
+static int threads_for(int threads, Py_ssize_t count)
+{
+    if (threads > MAX_THREADS) threads = MAX_THREADS;
+    if (threads > count) threads = (int)count;
+    return threads < 1 ? 1 : threads;
+}
+
+static void parallel_for(SliceFn fn, void *ctx, Py_ssize_t lo, Py_ssize_t hi, int threads)
+{
+    threads = threads_for(threads, hi - lo);
+    Slice slices[MAX_THREADS];
+    pthread_t ids[MAX_THREADS];
+    int started[MAX_THREADS];
+    for (int k = 0; k < threads; k++) {
+        slices[k] = (Slice){fn, ctx, lo + (hi - lo) * k / threads, lo + (hi - lo) * (k + 1) / threads, k};
+        started[k] = k > 0 && pthread_create(&ids[k], NULL, run_slice, &slices[k]) == 0;
+    }
+    for (int k = 0; k < threads; k++)
+        if (!started[k]) run_slice(&slices[k]);
+    for (int k = 1; k < threads; k++)
+        if (started[k]) pthread_join(ids[k], NULL);
+}
+
+static int rigid_alloc(Rigid *R, Py_ssize_t V, Py_ssize_t E)
 {
     R->coef = malloc((size_t)(E > 0 ? E : 1) * 3 * sizeof(double));
     R->usable = malloc((size_t)(E > 0 ? E : 1));
     R->count = malloc((size_t)V * sizeof(i64));
-    R->scratch = malloc((size_t)n * 13 * sizeof(double));
-    return R->coef && R->usable && R->count && R->scratch;
+    return R->coef && R->usable && R->count;
 }
 
 static void rigid_free(Rigid *R)
@@ -363,7 +417,6 @@ static void rigid_free(Rigid *R)
     free(R->coef);
     free(R->usable);
     free(R->count);
-    free(R->scratch);
 }
 
 /* ---------------------------------------------------------------------------------------------
@@ -481,31 +534,49 @@ done:
     return result;
 }
 
-/* rigid_predict_all(x, pred_out, lists, n) -> True: predictions of every rank in every frame of
- * x; False (nothing computed) when a value is beyond 2^53, where binary64 is no longer exact. */
+/* The encoder's predictions: every frame of x is known, so frames t0..t1-1 of every rank. */
+typedef struct {
+    const double *x;
+    Py_ssize_t n;
+    const Lists *L;
+    const Rigid *R;
+    i64 *out;         /* (V, n, 3) */
+    double *scratch;  /* 13 n per worker */
+} PredictJob;
+
+static void predict_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
+{
+    const PredictJob *j = ctx;
+    for (Py_ssize_t r = 0; r < j->L->V; r++)
+        rigid_predict(j->x, j->n, j->L, j->R, r, t0, t1, j->scratch + 13 * j->n * worker,
+                      j->out + (r * j->n + t0) * 3);
+}
+
+/* rigid_predict_all(x, pred_out, lists, n[, threads]) -> True: predictions of every rank in
+ * every frame of x; False (nothing computed) when a value is beyond 2^53, where binary64 is no
+ * longer exact. */
 static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer x, out;
     PyObject *lists;
     Py_ssize_t n;
-    if (!PyArg_ParseTuple(args, "y*w*On", &x, &out, &lists, &n)) return NULL;
+    int threads = 1;
+    if (!PyArg_ParseTuple(args, "y*w*On|i", &x, &out, &lists, &n, &threads)) return NULL;
     PyObject *result = NULL;
     ListBuffers lb = {.held = 0};
     Lists L;
-    Rigid R = {NULL, NULL, NULL, NULL};
-    double *xd = NULL;
+    Rigid R = {NULL, NULL, NULL};
+    double *xd = NULL, *scratch = NULL;
     if (n < 1 || x.len % (n * 3 * 8) || x.len != out.len) {
         PyErr_SetString(PyExc_ValueError, "rigid_predict_all: buffers must hold (V, n, 3) int64");
         goto done;
     }
     const Py_ssize_t V = x.len / (n * 24);
     if (!get_lists(lists, V, &lb, &L)) goto done;
-    if (!rigid_alloc(&R, V, L.pptr[V], n)) {
-        PyErr_NoMemory();
-        goto done;
-    }
+    threads = threads_for(threads, n);
     xd = malloc((size_t)V * n * 3 * sizeof(double));
-    if (!xd) {
+    scratch = malloc((size_t)threads * 13 * n * sizeof(double));
+    if (!rigid_alloc(&R, V, L.pptr[V]) || !xd || !scratch) {
         PyErr_NoMemory();
         goto done;
     }
@@ -518,12 +589,14 @@ static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
     }
     if (exact) {
         rigid_coefficients(xd, n, &L, &R);
-        for (Py_ssize_t r = 0; r < V; r++) rigid_predict(xd, n, &L, &R, r, (i64 *)out.buf + r * n * 3);
+        PredictJob job = {xd, n, &L, &R, out.buf, scratch};
+        parallel_for(predict_frames, &job, 0, n, threads);
     }
     Py_END_ALLOW_THREADS
     result = PyBool_FromLong(exact);
 done:
     free(xd);
+    free(scratch);
     rigid_free(&R);
     release_lists(&lb);
     PyBuffer_Release(&x);
@@ -543,15 +616,16 @@ typedef struct {
     float *out;        /* (n, V, 3) */
 } Output;
 
-/* Check row r's grid indices (n, 3) and write them as positions: lo + q*step in binary64, then
- * rounded once to float32 (§Quantization; quantize.dequantize). 0, or 1 if one leaves the grid. */
-static int emit_row(const Output *o, const i64 *q, Py_ssize_t r, Py_ssize_t n, Py_ssize_t V)
+/* Check frames t0..t1-1 of row r's grid indices (q holds those frames, (t1 - t0, 3)) and write
+ * them as positions: lo + q*step in binary64, then rounded once to float32 (§Quantization;
+ * quantize.dequantize). 0, or 1 if one leaves the grid. */
+static int emit_row(const Output *o, const i64 *q, Py_ssize_t r, Py_ssize_t t0, Py_ssize_t t1, Py_ssize_t V)
 {
     const i64 v = o->order[r];
-    for (Py_ssize_t t = 0; t < n; t++) {
+    for (Py_ssize_t t = t0; t < t1; t++) {
         float *dst = o->out + (t * V + v) * 3;
         for (int a = 0; a < 3; a++) {
-            const i64 value = q[3 * t + a];
+            const i64 value = q[3 * (t - t0) + a];
             if (value < 0 || value > o->top) return 1;
             dst[a] = (float)(o->lo[a] + (double)value * o->step);
         }
@@ -579,85 +653,147 @@ static void temporal_inverse_row(const i64 *y, i64 *x, Py_ssize_t n, const int *
     }
 }
 
-/* Returns 0, or 1 if the keyframe of a rigid group leaves the grid, 2 if any decoded index does.
- * w is work memory: (V, n, 3) int64, or for the rigid mode (V, n, 3) binary64 and (V, 3) int64;
- * tmp holds 3 n 3 integers. */
-static int decode_group(const Planes *s, const int *key, const int *orders, const int *spatial, const Lists *L,
-                        const Output *o, void *w, i64 *tmp, Rigid *R)
+/* One group's decoding, shared by its threads. Work memory: the linear modes use y (V, n, 3)
+ * int64; the rigid mode x (V, n, 3) binary64, the keyframe (V, 3) and E_0 (V, 3) int64. Each
+ * worker has its own tmp (3 n 3 int64) and scratch (13 n binary64). */
+typedef struct {
+    const Planes *s;
+    const int *key, *orders, *spatial;
+    const Lists *L;
+    const Output *o;
+    const Rigid *R;
+    double *x;
+    i64 *y, *keyframe, *e0, *tmp;
+    double *scratch;
+    int status[MAX_THREADS];  /* per worker: 0, or 2 when a decoded index left the grid */
+} GroupJob;
+
+/* Linear modes, step 1: the spatial step of frames t0..t1-1 (Y of the motion frames). */
+static void spatial_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
-    const Py_ssize_t n = s->n, V = s->V, row = n * 3;
-    if (n > 1 && spatial[0] == 3) {
-        /* The keyframe by its spatial modes, checked, then each rank's frames carried along:
-         * every value a later rank reads has been checked to lie on the grid. */
-        double *x = w;
-        i64 *keyframe = (i64 *)(x + V * row);
-        spatial_pass(keyframe, keyframe, s, L, 1, 3, key, key, 0, 1, 1, tmp, tmp + 3);
-        for (Py_ssize_t r = 0; r < V; r++)
-            for (int a = 0; a < 3; a++) {
-                if (keyframe[3 * r + a] < 0 || keyframe[3 * r + a] > o->top) return 1;
-                x[r * row + a] = (double)keyframe[3 * r + a];
-            }
-        rigid_coefficients(x, n, L, R);
-        i64 *pred = tmp, *y = tmp + row, *q = tmp + 2 * row;
-        for (Py_ssize_t r = 0; r < V; r++) {
-            plane_row(s, r, 1, n, y);
-            rigid_predict(x, n, L, R, r, pred);
-            /* The residuals are the temporal transform of E = X - pred, anchored at E_0: E
-             * first (it does not depend on the predictions), then X = pred + E. */
-            for (int a = 0; a < 3; a++) {
-                i64 e = wsub(keyframe[3 * r + a], pred[a]), velocity = 0;
-                q[a] = keyframe[3 * r + a];
-                switch (orders[a]) {
+    GroupJob *j = ctx;
+    const Py_ssize_t row = j->s->n * 3;
+    i64 *acc = j->tmp + 3 * row * worker;
+    spatial_pass(j->y, j->y, j->s, j->L, j->s->n, 3, j->key, j->spatial, t0, t1, 1, acc, acc + row);
+}
+
+/* Linear modes, step 2: ranks r0..r1-1 by the temporal step, checked and written out. */
+static void temporal_ranks(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
+{
+    GroupJob *j = ctx;
+    const Py_ssize_t n = j->s->n, row = n * 3;
+    i64 *q = j->tmp + 3 * row * worker;
+    for (Py_ssize_t r = r0; r < r1; r++) {
+        temporal_inverse_row(j->y + r * row, q, n, j->orders);
+        if (emit_row(j->o, q, r, 0, n, j->s->V)) {
+            j->status[worker] = 2;
+            return;
+        }
+    }
+}
+
+/* Rigid mode, frame 0 of ranks r0..r1-1: E_0 = X_0 - pred_0, which reads only the keyframe. */
+static void rigid_anchor(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
+{
+    GroupJob *j = ctx;
+    const Py_ssize_t n = j->s->n;
+    i64 *pred = j->tmp + 9 * n * worker;
+    for (Py_ssize_t r = r0; r < r1; r++) {
+        rigid_predict(j->x, n, j->L, j->R, r, 0, 1, j->scratch + 13 * n * worker, pred);
+        for (int a = 0; a < 3; a++) j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], pred[a]);
+        emit_row(j->o, j->keyframe + 3 * r, r, 0, 1, j->s->V);  /* checked with the keyframe */
+    }
+}
+
+/* Rigid mode, frames t0..t1-1 (t0 >= 1) of every rank, level order: the residuals of frames
+ * 1..t1-1 give E by the temporal order's decoder column from E_0 (the frames before t0 only
+ * as running sums), the predictions read frames t0..t1-1 of earlier ranks, X = pred + E. */
+static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
+{
+    GroupJob *j = ctx;
+    const Py_ssize_t n = j->s->n, row = n * 3, width = (t1 - t0) * 3;
+    i64 *pred = j->tmp + 3 * row * worker, *y = pred + row, *q = pred + 2 * row;
+    for (Py_ssize_t r = 0; r < j->L->V; r++) {
+        plane_row(j->s, r, 1, t1, y);  /* y[3 (t - 1) + a]: residual of frame t */
+        rigid_predict(j->x, n, j->L, j->R, r, t0, t1, j->scratch + 13 * n * worker, pred);
+        for (int a = 0; a < 3; a++) {
+            i64 e = j->e0[3 * r + a], velocity = 0;
+            for (Py_ssize_t t = 1; t < t1; t++) {
+                const i64 residual = y[3 * (t - 1) + a];
+                switch (j->orders[a]) {
                 case 0:
-                    for (Py_ssize_t t = 1; t < n; t++) q[3 * t + a] = y[3 * (t - 1) + a];
+                    e = residual;
                     break;
                 case 1:
-                    for (Py_ssize_t t = 1; t < n; t++) q[3 * t + a] = e = wadd(e, y[3 * (t - 1) + a]);
+                    e = wadd(e, residual);
                     break;
                 default:
-                    for (Py_ssize_t t = 1; t < n; t++) {
-                        velocity = wadd(velocity, y[3 * (t - 1) + a]);
-                        q[3 * t + a] = e = wadd(e, velocity);
-                    }
+                    velocity = wadd(velocity, residual);
+                    e = wadd(e, velocity);
                 }
+                if (t >= t0) q[3 * (t - t0) + a] = e;
             }
-            double *xr = x + r * row;
-            for (Py_ssize_t j = 3; j < row; j++) {
-                q[j] = wadd(q[j], pred[j]);
-                xr[j] = (double)q[j];
-            }
-            if (emit_row(o, q, r, n, V)) return 2;
         }
-        return 0;
+        double *xr = j->x + r * row + 3 * t0;
+        for (Py_ssize_t k = 0; k < width; k++) {
+            q[k] = wadd(q[k], pred[k]);
+            xr[k] = (double)q[k];
+        }
+        if (emit_row(j->o, q, r, t0, t1, j->s->V)) {
+            j->status[worker] = 2;
+            return;
+        }
     }
-    i64 *y = w;
-    /* The spatial step on every frame (Y of the motion frames, which later ranks predict from),
-     * then each rank's frames by the temporal step. */
-    spatial_pass(y, y, s, L, n, 3, key, spatial, 0, n, 1, tmp, tmp + row);
-    for (Py_ssize_t r = 0; r < V; r++) {
-        temporal_inverse_row(y + r * row, tmp, n, orders);
-        if (emit_row(o, tmp, r, n, V)) return 2;
+}
+
+/* Returns 0, or 1 if the keyframe of a rigid group leaves the grid, 2 if any decoded index does. */
+static int decode_group(GroupJob *j, int threads)
+{
+    const Planes *s = j->s;
+    const Py_ssize_t n = s->n, V = s->V, row = n * 3;
+    memset(j->status, 0, sizeof(j->status));
+    if (n > 1 && j->spatial[0] == 3) {
+        /* The keyframe by its spatial modes, checked, then each rank's frames carried along:
+         * every value a later rank reads has been checked to lie on the grid. */
+        spatial_pass(j->keyframe, j->keyframe, s, j->L, 1, 3, j->key, j->key, 0, 1, 1, j->tmp, j->tmp + 3);
+        for (Py_ssize_t r = 0; r < V; r++)
+            for (int a = 0; a < 3; a++) {
+                if (j->keyframe[3 * r + a] < 0 || j->keyframe[3 * r + a] > j->o->top) return 1;
+                j->x[r * row + a] = (double)j->keyframe[3 * r + a];
+            }
+        rigid_coefficients(j->x, n, j->L, (Rigid *)j->R);
+        parallel_for(rigid_anchor, j, 0, V, threads);
+        parallel_for(rigid_frames, j, 1, n, threads);
+    } else {
+        /* The spatial step on every frame (Y of the motion frames, which later ranks predict
+         * from), then each rank's frames by the temporal step. */
+        parallel_for(spatial_frames, j, 0, n, threads);
+        parallel_for(temporal_ranks, j, 0, V, threads);
     }
+    for (int k = 0; k < MAX_THREADS; k++)
+        if (j->status[k]) return j->status[k];
     return 0;
 }
 
-/* decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out) -> status:
- * out (n, V, 3) float32 in vertex order; 0, or 1 / 2 as decode_group above. */
+/* decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out[, threads])
+ * -> status: out (n, V, 3) float32 in vertex order; 0, or 1 / 2 as decode_group above. */
 static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer raw, order, lo, out;
-    int P, bits;
+    int P, bits, threads = 1;
     Py_ssize_t n;
     double step;
     PyObject *key_obj, *orders_obj, *spatial_obj, *lists;
-    if (!PyArg_ParseTuple(args, "y*inOOOiOy*y*dw*", &raw, &P, &n, &key_obj, &orders_obj, &spatial_obj, &bits,
-                          &lists, &order, &lo, &step, &out))
+    if (!PyArg_ParseTuple(args, "y*inOOOiOy*y*dw*|i", &raw, &P, &n, &key_obj, &orders_obj, &spatial_obj, &bits,
+                          &lists, &order, &lo, &step, &out, &threads))
         return NULL;
     PyObject *result = NULL;
     ListBuffers lb = {.held = 0};
     Lists L;
-    Rigid R = {NULL, NULL, NULL, NULL};
-    i64 *work = NULL, *tmp = NULL;
+    Rigid R = {NULL, NULL, NULL};
+    void *work = NULL;
+    i64 *tmp = NULL;
+    double *scratch = NULL;
     int key[3], orders[3], spatial[3];
     const Py_ssize_t V = order.len / 8;
     if (P < 1 || P > 4 || n < 1 || V < 1 || bits < 1 || bits > 16 || order.len % 8 || lo.len != 24 ||
@@ -680,22 +816,30 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
             PyErr_SetString(PyExc_ValueError, "decode_group: order holds a vertex outside 0..V-1");
             goto done;
         }
-    work = malloc((size_t)V * (n + 1) * 3 * sizeof(i64));
-    tmp = malloc(3 * (size_t)n * 3 * sizeof(i64));
-    if (!work || !tmp || (spatial[0] == 3 && !rigid_alloc(&R, V, L.pptr[V], n))) {
+    const int rigid = n > 1 && spatial[0] == 3;
+    threads = threads_for(threads, MAX_THREADS);
+    /* x (or y) (V, n, 3), then the keyframe and E_0 (V, 3) each */
+    work = malloc((size_t)V * (n + 2) * 3 * sizeof(i64));
+    tmp = malloc((size_t)threads * 3 * n * 3 * sizeof(i64));
+    scratch = malloc((size_t)threads * 13 * n * sizeof(double));
+    if (!work || !tmp || !scratch || (rigid && !rigid_alloc(&R, V, L.pptr[V]))) {
         PyErr_NoMemory();
         goto done;
     }
     const Planes s = {raw.buf, P, n * V, V, n};
     const Output o = {ov, lo.buf, step, ((i64)1 << bits) - 1, out.buf};
+    GroupJob job = {.s = &s, .key = key, .orders = orders, .spatial = spatial, .L = &L, .o = &o, .R = &R,
+                    .x = work, .y = work, .keyframe = (i64 *)work + V * n * 3, .e0 = (i64 *)work + V * (n + 1) * 3,
+                    .tmp = tmp, .scratch = scratch};
     int status;
     Py_BEGIN_ALLOW_THREADS
-    status = decode_group(&s, key, orders, spatial, &L, &o, work, tmp, &R);
+    status = decode_group(&job, threads);
     Py_END_ALLOW_THREADS
     result = PyLong_FromLong(status);
 done:
     free(work);
     free(tmp);
+    free(scratch);
     rigid_free(&R);
     release_lists(&lb);
     PyBuffer_Release(&raw);

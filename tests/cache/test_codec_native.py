@@ -132,9 +132,9 @@ def group_payload(path):
         return payload, reader.header, reader._tables, first, count
 
 
-def decode_or_error(payload, header, tables, first, count):
+def decode_or_error(payload, header, tables, first, count, threads=1):
     try:
-        return codec.decode_group(payload, header, tables, first, count).positions()
+        return codec.decode_group(payload, header, tables, first, count, threads=threads).positions()
     except AnimkitError as exc:
         return type(exc)
 
@@ -160,6 +160,11 @@ def test_compiled_decoder_answers_corrupt_residuals_as_numpy_does(tmp_path_facto
     stream = entropy.compress(bytes(raw), 3)
     forged = payload[:codec.GROUP_HEAD.size] + codec.STREAM_LEN.pack(len(stream)) + stream
     native = decode_or_error(forged, header, tables, first, count)
+    threaded = decode_or_error(forged, header, tables, first, count, threads=2)
+    if isinstance(native, type):
+        assert threaded is native
+    else:
+        np.testing.assert_array_equal(threaded, native)
     with numpy_path():
         reference = decode_or_error(forged, header, tables, first, count)
     if isinstance(native, type):

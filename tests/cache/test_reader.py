@@ -25,9 +25,9 @@ def count_group_decodes(monkeypatch):
     calls = []
     original = codec.decode_group
 
-    def counting(payload, header, tables, first, count):
+    def counting(payload, header, tables, first, count, **options):
         calls.append(first)
-        return original(payload, header, tables, first, count)
+        return original(payload, header, tables, first, count, **options)
 
     monkeypatch.setattr(codec, "decode_group", counting)
     return calls

@@ -39,7 +39,7 @@ def test_streaming_in_random_chunks_matches_whole_array(tmp_path, sequence, inte
 
 def test_threads_do_not_change_the_bytes(tmp_path, sequence):
     p, faces = sequence
-    cache.encode(tmp_path / "a.akc", p, faces, keyframe_interval=4)
+    cache.encode(tmp_path / "a.akc", p, faces, keyframe_interval=4, threads=1)
     cache.encode(tmp_path / "b.akc", p, faces, keyframe_interval=4, threads=2)
     assert (tmp_path / "a.akc").read_bytes() == (tmp_path / "b.akc").read_bytes()
 

@@ -36,6 +36,22 @@ def test_encode_decode_info_round_trip(tmp_path, sequence_npz):
     assert result.exit_code == 0 and "3 groups" in result.output and "16 bits" in result.output
 
 
+@pytest.mark.parametrize("threads", ["1", "2", "5"])
+def test_threads_options_change_neither_the_file_nor_the_frames(tmp_path, sequence_npz, threads):
+    # 5 threads: more than the 4 motion frames of the last group of 5 (frames 10, 11 form a group of 2).
+    src, p, _ = sequence_npz
+    akc, out = tmp_path / f"t{threads}.akc", tmp_path / "out.npz"
+    assert run("encode", src, "-o", tmp_path / "serial.akc", "--keyframe-interval", 5, "--threads", 1,
+               "--quiet").exit_code == 0
+    result = run("encode", src, "-o", akc, "--keyframe-interval", 5, "--threads", threads, "--quiet")
+    assert result.exit_code == 0, result.output
+    assert akc.read_bytes() == (tmp_path / "serial.akc").read_bytes()
+    result = run("decode", akc, "-o", out, "--threads", threads, "--quiet")
+    assert result.exit_code == 0, result.output
+    with np.load(out) as data:
+        np.testing.assert_array_equal(data["positions"], expected_reconstruction(akc, p))
+
+
 def test_max_error_option_meets_the_bound(tmp_path, sequence_npz):
     src, p, _ = sequence_npz
     akc = tmp_path / "seq.akc"
@@ -70,6 +86,7 @@ def test_obj_glob_input(tmp_path):
     (["decode", "{akc}", "-o", "out.txt"], "expected an .npz"),
     (["decode", "{akc}", "-o", "out.npz", "--frames", "50:60"], "selects no frame"),
     (["info", "{src}"], "signature"),
+    (["decode", "{akc}", "-o", "out.npz", "--threads", "0"], "--threads"),
 ])
 def test_user_mistakes_are_one_line_with_status_2(tmp_path, sequence_npz, monkeypatch, args, message):
     src, _, _ = sequence_npz

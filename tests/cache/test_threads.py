@@ -1,0 +1,150 @@
+"""Threads in the codec: a group's frames split between decoder threads give exactly the frames
+of one thread, of the NumPy path and of the slow reference decoder (and the grid reconstruction
+of the input the spec prescribes), whatever the thread count, group length or predictor; threaded
+encoding writes the same bytes as serial encoding."""
+
+import contextlib
+
+import numpy as np
+import pytest
+
+from animkit import cache
+from animkit.cache import codec, entropy, predict, quantize, reference, traversal
+from animkit.errors import FormatError, InputError
+
+from ..conftest import shared_file
+from .helpers import expected_reconstruction, submesh
+from .test_codec_native import decode_or_error, group_payload, numpy_path
+from .test_speed_paths import collapsed_keyframe_wave
+
+compiled = pytest.mark.skipif(predict._native is None,
+                              reason="animkit.native._codec not built (no compiler) or ANIMKIT_NO_NATIVE=1")
+
+#: more threads than frames (64) included: the kernel gives each thread at least one frame
+THREADS = (2, 3, 64)
+
+
+def decoded_every_way(path):
+    """The frames of ``path`` by one thread, asserted equal to every other thread count and to
+    the NumPy path."""
+    serial = cache.decode(path, threads=1)
+    for threads in THREADS:
+        np.testing.assert_array_equal(cache.decode(path, threads=threads), serial, err_msg=f"threads={threads}")
+        with cache.CacheReader(path, threads=threads) as reader:
+            np.testing.assert_array_equal(np.stack(list(reader)), serial, err_msg=f"streamed, threads={threads}")
+    with numpy_path():
+        np.testing.assert_array_equal(cache.decode(path), serial, err_msg="NumPy path")
+    return serial
+
+
+@compiled
+@pytest.mark.parametrize("frames", [1, 2, 3, 7])
+@pytest.mark.parametrize("temporal, spatial", [
+    ("previous", "rigid"), ("extrapolate", "rigid"), ("intra", "rigid"),
+    ("previous", "parallelogram"), ("extrapolate", "average"), ("auto", "auto")])
+def test_threaded_decode_equals_serial_numpy_and_reference_on_short_groups(tmp_path, frames, temporal, spatial):
+    # One group of 1, 2, 3 or 7 frames (threads > frames - 1 for all but the longest), with
+    # degenerate keyframe triangles (rigid fallback rows), a lone triangle and an isolated vertex.
+    positions, faces = collapsed_keyframe_wave(frames)
+    path = tmp_path / "wave.akc"
+    cache.encode(path, positions, faces, keyframe_interval=0, temporal=temporal, spatial=spatial)
+    decoded = decoded_every_way(path)
+    np.testing.assert_array_equal(reference.decode(path), decoded)
+    np.testing.assert_array_equal(decoded, expected_reconstruction(path, positions))
+
+
+@compiled
+@pytest.mark.parametrize("name, frames", [("horse_gallop.npz", 24), ("samba.npz", 12)])
+def test_threaded_decode_equals_serial_and_numpy_on_real_caches(tmp_path, name, frames):
+    # The benchmark's settings (16 bits, groups of 32: here one group) on the real meshes; the
+    # encoder picks rigid motion on both.
+    d = np.load(shared_file("caches", name))
+    positions = d["positions"][:frames]
+    path = tmp_path / "real.akc"
+    cache.encode(path, positions, d["faces"], bits=16)
+    decoded = decoded_every_way(path)
+    np.testing.assert_array_equal(decoded, expected_reconstruction(path, positions))
+
+
+@compiled
+def test_threaded_decode_equals_the_reference_on_a_real_submesh(tmp_path):
+    # The pure-Python reference is slow: the first 1500 triangles of the horse, 9 frames in
+    # groups of 5 and 4.
+    d = np.load(shared_file("caches", "horse_gallop.npz"))
+    positions, faces = submesh(d["positions"][:9], d["faces"], 1500)
+    path = tmp_path / "sub.akc"
+    cache.encode(path, positions, faces, keyframe_interval=5)
+    np.testing.assert_array_equal(reference.decode(path), decoded_every_way(path))
+
+
+@compiled
+def test_threaded_decoder_rejects_corrupt_residuals_as_the_serial_one_does(tmp_path):
+    # The x residual of the last frame of every rank forged to +(2^(8P-1) - 1) >= 32767 grid
+    # steps (P >= 2 planes: the seeds' keyframe residuals need them on a 16-bit grid), so the
+    # vertices past the middle of the box leave 0..65535 in that frame only. Only the thread
+    # holding the last frame meets it; every thread count must raise FormatError as the serial
+    # decoder and the NumPy path do.
+    positions, faces = collapsed_keyframe_wave(9)
+    path = tmp_path / "c.akc"
+    cache.encode(path, positions, faces, keyframe_interval=0, spatial="rigid", temporal="previous", bits=16)
+    payload, header, tables, first, n = group_payload(path)
+    stream_at = codec.GROUP_HEAD.size + codec.STREAM_LEN.size
+    planes, v = payload[14], header.vertex_count
+    assert planes >= 2
+    raw = bytearray(entropy.decompress(payload[stream_at:], 3 * planes * n * v, "test"))
+    for rank in range(v):
+        at = v + rank * (n - 1) + (n - 2)  # axis x, after the V keyframe values, vertex-major motion
+        for plane in range(planes):
+            raw[plane * n * v + at] = 0xFE if plane == 0 else 0xFF
+    stream = entropy.compress(bytes(raw), 3)
+    forged = payload[:codec.GROUP_HEAD.size] + codec.STREAM_LEN.pack(len(stream)) + stream
+    assert decode_or_error(forged, header, tables, first, n, threads=1) is FormatError
+    with numpy_path():
+        assert decode_or_error(forged, header, tables, first, n) is FormatError
+    for threads in THREADS:
+        assert decode_or_error(forged, header, tables, first, n, threads=threads) is FormatError
+
+
+@compiled
+@pytest.mark.parametrize("frames", [1, 2, 5])
+def test_threaded_rigid_errors_equal_the_reference_predictor(frames):
+    positions, faces = collapsed_keyframe_wave(frames)
+    grid = quantize.grid_for(positions.reshape(-1, 3).min(0), positions.reshape(-1, 3).max(0), 16)
+    tables = predict.SpatialTables(traversal.build(faces, positions.shape[1]))
+    x = np.ascontiguousarray(quantize.quantize(positions, grid).transpose(1, 0, 2)[tables.t.order])
+    expected = x - predict.RigidMotion(tables, x[:, 0]).predict_all(x)
+    for threads in (1,) + THREADS:
+        np.testing.assert_array_equal(predict.rigid_errors(tables, x, threads=threads), expected)
+
+
+@pytest.mark.parametrize("path", ["compiled", "numpy"])
+@pytest.mark.parametrize("interval", [0, 4])
+def test_threaded_encoding_writes_the_serial_bytes(tmp_path, path, interval):
+    # One group (interval 0: scoring and the normals stream in threads) and several (groups in
+    # threads too), with normals and UVs, on the compiled and the NumPy path.
+    if path == "compiled" and predict._native is None:
+        pytest.skip("animkit.native._codec not built")
+    positions, faces = collapsed_keyframe_wave(9)
+    normals = np.broadcast_to(np.array([0.0, 0.6, 0.8], dtype=np.float32), positions.shape)
+    uvs = positions[0, :, :2]
+    options = dict(keyframe_interval=interval, normals=normals, uvs=uvs)
+    outputs = []
+    with numpy_path() if path == "numpy" else contextlib.nullcontext():
+        for threads in (1, 2, 3):
+            out = tmp_path / f"t{threads}.akc"
+            cache.encode(out, positions, faces, threads=threads, **options)
+            outputs.append(out.read_bytes())
+    assert outputs[0] == outputs[1] == outputs[2]
+
+
+@pytest.mark.parametrize("threads", [0, -1, 1.5, True, "2"])
+def test_bad_thread_counts_are_refused_naming_the_argument(tmp_path, threads):
+    positions, faces = collapsed_keyframe_wave(2)
+    path = tmp_path / "w.akc"
+    cache.encode(path, positions, faces, threads=1)
+    with pytest.raises(InputError, match="threads"):
+        cache.decode(path, threads=threads)
+    with pytest.raises(InputError, match="threads"):
+        cache.CacheReader(path, threads=threads)
+    with pytest.raises(InputError, match="threads"):
+        cache.encode(tmp_path / "x.akc", positions, faces, threads=threads)
