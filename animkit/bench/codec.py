@@ -11,6 +11,7 @@ sequences, decode ≥ 0.5× zstd's decompression speed of the raw float32, encod
 """
 
 import importlib
+import os
 import statistics
 import tempfile
 import time
@@ -23,7 +24,7 @@ from animkit import cache
 from animkit.bench import Table, median_time
 from animkit.bench.plots import scatter
 from animkit.cache import entropy, quantize
-from animkit.cache.codec import DEFAULT_LEVEL
+from animkit.cache.codec import DEFAULT_LEVEL, default_threads
 from animkit.math.mesh import bounding_box
 
 ANCHOR_LEVEL = 19
@@ -80,18 +81,23 @@ class Measure:
         return self.raw / size, err, self.raw / t_enc / 1e6, self.raw / t_dec / 1e6
 
 
-def interleaved_decode_mb(m, methods, rounds=3 * DECODE_REPEAT):
-    """Decode MB/s of each (encode, decode) pair, their runs alternated round by round and the
+def interleaved_mb(m, calls, rounds):
+    """MB/s (of the raw float32) of each call, their runs alternated round by round and the
     medians taken, so that a shared machine's changing load falls on all of them alike."""
-    for enc, _ in methods:
-        enc()
-    times = [[] for _ in methods]
+    times = [[] for _ in calls]
     for _ in range(rounds):
-        for samples, (_, dec) in zip(times, methods):
+        for samples, call in zip(times, calls):
             start = time.perf_counter()
-            dec()
+            call()
             samples.append(time.perf_counter() - start)
     return [m.raw / statistics.median(samples) / 1e6 for samples in times]
+
+
+def interleaved_decode_mb(m, methods, rounds=3 * DECODE_REPEAT):
+    """Decode MB/s of each (encode, decode) pair (encoded first), interleaved_mb."""
+    for enc, _ in methods:
+        enc()
+    return interleaved_mb(m, [dec for _, dec in methods], rounds)
 
 
 def grid_of(positions, bits):
@@ -178,17 +184,19 @@ def anchor_draco(m, faces, bits, draco):
     return enc, dec
 
 
-def animkit_method(m, faces, folder, **options):
-    path = Path(folder) / "bench.akc"
+def animkit_method(m, faces, folder, threads=None, **options):
+    """(encode, decode) of animkit with ``threads`` (None: the library default) on both sides."""
+    path = Path(folder) / f"bench_{threads}.akc"
 
     def enc():
-        cache.encode(path, m.p, faces, **options)
+        cache.encode(path, m.p, faces, threads=threads, **options)
         return path.stat().st_size
 
     def dec():
-        return cache.decode(path)
+        return cache.decode(path, threads=threads)
 
     return enc, dec
+
 
 
 def run(*, data_dir, quick, report):
@@ -202,7 +210,9 @@ def run(*, data_dir, quick, report):
     goals = Table("codec: issue 4 goals (16 bits, keyframe interval 32)",
                   ["sequence", "animkit ratio", "best anchor", "anchor ratio", "× best anchor (goal ≥ 1.5)",
                    "ratio vs raw (goal ≥ 10 smooth)", "decode MB/s", "zstd raw decompress MB/s",
-                   "decode / zstd (goal ≥ 0.5)", "encode MB/s (goal ≥ 10)"])
+                   "decode / zstd (goal ≥ 0.5)", "encode MB/s (goal ≥ 10)", "decode / zstd, 1 thread",
+                   "encode MB/s, 1 thread"])
+    threads = default_threads()
     if not seqs:
         main.notes.append(f"no sequences found under {Path(data_dir) / 'caches'}")
     if meshopt is None or draco is None:
@@ -245,10 +255,12 @@ def run(*, data_dir, quick, report):
             ours = results[("animkit", 16)]
             anchors = {k[0]: v for k, v in results.items() if k[1] == 16 and not k[0].startswith("animkit")}
             best = max(anchors, key=lambda k: anchors[k][0])
-            ours_dec, zstd_dec = interleaved_decode_mb(m, [animkit_method(m, faces, folder, bits=16, keyframe_interval=32,
-                                                                          level=DEFAULT_LEVEL), anchor_zstd_raw(m)])
+            goal_methods = [animkit_method(m, faces, folder, threads=t, bits=16, keyframe_interval=32,
+                                           level=DEFAULT_LEVEL) for t in (threads, 1)]
+            ours_dec, serial_dec, zstd_dec = interleaved_decode_mb(m, goal_methods + [anchor_zstd_raw(m)])
+            ours_enc, serial_enc = interleaved_mb(m, [enc for enc, _ in goal_methods], max(3, repeat))
             goals.add(name, ours[0], best, anchors[best][0], ours[0] / anchors[best][0], ours[0],
-                      ours_dec, zstd_dec, ours_dec / zstd_dec, ours[2])
+                      ours_dec, zstd_dec, ours_dec / zstd_dec, ours_enc, serial_dec / zstd_dec, serial_enc)
     main.notes += [
         "ratio = raw float32 bytes / compressed bytes (animkit: the whole file, connectivity included; "
         "meshopt and delta anchors: vertex data only; Draco: connectivity in every frame)",
@@ -260,7 +272,15 @@ def run(*, data_dir, quick, report):
     ]
     goals.notes += ["horse-48 repeats its 24-frame cycle exactly; horse-24 is the fair horse figure",
                     f"decode columns: animkit's whole-file decode and the zstd anchor's decompression alternated "
-                    f"{3 * DECODE_REPEAT} times, medians (the other tables time each method on its own)"]
+                    f"{3 * DECODE_REPEAT} times, medians (the other tables time each method on its own); encode "
+                    f"columns: {threads} thread(s) and 1 thread alternated {max(3, repeat)} times, medians",
+                    f"animkit threads: {threads} (codec.default_threads(), os.cpu_count() = {os.cpu_count()}) except "
+                    "the '1 thread' columns and the other tables' rows, which use the same default; zstd's "
+                    "decompression (anchor) is single-threaded",
+                    "with threads, decode splits a group's motion frames between them after a serial keyframe pass; "
+                    "single-threaded still: opening the file (FACE decode, traversal), each group's zstd "
+                    "decompression and keyframe, and in encode the positions stream's zstd (about 60% of encode "
+                    "CPU), which runs beside the FACE chunk's zstd and the predictor scoring only in part"]
     for table in (goals, main, sweep):
         report.add(table)
     if _optional("matplotlib") is None:

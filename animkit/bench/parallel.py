@@ -86,7 +86,7 @@ def run(*, data_dir, quick, report):
             contextlib.ExitStack() as stack:
         tmp = Path(tmp)
         runs = {
-            "serial: cache.encode": ("serial.akc", lambda out: cache.encode(out, whole, faces)),
+            "serial: cache.encode threads=1": ("serial.akc", lambda out: cache.encode(out, whole, faces, threads=1)),
             "cache.encode threads=2 (threads)": ("threads.akc", lambda out: cache.encode(out, whole, faces, threads=2)),
             "encode_parallel workers=1 (streaming)":
                 ("stream.akc", lambda out: parallel.encode_parallel(out, source, faces, workers=1)),
@@ -103,7 +103,7 @@ def run(*, data_dir, quick, report):
             for name, (file_name, fn) in runs.items():
                 samples[name].append(median_time(lambda: fn(tmp / file_name), repeat=1, warmup=0))
         expected = (tmp / "serial.akc").read_bytes()
-        serial = statistics.median(samples["serial: cache.encode"])
+        serial = statistics.median(samples["serial: cache.encode threads=1"])
         for name, (file_name, _) in runs.items():
             value = statistics.median(samples[name])
             same = "yes" if (tmp / file_name).read_bytes() == expected else "NO"
