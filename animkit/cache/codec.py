@@ -180,6 +180,8 @@ def encode_group(x, first_frame, tables, *, level=DEFAULT_LEVEL, normals=None,
     the positions stream is chosen and compressed; the bytes do not depend on it.
     """
 
+    threads = predict.kernel_threads(threads, x.shape[0] * x.shape[1])
+
     def normal_stream():
         ndata, count = entropy.to_planes(residual_stream(_normal_residuals(normals)))
         return entropy.compress_residuals(ndata, level), count
@@ -296,7 +298,7 @@ def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1):
     out = np.empty((n, v, 3), dtype=np.float32)
     status = _native.decode_group(raw, planes, n, choice.key, choice.orders, choice.spatial, header.bits,
                                   tables.lists, tables.order, np.array(header.lo, dtype=np.float64),
-                                  float(header.step), out, threads)
+                                  float(header.step), out, predict.kernel_threads(threads, n * v))
     if status == 1:
         raise FormatError(f"{what}: decoded keyframe leaves 0..{top} (corrupt residuals)")
     if status:

@@ -413,6 +413,16 @@ class RigidMotion:
         return x
 
 
+#: Below this many vertex-frames a group is coded on one thread: starting threads (tens of
+#: microseconds) would cost more than they save on the rest.
+MIN_THREADED_VERTEX_FRAMES = 16384
+
+
+def kernel_threads(threads, vertex_frames):
+    """The threads worth using on ``vertex_frames`` of work (the results never depend on it)."""
+    return threads if vertex_frames >= MIN_THREADED_VERTEX_FRAMES else 1
+
+
 def rigid_errors(tables, x, *, threads=1):
     """The encoder's rigid-motion prediction errors ``x - pred`` (V, n, 3) of a group's frames
     ``x``, coefficients from its keyframe: one compiled pass (its frames split between
@@ -420,6 +430,7 @@ def rigid_errors(tables, x, *, threads=1):
     if _native is not None:
         x = np.ascontiguousarray(x, dtype=np.int64)
         pred = np.empty(x.shape, dtype=np.int64)
+        threads = kernel_threads(threads, x.shape[0] * x.shape[1])
         if _native.rigid_predict_all(x, pred, tables.lists, x.shape[1], threads):
             return x - pred
     return x - RigidMotion(tables, x[:, 0]).predict_all(x)  # values beyond 2^53 (never grid indices)

@@ -24,6 +24,17 @@ compiled = pytest.mark.skipif(predict._native is None,
 THREADS = (2, 3, 64)
 
 
+@pytest.fixture(autouse=True)
+def threads_on_small_groups(monkeypatch):
+    # The test meshes are small: make the codec use the threads it is given on them too.
+    monkeypatch.setattr(predict, "MIN_THREADED_VERTEX_FRAMES", 0)
+
+
+def test_small_groups_are_coded_on_one_thread(monkeypatch):
+    monkeypatch.setattr(predict, "MIN_THREADED_VERTEX_FRAMES", 100)
+    assert predict.kernel_threads(4, 99) == 1 and predict.kernel_threads(4, 100) == 4
+
+
 def decoded_every_way(path):
     """The frames of ``path`` by one thread, asserted equal to every other thread count and to
     the NumPy path."""
