@@ -418,9 +418,13 @@ class RigidMotion:
 MIN_THREADED_VERTEX_FRAMES = 16384
 
 
+#: The compiled kernels use at most this many threads (as _codec.c's MAX_THREADS).
+MAX_KERNEL_THREADS = 64
+
+
 def kernel_threads(threads, vertex_frames):
     """The threads worth using on ``vertex_frames`` of work (the results never depend on it)."""
-    return threads if vertex_frames >= MIN_THREADED_VERTEX_FRAMES else 1
+    return min(threads, MAX_KERNEL_THREADS) if vertex_frames >= MIN_THREADED_VERTEX_FRAMES else 1
 
 
 def rigid_errors(tables, x, *, threads=1):

@@ -35,6 +35,13 @@ def test_small_groups_are_coded_on_one_thread(monkeypatch):
     assert predict.kernel_threads(4, 99) == 1 and predict.kernel_threads(4, 100) == 4
 
 
+def test_a_huge_thread_count_is_capped_not_an_overflow(tmp_path):
+    positions, faces = collapsed_keyframe_wave(5)
+    path = tmp_path / "w.akc"
+    cache.encode(path, positions, faces, keyframe_interval=0, threads=10**12)
+    np.testing.assert_array_equal(cache.decode(path, threads=10**12), expected_reconstruction(path, positions))
+
+
 def decoded_every_way(path):
     """The frames of ``path`` by one thread, asserted equal to every other thread count and to
     the NumPy path."""
