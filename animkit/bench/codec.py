@@ -274,9 +274,9 @@ def run(*, data_dir, quick, report):
                     f"decode columns: animkit's whole-file decode and the zstd anchor's decompression alternated "
                     f"{3 * DECODE_REPEAT} times, medians (the other tables time each method on its own); encode "
                     f"columns: {threads} thread(s) and 1 thread alternated {max(3, repeat)} times, medians",
-                    f"animkit threads: {threads} (codec.default_threads(), os.cpu_count() = {os.cpu_count()}) except "
-                    "the '1 thread' columns and the other tables' rows, which use the same default; zstd's "
-                    "decompression (anchor) is single-threaded",
+                    f"animkit threads: {threads} (codec.default_threads(), os.cpu_count() = {os.cpu_count()}) in "
+                    "every table, except the '1 thread' columns (threads=1); zstd's decompression (anchor) is "
+                    "single-threaded",
                     "with threads, decode splits a group's motion frames between them after a serial keyframe pass; "
                     "single-threaded still: opening the file (FACE decode, traversal), each group's zstd "
                     "decompression and keyframe, and in encode the positions stream's zstd (about 60% of encode "
