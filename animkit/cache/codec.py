@@ -346,6 +346,11 @@ def read_uvs(payload, tables):
     bits, l0, l1, h0, h1, step, planes = UV_HEAD.unpack_from(payload)
     if not 1 <= bits <= 16 or not 1 <= planes <= entropy.MAX_PLANES or not np.isfinite([l0, l1, h0, h1, step]).all():
         raise FormatError("UVS_: invalid grid or plane count")
+    if l0 > h0 or l1 > h1 or max(abs(l0), abs(l1), abs(h0), abs(h1)) > container.FLOAT32_MAX:
+        raise FormatError("UVS_: grid lo/hi must satisfy lo <= hi within the float32 range")
+    if step != quantize.grid_for((l0, l1), (h0, h1), bits).step:
+        # As for HEAD: the step follows from the box and bits; a forged one could make UVs infinite.
+        raise FormatError(f"UVS_: step {step!r} does not follow from lo, hi and {bits} bits")
     v = tables.t.vertex_count
     raw = entropy.decompress(payload[UV_HEAD.size:], 2 * planes * v, "UVS_")
     q = tables.reconstruct(entropy.from_planes(raw, planes, (v, 2))[:, None], (predict.SPATIAL_PARALLELOGRAM,) * 2)

@@ -139,6 +139,16 @@ def test_forged_grid_that_does_not_follow_from_the_box_is_rejected(tmp_path, sma
         decode_bytes(tmp_path, rewrite_chunk(small_file, b"HEAD", forge))
 
 
+@pytest.mark.parametrize("offset, value", [(33, 1e300), (33, 0.25), (17, 1e39)])
+def test_forged_uv_grid_that_does_not_follow_from_its_box_is_rejected(tmp_path, small_file, offset, value):
+    # UVS_ payload: bits u8, lo[2] f64 at 1, hi[2] f64 at 17, step f64 at 33 (akc.md §UVS_).
+    def forge(payload):
+        payload[offset:offset + 8] = struct.pack("<d", value)
+
+    with pytest.raises(FormatError, match="UVS_"):
+        decode_bytes(tmp_path, rewrite_chunk(small_file, b"UVS_", forge))
+
+
 def test_forged_bits_outside_range_is_rejected(tmp_path, small_file):
     def bad_bits(payload):
         payload[16] = 40
