@@ -61,6 +61,22 @@ def median_time(fn, *, repeat=5, min_time=0.0, warmup=1):
     return statistics.median(samples)
 
 
+def interleaved_medians(fns, rounds, *, warmup=1):
+    """Median wall time in seconds of each of ``fns``, run in turn ``rounds`` times (after
+    ``warmup`` runs of each). Timing one function's repeats and then the other's lets a swing
+    of the shared machine's load fall on one side only; interleaving makes it hit all alike."""
+    for _ in range(warmup):
+        for fn in fns:
+            fn()
+    samples = [[] for _ in fns]
+    for _ in range(rounds):
+        for fn, out in zip(fns, samples):
+            start = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - start)
+    return [statistics.median(s) for s in samples]
+
+
 @dataclasses.dataclass
 class Table:
     """One result table: a title, column names, rows of values, and notes printed under it."""

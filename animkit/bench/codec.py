@@ -12,7 +12,6 @@ sequences, decode ≥ 0.5× zstd's decompression speed of the raw float32, encod
 
 import importlib
 import os
-import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -21,7 +20,7 @@ import numpy as np
 import zstandard
 
 from animkit import cache
-from animkit.bench import Table, median_time
+from animkit.bench import Table, interleaved_medians, median_time
 from animkit.bench.plots import scatter
 from animkit.cache import entropy, quantize
 from animkit.cache.codec import DEFAULT_LEVEL, default_threads
@@ -84,13 +83,7 @@ class Measure:
 def interleaved_mb(m, calls, rounds):
     """MB/s (of the raw float32) of each call, their runs alternated round by round and the
     medians taken, so that a shared machine's changing load falls on all of them alike."""
-    times = [[] for _ in calls]
-    for _ in range(rounds):
-        for samples, call in zip(times, calls):
-            start = time.perf_counter()
-            call()
-            samples.append(time.perf_counter() - start)
-    return [m.raw / statistics.median(samples) / 1e6 for samples in times]
+    return [m.raw / t / 1e6 for t in interleaved_medians(calls, rounds, warmup=0)]
 
 
 def interleaved_decode_mb(m, methods, rounds=3 * DECODE_REPEAT):

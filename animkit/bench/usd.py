@@ -15,14 +15,12 @@ CesiumMan. Both sides open the file cold in each run: for a big text (.usda) ass
 parse, paid by both, dominates and bounds the ratio.
 """
 
-import statistics
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
-from animkit.bench import Table
+from animkit.bench import Table, interleaved_medians
 
 #: The goal of issue 5: load + bake at least this many times faster than BakeSkinning for
 #: assets with more than GOAL_MIN_POINTS points.
@@ -72,23 +70,6 @@ def _synthetic_assets(folder):
                                         small.faces, small.skeleton, small.indices, small.weights, keyed,
                                         frames_per_second=SYNTHETIC_FPS, parts=parts))
     return paths
-
-
-def _interleaved_medians(fns, repeat):
-    """Median wall time of each of ``fns``, run in turn ``repeat`` times after one warm-up each.
-
-    Unlike timing one function's repeats and then the other's, interleaving makes a swing in
-    the machine's load (2 shared cores) hit animkit and its anchor alike.
-    """
-    for fn in fns:
-        fn()
-    samples = [[] for _ in fns]
-    for _ in range(repeat):
-        for fn, out in zip(fns, samples):
-            start = time.perf_counter()
-            fn()
-            out.append(time.perf_counter() - start)
-    return [statistics.median(s) for s in samples]
 
 
 def _bake_scene(scene, seconds):
@@ -147,7 +128,7 @@ def _measure(path, quick, table, misses):
     # slice matters little: fewer rounds give as stable a median there.
     small = points * codes.size < 1e6
     repeat = (15 if small else 3) if quick else (31 if small else 7)
-    t_load, t_bake, t_total, t_usd = _interleaved_medians([
+    t_load, t_bake, t_total, t_usd = interleaved_medians([
         lambda: usd.load(path),
         lambda: _bake_scene(scene, seconds),
         lambda: usd.bake(path, codes),
