@@ -411,17 +411,7 @@ def from_matrix(m):
     m = as_float_array(m, "m", None, result_dtype(m), "rotation matrices")
     if m.ndim < 2 or m.shape[-2:] not in ((3, 3), (4, 4)):
         raise InputError(f"m: expected shape (..., 3, 3) or (..., 4, 4) matrices, got {m.shape}")
-    if _native is None or m.size < 9 * NATIVE_MIN:
-        return _blocked(_from_matrix_kernel, m.shape[:-2], (4,), m.dtype, (m, 2))
-    # One compiled pass with _from_matrix_kernel's arithmetic (cbrt and sqrt from libm, so equal
-    # to it within an ulp of each, not always bit for bit: NumPy may vectorize its cbrt).
-    m = np.ascontiguousarray(m)
-    out = np.empty(m.shape[:-2] + (4,), m.dtype)
-    bad = _native.from_matrix(m, out, m.dtype == np.float64, m.shape[-1])
-    if bad >= 0:
-        raise_where(np.arange(out.size // 4).reshape(out.shape[:-1]) == bad, "m",
-                    "matrix with determinant <= 0 (a reflection or singular) is not a rotation")
-    return out
+    return _blocked(_from_matrix_kernel, m.shape[:-2], (4,), m.dtype, (m, 2))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -6,7 +6,6 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
-#include <math.h>
 
 /* to_matrix: eq. 4.45, the diagonal in its homogeneous form (w^2 + x^2 - y^2 - z^2) / n^2 and
  * the off-diagonals as s (q_i q_j -/+ q_w q_k), s = 2 / n^2 (see _to_matrix_kernel in quat.py).
@@ -58,70 +57,9 @@ static PyObject *py_to_matrix(PyObject *self, PyObject *args)
     return PyLong_FromSsize_t(bad);
 }
 
-/* from_matrix: the largest-component method of eqs. 4.47-4.51 as _from_matrix_kernel in quat.py
- * writes it (the "1" of eq. 4.51 is cbrt(det)), for 3x3 matrices whose rows are ``row`` apart
- * (3, or 4 for the upper 3x3 of 4x4 matrices, ``size`` entries per matrix). Returns the index of
- * the first matrix with det <= 0 (a reflection or singular), or -1. NaN propagates. */
-#define FROM_MATRIX(T, CBRT, SQRT)                                                                \
-    static Py_ssize_t from_matrix_##T(const T *a, T *q, Py_ssize_t n, int row, int size)          \
-    {                                                                                             \
-        Py_ssize_t bad = -1;                                                                      \
-        for (Py_ssize_t i = 0; i < n; i++, a += size, q += 4) {                                   \
-            const T m00 = a[0], m01 = a[1], m02 = a[2];                                           \
-            const T m10 = a[row], m11 = a[row + 1], m12 = a[row + 2];                             \
-            const T m20 = a[2 * row], m21 = a[2 * row + 1], m22 = a[2 * row + 2];                 \
-            const T det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20)           \
-                          + m02 * (m10 * m21 - m11 * m20);                                        \
-            if (det <= 0 && bad < 0) bad = i;                                                     \
-            const T one = CBRT(det), trace = m00 + m11 + m22;                                     \
-            const T wx = m21 - m12, wy = m02 - m20, wz = m10 - m01;                               \
-            const T xy = m01 + m10, xz = m02 + m20, yz = m12 + m21;                               \
-            const int big_x = m00 > m11 && m00 > m22 && m00 > trace;                              \
-            const int big_y = !big_x && m11 > m22 && m11 > trace;                                 \
-            const int big_z = !big_x && !big_y && m22 > trace;                                    \
-            T x, y, z, w;                                                                         \
-            if (big_x) { x = one + m00 - m11 - m22; y = xy; z = xz; w = wx; }                     \
-            else if (big_y) { x = xy; y = one - m00 + m11 - m22; z = yz; w = wy; }                \
-            else if (big_z) { x = xz; y = yz; z = one - m00 - m11 + m22; w = wz; }                \
-            else { x = wx; y = wy; z = wz; w = one + trace; }                                     \
-            const T norm = SQRT(x * x + y * y + z * z + w * w);                                   \
-            q[0] = x / norm; q[1] = y / norm; q[2] = z / norm; q[3] = w / norm;                   \
-        }                                                                                         \
-        return bad;                                                                               \
-    }
-
-FROM_MATRIX(float, cbrtf, sqrtf)
-FROM_MATRIX(double, cbrt, sqrt)
-
-static PyObject *py_from_matrix(PyObject *self, PyObject *args)
-{
-    Py_buffer m, q;
-    int is_double, row;
-    (void)self;
-    if (!PyArg_ParseTuple(args, "y*w*pi", &m, &q, &is_double, &row)) return NULL;
-    const Py_ssize_t item = is_double ? sizeof(double) : sizeof(float);
-    const int size = row * row;
-    const Py_ssize_t n = q.len / (4 * item);
-    Py_ssize_t bad = -1;
-    if ((row != 3 && row != 4) || q.len != n * 4 * item || m.len != n * size * item) {
-        PyBuffer_Release(&m);
-        PyBuffer_Release(&q);
-        PyErr_SetString(PyExc_ValueError, "from_matrix: buffers must hold n 3x3 or 4x4 matrices and n quaternions");
-        return NULL;
-    }
-    Py_BEGIN_ALLOW_THREADS
-    bad = is_double ? from_matrix_double(m.buf, q.buf, n, row, size) : from_matrix_float(m.buf, q.buf, n, row, size);
-    Py_END_ALLOW_THREADS
-    PyBuffer_Release(&m);
-    PyBuffer_Release(&q);
-    return PyLong_FromSsize_t(bad);
-}
-
 static PyMethodDef methods[] = {
     {"to_matrix", py_to_matrix, METH_VARARGS,
      "to_matrix(q, out, is_double) -> first index of a zero quaternion or -1"},
-    {"from_matrix", py_from_matrix, METH_VARARGS,
-     "from_matrix(m, out, is_double, row) -> first index of a matrix with det <= 0 or -1"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -244,38 +244,6 @@ def test_compiled_to_matrix_takes_strided_and_integer_input():
     np.testing.assert_array_equal(quat.to_matrix(q), numpy_to_matrix(q.astype(np.float64)))
 
 
-def numpy_from_matrix(m):
-    """The NumPy path of from_matrix, whatever the batch size."""
-    return quat._blocked(quat._from_matrix_kernel, m.shape[:-2], (4,), m.dtype, (m, 2))
-
-
-@pytest.mark.skipif(quat._native is None, reason="compiled kernels not built (or ANIMKIT_NO_NATIVE=1)")
-@dtypes
-@pytest.mark.parametrize("size", [3, 4])
-@given(q=arrays(np.float64, st.tuples(st.integers(17, 200), st.just(4)), elements=st.floats(-1, 1)),
-       noise=st.floats(0, 1e-6), scale=st.floats(0.5, 2))
-def test_compiled_from_matrix_agrees_with_the_numpy_path(dtype, size, q, noise, scale):
-    # Same arithmetic in the same order; only cbrt and sqrt may differ by an ulp (NumPy may use
-    # a vectorized cbrt), which moves a unit result by at most a few eps: 8 eps leaves margin.
-    assume((np.linalg.norm(q, axis=1) > 0.1).all())
-    m = np.zeros((len(q), size, size))
-    m[:, :3, :3] = ld_to_matrix(ld_normalize(q)).astype(np.float64) * scale
-    m[:, :3, :3] += noise * np.sin(np.arange(9).reshape(3, 3) + q[:, :1, None])
-    m = m.astype(dtype)
-    np.testing.assert_allclose(quat.from_matrix(m), numpy_from_matrix(m), rtol=0, atol=8 * np.finfo(dtype).eps)
-
-
-@pytest.mark.skipif(quat._native is None, reason="compiled kernels not built (or ANIMKIT_NO_NATIVE=1)")
-def test_compiled_from_matrix_propagates_nan_and_names_a_reflection():
-    m = np.tile(np.eye(3), (3, 20, 1, 1))
-    m[1, 4, 0, 0] = np.nan
-    q = quat.from_matrix(m)
-    assert np.isnan(q[1, 4]).all() and np.isfinite(np.delete(q.reshape(-1, 4), 24, axis=0)).all()
-    m[2, 11] = np.diag([1.0, 1.0, -1.0])
-    with pytest.raises(InputError, match=r"^m: matrix with determinant <= 0 .* at index \(2, 11\)"):
-        quat.from_matrix(m)
-
-
 @dtypes
 @given(q=unit_quats())
 def test_from_matrix_inverts_to_matrix(dtype, q):
