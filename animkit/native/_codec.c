@@ -95,25 +95,27 @@ typedef struct {
 
 static inline i64 unzigzag(u64 z) { return (i64)(z >> 1) ^ -(i64)(z & 1); }
 
-/* count consecutive stream values from index i of an axis into dst[0], dst[3], dst[6], ... */
-static inline void plane_values(const Planes *s, int axis, Py_ssize_t i, Py_ssize_t count, i64 *dst)
+/* count consecutive stream values from index i of an axis into dst[0], dst[stride], ... */
+static inline void plane_values(const Planes *s, int axis, Py_ssize_t i, Py_ssize_t count, i64 *dst,
+                                Py_ssize_t stride)
 {
     const Py_ssize_t N = s->N;
     const unsigned char *p = s->raw + (Py_ssize_t)axis * s->P * N + i;
     switch (s->P) {  /* one loop per plane count, so each is a plain unrolled gather */
     case 1:
-        for (Py_ssize_t j = 0; j < count; j++) dst[3 * j] = unzigzag(p[j]);
+        for (Py_ssize_t j = 0; j < count; j++) dst[stride * j] = unzigzag(p[j]);
         break;
     case 2:
-        for (Py_ssize_t j = 0; j < count; j++) dst[3 * j] = unzigzag(p[j] | (u64)p[N + j] << 8);
+        for (Py_ssize_t j = 0; j < count; j++) dst[stride * j] = unzigzag(p[j] | (u64)p[N + j] << 8);
         break;
     case 3:
         for (Py_ssize_t j = 0; j < count; j++)
-            dst[3 * j] = unzigzag(p[j] | (u64)p[N + j] << 8 | (u64)p[2 * N + j] << 16);
+            dst[stride * j] = unzigzag(p[j] | (u64)p[N + j] << 8 | (u64)p[2 * N + j] << 16);
         break;
     default:
         for (Py_ssize_t j = 0; j < count; j++)
-            dst[3 * j] = unzigzag(p[j] | (u64)p[N + j] << 8 | (u64)p[2 * N + j] << 16 | (u64)p[3 * N + j] << 24);
+            dst[stride * j] =
+                unzigzag(p[j] | (u64)p[N + j] << 8 | (u64)p[2 * N + j] << 16 | (u64)p[3 * N + j] << 24);
     }
 }
 
@@ -123,10 +125,10 @@ static void plane_row(const Planes *s, Py_ssize_t r, Py_ssize_t t0, Py_ssize_t t
     for (int a = 0; a < 3; a++) {
         Py_ssize_t t = t0;
         if (t == 0) {
-            plane_values(s, a, r, 1, dst + a);
+            plane_values(s, a, r, 1, dst + a, 3);
             t = 1;
         }
-        if (t < t1) plane_values(s, a, s->V + r * (s->n - 1) + t - 1, t1 - t, dst + (t - t0) * 3 + a);
+        if (t < t1) plane_values(s, a, s->V + r * (s->n - 1) + t - 1, t1 - t, dst + (t - t0) * 3 + a, 3);
     }
 }
 
@@ -213,22 +215,24 @@ static inline void cross3(const double *u, const double *v, double *m)
 
 static inline double dot3(const double *u, const double *v) { return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]; }
 
-/* The rigid kernels read frames as binary64 (V, n, 3): grid indices, exact below 2^53, converted
- * once per value instead of once per use (the spec converts before any arithmetic, too). */
+/* The rigid kernels read frames as binary64 grid indices (exact below 2^53, converted once per
+ * value instead of once per use; the spec converts before any arithmetic, too), laid out rank by
+ * rank and axis by axis: X(r, a, t) = x[(3 r + a) n + t], so one coordinate of a triangle corner
+ * in consecutive frames is contiguous and the per-frame loops below run two frames at a time. */
+#define XAT(x, n, r, a) ((x) + (3 * (Py_ssize_t)(r) + (a)) * (n))
 
 /* Coefficients from the keyframe (frame 0 of x), as predict.RigidMotion.__init__. */
 static void rigid_coefficients(const double *x, Py_ssize_t n, const Lists *L, Rigid *R)
 {
-    const Py_ssize_t row = n * 3;
     for (Py_ssize_t r = 0; r < L->V; r++) {
         R->count[r] = 0;
         for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++) {
             double pv[3], pa[3], e1[3], e2[3], m[3], e3[3], d[3], c23[3], tmp[3];
             for (int i = 0; i < 3; i++) {
-                pa[i] = x[L->pa[e] * row + i];
-                e1[i] = x[L->pb[e] * row + i] - pa[i];
-                e2[i] = x[L->pc[e] * row + i] - pa[i];
-                pv[i] = x[r * row + i];
+                pa[i] = XAT(x, n, L->pa[e], i)[0];
+                e1[i] = XAT(x, n, L->pb[e], i)[0] - pa[i];
+                e2[i] = XAT(x, n, L->pc[e], i)[0] - pa[i];
+                pv[i] = XAT(x, n, r, i)[0];
             }
             cross3(e1, e2, m);
             const double length = sqrt(sqrt(dot3(m, m)));
@@ -252,18 +256,10 @@ static void rigid_coefficients(const double *x, Py_ssize_t n, const Lists *L, Ri
     }
 }
 
-/* The rigid kernel's inner loops are independent over frames; with math-errno off (sqrt only
- * ever sees sums of squares, so errno is never set anyway) GCC turns them into SIMD loops. The
- * IEEE operations, and so every result, are the same. */
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC push_options
-#pragma GCC optimize("no-math-errno")
-#endif
-
 /* clamp(roundeven(p), -2^24, 2^24). Clamping first gives the same value and keeps |p| < 2^52,
  * where adding and removing 2^52 (with p's sign) rounds to the nearest integer, ties to even,
- * in IEEE arithmetic: no libm call, and the loop stays vectorizable. A NaN (impossible: the
- * operands are integers below 2^64, so nothing overflows) would clamp to -2^24. */
+ * in IEEE arithmetic: no libm call. A NaN (impossible: the operands are integers below 2^64, so
+ * nothing overflows) would clamp to -2^24. */
 static inline double to_grid(double p)
 {
     p = p > -RIGID_CLAMP ? p : -RIGID_CLAMP;
@@ -272,71 +268,140 @@ static inline double to_grid(double p)
     return (p + big) - big;
 }
 
-/* The triangle frames of (a, b, c) in every frame, as _entries in predict.py computes them,
- * accumulated into total (n, 3). Each step is a loop over frames, so the square roots and
- * divisions of different frames overlap instead of waiting on each other. */
-static void rigid_triangle(const double *xa, const double *xb, const double *xc, const double *c, Py_ssize_t n,
-                           double *s, i64 *restrict total)
+/* One frame of one triangle (a, b, c): the spec's operations in its order, the rounded and
+ * clamped prediction added to total[0], total[w], total[2 w] (x, y, z). */
+static inline void rigid_point(const double *const xa[3], const double *const xb[3], const double *const xc[3],
+                               const double *c, Py_ssize_t t, Py_ssize_t w, double *total)
 {
-    double *restrict pa = s, *restrict e1 = s + 3 * n, *restrict e2 = s + 6 * n, *restrict m = s + 9 * n,
-           *restrict len = s + 12 * n;
-    for (int i = 0; i < 3; i++)
-        for (Py_ssize_t t = 0; t < n; t++) {
-            const double a = xa[3 * t + i];
-            pa[i * n + t] = a;
-            e1[i * n + t] = xb[3 * t + i] - a;
-            e2[i * n + t] = xc[3 * t + i] - a;
-        }
-    const double *restrict e1x = e1, *restrict e1y = e1 + n, *restrict e1z = e1 + 2 * n;
-    const double *restrict e2x = e2, *restrict e2y = e2 + n, *restrict e2z = e2 + 2 * n;
-    double *restrict mx = m, *restrict my = m + n, *restrict mz = m + 2 * n;
-    for (Py_ssize_t t = 0; t < n; t++) {
-        const double m0 = e1y[t] * e2z[t] - e1z[t] * e2y[t];
-        const double m1 = e1z[t] * e2x[t] - e1x[t] * e2z[t];
-        const double m2 = e1x[t] * e2y[t] - e1y[t] * e2x[t];
-        mx[t] = m0;
-        my[t] = m1;
-        mz[t] = m2;
-        double l = m0 * m0;
-        l += m1 * m1;
-        l += m2 * m2;
-        /* m.m is an integer, so the root is 0 or >= 1 (NumPy: maximum(length, 1)) */
-        l = sqrt(sqrt(l));
-        len[t] = l < 1.0 ? 1.0 : l;
-    }
-    const double alpha = c[0], beta = c[1], gamma = c[2];
+    double pa[3], e1[3], e2[3];
     for (int i = 0; i < 3; i++) {
-        const double *restrict pai = pa + i * n, *restrict e1i = e1 + i * n, *restrict e2i = e2 + i * n,
-                     *restrict mi = m + i * n;
-        for (Py_ssize_t t = 0; t < n; t++) {
-            const double e3 = mi[t] / len[t];
-            double p = alpha * e1i[t] + pai[t];
-            p += beta * e2i[t];
-            p += gamma * e3;
-            total[3 * t + i] += (i32)to_grid(p);
-        }
+        pa[i] = xa[i][t];
+        e1[i] = xb[i][t] - pa[i];
+        e2[i] = xc[i][t] - pa[i];
+    }
+    const double m0 = e1[1] * e2[2] - e1[2] * e2[1];
+    const double m1 = e1[2] * e2[0] - e1[0] * e2[2];
+    const double m2 = e1[0] * e2[1] - e1[1] * e2[0];
+    double l = m0 * m0;
+    l += m1 * m1;
+    l += m2 * m2;
+    /* m.m is an integer, so the root is 0 or >= 1 (NumPy: maximum(length, 1)) */
+    l = sqrt(sqrt(l));
+    l = l < 1.0 ? 1.0 : l;
+    const double m[3] = {m0, m1, m2};
+    for (int i = 0; i < 3; i++) {
+        double p = c[0] * e1[i] + pa[i];
+        p += c[1] * e2[i];
+        p += c[2] * (m[i] / l);
+        total[i * w] += to_grid(p);
     }
 }
 
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC pop_options
+#if defined(__GNUC__) && defined(__SSE2__) && !defined(__clang__)
+/* Two frames per step with SSE2 (every x86-64 CPU): GCC's vector extensions for the arithmetic
+ * and its SSE2 builtins for the square root, min and max, so no errno check (which keeps GCC
+ * from vectorizing sqrt() at -fmath-errno) is in the way. Each lane does exactly the IEEE
+ * operations of rigid_point: sqrtpd is correctly rounded like sqrt(), and maxpd(p, b) /
+ * minpd(p, b) are p > b ? p : b / p < b ? p : b lane by lane, as to_grid writes them. */
+#define RIGID_SIMD 1
+typedef double v2d __attribute__((vector_size(16)));
+typedef long long v2i __attribute__((vector_size(16)));
+
+static inline v2d v2_load(const double *p)
+{
+    v2d v;
+    memcpy(&v, p, sizeof(v));
+    return v;
+}
+
+static inline void v2_add_store(double *p, v2d v)
+{
+    v2d old;
+    memcpy(&old, p, sizeof(old));
+    old += v;
+    memcpy(p, &old, sizeof(old));
+}
+
+static inline v2d v2_to_grid(v2d p)
+{
+    const v2d lo = {-RIGID_CLAMP, -RIGID_CLAMP}, hi = {RIGID_CLAMP, RIGID_CLAMP}, two52 = {TWO_52, TWO_52};
+    const v2i sign = {INT64_MIN, INT64_MIN};
+    p = __builtin_ia32_maxpd(p, lo);
+    p = __builtin_ia32_minpd(p, hi);
+    const v2d big = (v2d)(((v2i)p & sign) | (v2i)two52);
+    return (p + big) - big;
+}
 #endif
 
-/* pred (t1 - t0, 3): predictions of rank r in frames t0..t1-1, reading those frames of earlier
- * ranks and r's keyframe; scratch holds 13 (t1 - t0) doubles. */
+/* Frames 0..w-1 of the triangle whose corner coordinates start at xa[i], xb[i], xc[i] (axis i),
+ * accumulated into total (3, w): exact, as long as fewer than 2^29 values of |q| <= 2^24 are
+ * summed (rigid_predict flushes long before). */
+static void rigid_triangle(const double *const xa[3], const double *const xb[3], const double *const xc[3],
+                           const double *c, Py_ssize_t w, double *total)
+{
+    Py_ssize_t t = 0;
+#ifdef RIGID_SIMD
+    const v2d alpha = {c[0], c[0]}, beta = {c[1], c[1]}, gamma = {c[2], c[2]}, one = {1.0, 1.0};
+    for (; t + 2 <= w; t += 2) {
+        const v2d pax = v2_load(xa[0] + t), pay = v2_load(xa[1] + t), paz = v2_load(xa[2] + t);
+        const v2d e1x = v2_load(xb[0] + t) - pax, e1y = v2_load(xb[1] + t) - pay, e1z = v2_load(xb[2] + t) - paz;
+        const v2d e2x = v2_load(xc[0] + t) - pax, e2y = v2_load(xc[1] + t) - pay, e2z = v2_load(xc[2] + t) - paz;
+        const v2d m0 = e1y * e2z - e1z * e2y;
+        const v2d m1 = e1z * e2x - e1x * e2z;
+        const v2d m2 = e1x * e2y - e1y * e2x;
+        v2d l = m0 * m0;
+        l += m1 * m1;
+        l += m2 * m2;
+        l = __builtin_ia32_sqrtpd(__builtin_ia32_sqrtpd(l));
+        l = __builtin_ia32_maxpd(l, one);  /* l < 1 ? 1 : l, l never NaN */
+        v2d p = alpha * e1x + pax;
+        p += beta * e2x;
+        p += gamma * (m0 / l);
+        v2_add_store(total + t, v2_to_grid(p));
+        p = alpha * e1y + pay;
+        p += beta * e2y;
+        p += gamma * (m1 / l);
+        v2_add_store(total + w + t, v2_to_grid(p));
+        p = alpha * e1z + paz;
+        p += beta * e2z;
+        p += gamma * (m2 / l);
+        v2_add_store(total + 2 * w + t, v2_to_grid(p));
+    }
+#endif
+    for (; t < w; t++) rigid_point(xa, xb, xc, c, t, w, total + t);
+}
+
+/* Triangles summed in doubles before a flush into the integer sums: 2^28 values of |q| <= 2^24
+ * stay below 2^53, where binary64 sums of integers are exact. */
+#define RIGID_FLUSH ((i64)1 << 28)
+
+/* pred (3, w), w = t1 - t0: predictions of rank r in frames t0..t1-1, axis by axis
+ * (pred[a w + t - t0]), reading those frames of earlier ranks and r's keyframe; scratch holds
+ * 3 w doubles. */
 static void rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const Rigid *R, Py_ssize_t r, Py_ssize_t t0,
                           Py_ssize_t t1, double *scratch, i64 *pred)
 {
-    const Py_ssize_t row = n * 3, width = (t1 - t0) * 3;
+    const Py_ssize_t w = t1 - t0, width = 3 * w;
     const i64 u = R->count[r];
-    const double *key = x + r * row;
     if (u > 0) {
-        /* |q| <= 2^24 per triangle: the sums cannot overflow, and the mean by 2 is a shift. */
         memset(pred, 0, width * sizeof(i64));
-        for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++)
-            if (R->usable[e])
-                rigid_triangle(x + L->pa[e] * row + 3 * t0, x + L->pb[e] * row + 3 * t0, x + L->pc[e] * row + 3 * t0,
-                               R->coef + 3 * e, t1 - t0, scratch, pred);
+        memset(scratch, 0, width * sizeof(double));
+        i64 summed = 0;
+        for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++) {
+            if (!R->usable[e]) continue;
+            const double *xa[3], *xb[3], *xc[3];
+            for (int i = 0; i < 3; i++) {
+                xa[i] = XAT(x, n, L->pa[e], i) + t0;
+                xb[i] = XAT(x, n, L->pb[e], i) + t0;
+                xc[i] = XAT(x, n, L->pc[e], i) + t0;
+            }
+            rigid_triangle(xa, xb, xc, R->coef + 3 * e, w, scratch);
+            if (++summed % RIGID_FLUSH == 0 || summed == u) {
+                for (Py_ssize_t j = 0; j < width; j++) pred[j] += (i64)scratch[j];
+                if (summed != u) memset(scratch, 0, width * sizeof(double));
+            }
+        }
+        /* |pred| <= u 2^24: no overflow, and the mean by 2 is a shift. */
         if (u == 2)
             for (Py_ssize_t j = 0; j < width; j++) pred[j] = (pred[j] + 1) >> 1;
         else if (u > 2)
@@ -345,14 +410,15 @@ static void rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const R
     }
     /* No usable triangle: keyframe plus the earlier neighbours' mean motion since the keyframe. */
     const i64 nn = L->nptr[r + 1] - L->nptr[r];
-    for (Py_ssize_t t = t0; t < t1; t++) {
-        for (int i = 0; i < 3; i++) {
+    for (int i = 0; i < 3; i++) {
+        const i64 key = (i64)XAT(x, n, r, i)[0];
+        for (Py_ssize_t t = t0; t < t1; t++) {
             i64 total = 0;
             for (i64 e = L->nptr[r]; e < L->nptr[r + 1]; e++) {
-                const double *w = x + L->nother[e] * row;
-                total = wadd(total, wsub((i64)w[3 * t + i], (i64)w[i]));
+                const double *xw = XAT(x, n, L->nother[e], i);
+                total = wadd(total, wsub((i64)xw[t], (i64)xw[0]));
             }
-            pred[3 * (t - t0) + i] = nn > 0 ? wadd((i64)key[i], rounded_mean(total, nn)) : (i64)key[i];
+            pred[i * w + t - t0] = nn > 0 ? wadd(key, rounded_mean(total, nn)) : key;
         }
     }
 }
@@ -541,15 +607,21 @@ typedef struct {
     const Lists *L;
     const Rigid *R;
     i64 *out;         /* (V, n, 3) */
-    double *scratch;  /* 13 n per worker */
+    double *scratch;  /* 3 n per worker */
+    i64 *pred;        /* 3 n per worker */
 } PredictJob;
 
 static void predict_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
     const PredictJob *j = ctx;
-    for (Py_ssize_t r = 0; r < j->L->V; r++)
-        rigid_predict(j->x, j->n, j->L, j->R, r, t0, t1, j->scratch + 13 * j->n * worker,
-                      j->out + (r * j->n + t0) * 3);
+    const Py_ssize_t n = j->n, w = t1 - t0;
+    i64 *pred = j->pred + 3 * n * worker;
+    for (Py_ssize_t r = 0; r < j->L->V; r++) {
+        rigid_predict(j->x, n, j->L, j->R, r, t0, t1, j->scratch + 3 * n * worker, pred);
+        i64 *dst = j->out + (r * n + t0) * 3;
+        for (Py_ssize_t t = 0; t < w; t++)
+            for (int a = 0; a < 3; a++) dst[3 * t + a] = pred[a * w + t];
+    }
 }
 
 /* rigid_predict_all(x, pred_out, lists, n[, threads]) -> True: predictions of every rank in
@@ -567,6 +639,7 @@ static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
     Lists L;
     Rigid R = {NULL, NULL, NULL};
     double *xd = NULL, *scratch = NULL;
+    i64 *pred = NULL;
     if (n < 1 || x.len % (n * 3 * 8) || x.len != out.len) {
         PyErr_SetString(PyExc_ValueError, "rigid_predict_all: buffers must hold (V, n, 3) int64");
         goto done;
@@ -575,21 +648,25 @@ static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
     if (!get_lists(lists, V, &lb, &L)) goto done;
     threads = threads_for(threads, n);
     xd = malloc((size_t)V * n * 3 * sizeof(double));
-    scratch = malloc((size_t)threads * 13 * n * sizeof(double));
-    if (!rigid_alloc(&R, V, L.pptr[V]) || !xd || !scratch) {
+    scratch = malloc((size_t)threads * 3 * n * sizeof(double));
+    pred = malloc((size_t)threads * 3 * n * sizeof(i64));
+    if (!rigid_alloc(&R, V, L.pptr[V]) || !xd || !scratch || !pred) {
         PyErr_NoMemory();
         goto done;
     }
     int exact = 1;
     Py_BEGIN_ALLOW_THREADS
     const i64 *xi = x.buf;
-    for (Py_ssize_t i = 0; i < V * n * 3 && exact; i++) {
-        exact = xi[i] >= -EXACT_INT && xi[i] <= EXACT_INT;
-        xd[i] = (double)xi[i];
-    }
+    for (Py_ssize_t r = 0; r < V && exact; r++)
+        for (Py_ssize_t t = 0; t < n; t++)
+            for (int a = 0; a < 3; a++) {
+                const i64 value = xi[(r * n + t) * 3 + a];
+                exact &= value >= -EXACT_INT && value <= EXACT_INT;
+                XAT(xd, n, r, a)[t] = (double)value;
+            }
     if (exact) {
         rigid_coefficients(xd, n, &L, &R);
-        PredictJob job = {xd, n, &L, &R, out.buf, scratch};
+        PredictJob job = {xd, n, &L, &R, out.buf, scratch, pred};
         parallel_for(predict_frames, &job, 0, n, threads);
     }
     Py_END_ALLOW_THREADS
@@ -597,6 +674,7 @@ static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
 done:
     free(xd);
     free(scratch);
+    free(pred);
     rigid_free(&R);
     release_lists(&lb);
     PyBuffer_Release(&x);
@@ -654,8 +732,8 @@ static void temporal_inverse_row(const i64 *y, i64 *x, Py_ssize_t n, const int *
 }
 
 /* One group's decoding, shared by its threads. Work memory: the linear modes use y (V, n, 3)
- * int64; the rigid mode x (V, n, 3) binary64, the keyframe (V, 3) and E_0 (V, 3) int64. Each
- * worker has its own tmp (3 n 3 int64) and scratch (13 n binary64). */
+ * int64; the rigid mode x (V, 3, n) binary64 (XAT), the keyframe (V, 3) and E_0 (V, 3) int64.
+ * Each worker has its own tmp (3 n 3 int64) and scratch (3 n binary64). */
 typedef struct {
     const Planes *s;
     const int *key, *orders, *spatial;
@@ -699,7 +777,7 @@ static void rigid_anchor(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
     const Py_ssize_t n = j->s->n;
     i64 *pred = j->tmp + 9 * n * worker;
     for (Py_ssize_t r = r0; r < r1; r++) {
-        rigid_predict(j->x, n, j->L, j->R, r, 0, 1, j->scratch + 13 * n * worker, pred);
+        rigid_predict(j->x, n, j->L, j->R, r, 0, 1, j->scratch + 3 * n * worker, pred);
         for (int a = 0; a < 3; a++) j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], pred[a]);
         emit_row(j->o, j->keyframe + 3 * r, r, 0, 1, j->s->V);  /* checked with the keyframe */
     }
@@ -707,39 +785,55 @@ static void rigid_anchor(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
 
 /* Rigid mode, frames t0..t1-1 (t0 >= 1) of every rank, level order: the residuals of frames
  * 1..t1-1 give E by the temporal order's decoder column from E_0 (the frames before t0 only
- * as running sums), the predictions read frames t0..t1-1 of earlier ranks, X = pred + E. */
+ * as running sums), the predictions read frames t0..t1-1 of earlier ranks, X = pred + E,
+ * checked, kept for later ranks and written out, axis by axis. */
 static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
     GroupJob *j = ctx;
-    const Py_ssize_t n = j->s->n, row = n * 3, width = (t1 - t0) * 3;
-    i64 *pred = j->tmp + 3 * row * worker, *y = pred + row, *q = pred + 2 * row;
-    for (Py_ssize_t r = 0; r < j->L->V; r++) {
-        plane_row(j->s, r, 1, t1, y);  /* y[3 (t - 1) + a]: residual of frame t */
-        rigid_predict(j->x, n, j->L, j->R, r, t0, t1, j->scratch + 13 * n * worker, pred);
+    const Planes *s = j->s;
+    const Output *o = j->o;
+    const Py_ssize_t n = s->n, V = s->V, w = t1 - t0;
+    i64 *pred = j->tmp + 9 * n * worker, *y = pred + 3 * n;
+    for (Py_ssize_t r = 0; r < V; r++) {
+        rigid_predict(j->x, n, j->L, j->R, r, t0, t1, j->scratch + 3 * n * worker, pred);
+        float *dst = o->out + o->order[r] * 3;
+        u64 bad = 0;
         for (int a = 0; a < 3; a++) {
+            plane_values(s, a, V + r * (n - 1), t1 - 1, y, 1);  /* y[t - 1]: residual of frame t */
+            const i64 *pa = pred + a * w;
+            double *xr = XAT(j->x, n, r, a);
+            const double lo = o->lo[a], step = o->step;
             i64 e = j->e0[3 * r + a], velocity = 0;
-            for (Py_ssize_t t = 1; t < t1; t++) {
-                const i64 residual = y[3 * (t - 1) + a];
-                switch (j->orders[a]) {
-                case 0:
+            /* E_t of the frames before t0, then of t0..t1-1 with X = pred + E */
+            switch (j->orders[a]) {
+            case 0:
+                break;
+            case 1:
+                for (Py_ssize_t t = 1; t < t0; t++) e = wadd(e, y[t - 1]);
+                break;
+            default:
+                for (Py_ssize_t t = 1; t < t0; t++) {
+                    velocity = wadd(velocity, y[t - 1]);
+                    e = wadd(e, velocity);
+                }
+            }
+            for (Py_ssize_t t = t0; t < t1; t++) {
+                const i64 residual = y[t - 1];
+                if (j->orders[a] == 0) {
                     e = residual;
-                    break;
-                case 1:
+                } else if (j->orders[a] == 1) {
                     e = wadd(e, residual);
-                    break;
-                default:
+                } else {
                     velocity = wadd(velocity, residual);
                     e = wadd(e, velocity);
                 }
-                if (t >= t0) q[3 * (t - t0) + a] = e;
+                const i64 value = wadd(pa[t - t0], e);
+                bad |= (u64)value > (u64)o->top;  /* also value < 0 */
+                xr[t] = (double)value;
+                dst[(t * V) * 3 + a] = (float)(lo + (double)value * step);
             }
         }
-        double *xr = j->x + r * row + 3 * t0;
-        for (Py_ssize_t k = 0; k < width; k++) {
-            q[k] = wadd(q[k], pred[k]);
-            xr[k] = (double)q[k];
-        }
-        if (emit_row(j->o, q, r, t0, t1, j->s->V)) {
+        if (bad) {
             j->status[worker] = 2;
             return;
         }
@@ -750,7 +844,7 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 static int decode_group(GroupJob *j, int threads)
 {
     const Planes *s = j->s;
-    const Py_ssize_t n = s->n, V = s->V, row = n * 3;
+    const Py_ssize_t n = s->n, V = s->V;
     memset(j->status, 0, sizeof(j->status));
     if (n > 1 && j->spatial[0] == 3) {
         /* The keyframe by its spatial modes, checked, then each rank's frames carried along:
@@ -759,7 +853,7 @@ static int decode_group(GroupJob *j, int threads)
         for (Py_ssize_t r = 0; r < V; r++)
             for (int a = 0; a < 3; a++) {
                 if (j->keyframe[3 * r + a] < 0 || j->keyframe[3 * r + a] > j->o->top) return 1;
-                j->x[r * row + a] = (double)j->keyframe[3 * r + a];
+                XAT(j->x, n, r, a)[0] = (double)j->keyframe[3 * r + a];
             }
         rigid_coefficients(j->x, n, j->L, (Rigid *)j->R);
         parallel_for(rigid_anchor, j, 0, V, threads);
@@ -821,7 +915,7 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
     /* x (or y) (V, n, 3), then the keyframe and E_0 (V, 3) each */
     work = malloc((size_t)V * (n + 2) * 3 * sizeof(i64));
     tmp = malloc((size_t)threads * 3 * n * 3 * sizeof(i64));
-    scratch = malloc((size_t)threads * 13 * n * sizeof(double));
+    scratch = malloc((size_t)threads * 3 * n * sizeof(double));
     if (!work || !tmp || !scratch || (rigid && !rigid_alloc(&R, V, L.pptr[V]))) {
         PyErr_NoMemory();
         goto done;
