@@ -470,6 +470,58 @@ static void parallel_for(SliceFn fn, void *ctx, Py_ssize_t lo, Py_ssize_t hi, in
         if (started[k]) pthread_join(ids[k], NULL);
 }
 
+/* ---------------------------------------------------------------------------------------------
+ * Work memory kept from one call to the next. A fresh block of megabytes is mapped anew by the
+ * kernel and every page of it faults on first touch: on the shared horse that was about 1800
+ * page faults per whole-file decode (the traversal's and the group's work), a fifth of its
+ * time. One block is kept for the next call (unless it grew beyond KEEP_BYTES); a call made
+ * while it is in use by another thread gets memory of its own.
+ */
+#define KEEP_BYTES ((size_t)256 << 20)
+
+static pthread_mutex_t work_lock = PTHREAD_MUTEX_INITIALIZER;
+static void *work_block = NULL;
+static size_t work_size = 0;
+static int work_busy = 0;
+
+/* At least `size` bytes (never NULL unless out of memory); give them back with work_give. */
+static void *work_take(size_t size)
+{
+    void *p = NULL;
+    size = size > 0 ? size : 1;
+    pthread_mutex_lock(&work_lock);
+    if (!work_busy) {
+        if (work_size < size) {
+            free(work_block);
+            work_block = malloc(size);
+            work_size = work_block ? size : 0;
+        }
+        if (work_block) {
+            work_busy = 1;
+            p = work_block;
+        }
+    }
+    pthread_mutex_unlock(&work_lock);
+    return p ? p : malloc(size);
+}
+
+static void work_give(void *p)
+{
+    if (!p) return;
+    pthread_mutex_lock(&work_lock);
+    if (p == work_block) {
+        work_busy = 0;
+        if (work_size > KEEP_BYTES) {
+            free(work_block);
+            work_block = NULL;
+            work_size = 0;
+        }
+    } else {
+        free(p);
+    }
+    pthread_mutex_unlock(&work_lock);
+}
+
 static int rigid_alloc(Rigid *R, Py_ssize_t V, Py_ssize_t E)
 {
     R->coef = malloc((size_t)(E > 0 ? E : 1) * 3 * sizeof(double));
@@ -913,7 +965,7 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
     const int rigid = n > 1 && spatial[0] == 3;
     threads = threads_for(threads, MAX_THREADS);
     /* x (or y) (V, n, 3), then the keyframe and E_0 (V, 3) each */
-    work = malloc((size_t)V * (n + 2) * 3 * sizeof(i64));
+    work = work_take((size_t)V * (n + 2) * 3 * sizeof(i64));
     tmp = malloc((size_t)threads * 3 * n * 3 * sizeof(i64));
     scratch = malloc((size_t)threads * 3 * n * sizeof(double));
     if (!work || !tmp || !scratch || (rigid && !rigid_alloc(&R, V, L.pptr[V]))) {
@@ -931,7 +983,7 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
     Py_END_ALLOW_THREADS
     result = PyLong_FromLong(status);
 done:
-    free(work);
+    work_give(work);
     free(tmp);
     free(scratch);
     rigid_free(&R);
@@ -1267,7 +1319,41 @@ static i64 find_sorted(const i32 *v, i64 count, i32 w)
     return lo;
 }
 
+/* The traversal's work arrays, carved from one block (work_take) whose size bounds them all
+ * from V and T (traversal_bytes); a request beyond the bound fails instead of overrunning. */
+typedef struct {
+    char *base;
+    size_t used, size;
+} Arena;
+
+static void *arena_alloc(Arena *a, size_t bytes)
+{
+    bytes = (bytes + 15) & ~(size_t)15;
+    if (bytes > a->size - a->used) return NULL;
+    void *p = a->base + a->used;
+    a->used += bytes;
+    return p;
+}
+
+/* Bytes for every array build_traversal takes from its arena: with E <= 6T directed edges
+ * (before duplicates are dropped) and L + 2 <= V + 1 levels, six int64 arrays of at most V + 2
+ * entries and four of 6T + 1, int32 arrays of 7V and 18T entries in all, bytes of 2V + T, and
+ * 16 bytes of alignment for each of the 25 arrays. */
+static size_t traversal_bytes(Py_ssize_t V, Py_ssize_t T)
+{
+    const size_t v = (size_t)V, t = (size_t)T;
+    return 8 * (6 * (v + 2) + 4 * (6 * t + 1)) + 4 * (7 * v + 18 * t) + 2 * v + t + 25 * 16;
+}
+
 #define TALLOC(ptr, count)                                                                       \
+    do {                                                                                         \
+        (ptr) = arena_alloc(arena, (size_t)(count) * sizeof(*(ptr)));                           \
+        if (!(ptr)) goto fail;                                                                   \
+    } while (0)
+
+/* The parallelogram outputs, whose bound (the sum of squared edge group sizes) may be far above
+ * their size, come from malloc: untouched memory costs nothing. */
+#define TMALLOC(ptr, count)                                                                      \
     do {                                                                                         \
         (ptr) = malloc(((size_t)(count) > 0 ? (size_t)(count) : 1) * sizeof(*(ptr)));            \
         if (!(ptr)) goto fail;                                                                   \
@@ -1288,7 +1374,7 @@ static inline int good_triangle(const i64 *tri) { return tri[0] != tri[1] && tri
  * opposite corner c of another triangle on the same edge {a, b}, so they are enumerated from
  * the corners of each vertex and the opposite vertices of each edge. An edge is named by its
  * index in the adjacency list of min(a, b). */
-static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOut *out)
+static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOut *out, Arena *arena)
 {
     int status = -1;
     i64 *aptr = NULL, *nptr = NULL, *fill = NULL, *cptr = NULL, *gptr = NULL;
@@ -1393,7 +1479,7 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     TALLOC(group, 3 * G);
     TALLOC(corners, 3 * G);
     {
-        i64 *gfill;
+        i64 *gfill = NULL;
         TALLOC(gfill, E + 1);
         memcpy(gfill, gptr, (E + 1) * sizeof(i64));
         memcpy(fill, cptr, (V + 1) * sizeof(i64));
@@ -1404,7 +1490,6 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
                 corners[fill[tri[k]]++] = (i32)(3 * g + k);
             }
         }
-        free(gfill);
     }
 
     /* 4. Levels. A parallelogram (v, a, b, c) completes when the other triangle, the one with
@@ -1511,8 +1596,8 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
         pc += (gptr[e + 1] - gptr[e]) * (gptr[e + 1] - gptr[e]);
         if (pc > PY_SSIZE_T_MAX / 32) goto fail;
     }
-    TALLOC(out->par_rank, pc);
-    TALLOC(out->par_abc, 3 * pc);
+    TMALLOC(out->par_rank, pc);
+    TMALLOC(out->par_abc, 3 * pc);
     pc = 0;
     for (Py_ssize_t r = 0; r < V; r++) {
         const i64 v = out->order[r], start = pc;
@@ -1537,16 +1622,12 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     out->par_count = pc;
     status = 0;
 fail:
-    free(aptr); free(nptr); free(fill); free(cptr); free(gptr);
-    free(adj); free(good); free(tri_edge); free(corners); free(group); free(level); free(cur); free(next);
-    free(bnd); free(rank); free(queue); free(mark); free(visited); free(inb); free(seen);
     return status;
 }
 
 static void free_traversal(TraversalOut *out)
 {
-    free(out->order); free(out->level_starts); free(out->nbr_rank); free(out->nbr_other);
-    free(out->par_rank); free(out->par_abc);
+    free(out->par_rank); free(out->par_abc);  /* the others live in the arena */
 }
 
 static PyObject *i64_bytes(const i64 *v, Py_ssize_t count)
@@ -1571,24 +1652,27 @@ static PyObject *py_traversal(PyObject *Py_UNUSED(self), PyObject *args)
     TraversalOut out;
     memset(&out, 0, sizeof(out));
     int status = 0;
+    Arena arena = {NULL, 0, traversal_bytes(V, T)};
     Py_BEGIN_ALLOW_THREADS
     for (Py_ssize_t i = 0; i < 3 * T; i++)
         if (f[i] < 0 || f[i] >= V) status = -2;
-    if (status == 0) status = build_traversal(f, T, V, &out);
+    if (status == 0) {
+        arena.base = work_take(arena.size);
+        status = arena.base ? build_traversal(f, T, V, &out, &arena) : -1;
+    }
     Py_END_ALLOW_THREADS
     PyBuffer_Release(&faces);
-    if (status == -2) {
+    PyObject *result = NULL;
+    if (status == -2)
         PyErr_SetString(PyExc_ValueError, "traversal: face index outside 0..V-1");
-        return NULL;
-    }
-    if (status < 0) {
-        free_traversal(&out);
-        return PyErr_NoMemory();
-    }
-    PyObject *result = Py_BuildValue("(NNNNNN)", i64_bytes(out.order, V), i64_bytes(out.level_starts, out.levels + 1),
-                                     i64_bytes(out.nbr_rank, out.nbr_count), i64_bytes(out.nbr_other, out.nbr_count),
-                                     i64_bytes(out.par_rank, out.par_count), i64_bytes(out.par_abc, 3 * out.par_count));
+    else if (status < 0)
+        PyErr_NoMemory();
+    else
+        result = Py_BuildValue("(NNNNNN)", i64_bytes(out.order, V), i64_bytes(out.level_starts, out.levels + 1),
+                               i64_bytes(out.nbr_rank, out.nbr_count), i64_bytes(out.nbr_other, out.nbr_count),
+                               i64_bytes(out.par_rank, out.par_count), i64_bytes(out.par_abc, 3 * out.par_count));
     free_traversal(&out);
+    work_give(arena.base);
     return result;
 }
 
