@@ -158,30 +158,74 @@ def _single_target(owner, rel, name, schema, kind):
     return target
 
 
-def _values_at(attr, codes, own_codes=None):
-    """``attr``'s values at the time codes ``codes`` (a sorted list), one per code;
-    ``own_codes``: the attribute's ``GetTimeSamples()`` when the caller has them already.
+def _one_spec_samples(attr, root_layer=None):
+    """``(codes, values)``: ``attr``'s time samples (stage time codes, ascending) and their values,
+    read from its one spec's sample dictionary in one call (~7x faster than a Get per code);
+    None where that would not be what USD resolves: other opinions, no samples, blocked samples,
+    values of mixed types, or keys that are not the stage's time codes. The caller has checked
+    that the attribute's value source is its time samples (not value clips or a default).
 
-    When the attribute's only opinion is one spec's time samples keyed exactly at ``codes``
-    (stage time = layer time, no clips, no interpolation), the spec's sample dictionary is read
-    in one call (~7x faster than a Get per code); otherwise one resolved Get per code.
+    The keys are layer time: they are the stage's when the spec lies in the stage's root layer
+    (``root_layer``, looked up when not given) at the attribute's own path (no layer offset,
+    reference or rate change can apply there); elsewhere they are used only when they equal
+    ``GetTimeSamples()``.
     """
-    if attr.GetResolveInfo().GetSource() == Usd.ResolveInfoSourceTimeSamples:
-        stack = attr.GetPropertyStack(_FIRST)
-        if own_codes is None:
-            own_codes = list(attr.GetTimeSamples())
-        if len(stack) == 1 and own_codes == codes:
-            samples = stack[0].GetInfo("timeSamples")
-            keys = list(samples)
-            if keys == codes or sorted(keys) == codes:
-                # pxr builds the dictionary in time order: its values are then the keys' in order.
-                values = list(samples.values()) if keys == codes else [samples[c] for c in codes]
-                kind = type(values[0]) if values else None
-                # A blocked sample or a value of another type takes the resolved path.
-                if kind is not None and kind.__module__.startswith("pxr") and len(set(map(type, values))) == 1:
-                    return values
+    stack = attr.GetPropertyStack(_FIRST)
+    if len(stack) != 1:
+        return None
+    spec = stack[0]
+    samples = spec.GetInfo("timeSamples")
+    codes = list(samples)
+    # pxr builds the dictionary in time order: its values are then the keys' in order.
+    values = list(samples.values())
+    if codes != sorted(codes):
+        codes.sort()
+        values = [samples[c] for c in codes]
+    if not values or len(set(map(type, values))) != 1:
+        return None
+    kind = type(values[0])
+    if not kind.__module__.startswith("pxr") or kind is Sdf.ValueBlock:
+        return None
+    root_layer = attr.GetStage().GetRootLayer() if root_layer is None else root_layer
+    direct = spec.layer == root_layer and spec.path == attr.GetPath()
+    if not direct and codes != list(attr.GetTimeSamples()):
+        return None
+    return codes, values
+
+
+def _resolved_values(attr, codes):
+    """``attr``'s values resolved by USD at each of ``codes`` (interpolated between samples)."""
     query = Usd.AttributeQuery(attr)  # resolves the value source once, not per Get (~2x faster)
     return [query.Get(t) for t in codes]
+
+
+def _values_at(attr, codes):
+    """``attr``'s values at the time codes ``codes`` (a sorted list), one per code: its one
+    spec's samples when they are keyed exactly at ``codes`` (see ``_one_spec_samples``),
+    otherwise one resolved Get per code."""
+    if attr.GetResolveInfo().GetSource() == Usd.ResolveInfoSourceTimeSamples:
+        read = _one_spec_samples(attr)
+        if read is not None and read[0] == codes:
+            return read[1]
+    return _resolved_values(attr, codes)
+
+
+def _channel_samples(attr, root_layer):
+    """How an animation channel varies: ``(codes, values)`` — its own time codes (stage time)
+    and its values at them, or None for the values when they must be resolved code by code;
+    ``([], [value])`` for a constant (default or fallback) value; None when it has no value.
+    One value-source query instead of HasValue + HasAuthoredValue + GetTimeSamples (~50 us of
+    pxr calls per channel)."""
+    source = attr.GetResolveInfo().GetSource()
+    if source == Usd.ResolveInfoSourceNone:
+        return None
+    if source in (Usd.ResolveInfoSourceDefault, Usd.ResolveInfoSourceFallback):
+        return [], [attr.Get(Usd.TimeCode.Default())]
+    if source == Usd.ResolveInfoSourceTimeSamples:
+        read = _one_spec_samples(attr, root_layer)
+        if read is not None:
+            return read
+    return list(attr.GetTimeSamples()), None
 
 
 def _xform_times(prim, memo):
@@ -223,6 +267,8 @@ def _world_track(prim, tcps, up, memo=None):
 
 
 def _read_skeleton(skel_prim):
+    """``(Skeleton, joints)`` of a Skeleton prim; ``joints`` is its ``joints`` attribute as read
+    (a VtTokenArray, or None), which an animation naming the same joints shares."""
     skel = UsdSkel.Skeleton(skel_prim)
     name = _Name(skel_prim)
     tokens = skel.GetJointsAttr().Get(_FIRST)
@@ -230,7 +276,7 @@ def _read_skeleton(skel_prim):
     if not joints:
         # Valid: a skeleton that only carries blend-shape animation.
         empty = np.zeros((0, 4, 4))
-        return Skeleton((), np.zeros(0, np.int64), empty, empty)
+        return Skeleton((), np.zeros(0, np.int64), empty, empty), tokens
     topology = UsdSkel.Topology(tokens)  # the VtTokenArray as read: no rebuild from the list
     ok, reason = topology.Validate()
     if not ok:
@@ -250,7 +296,7 @@ def _read_skeleton(skel_prim):
         raise FormatError(f"skeleton {name}: 'restTransforms' has {len(rest_value)} matrices, expected {len(joints)}")
     else:
         rest = _column_matrices(rest_value)
-    return Skeleton(joints, parents, bind, rest)
+    return Skeleton(joints, parents, bind, rest), tokens
 
 
 def _stacked(values, count, width):
@@ -259,10 +305,17 @@ def _stacked(values, count, width):
     than ``np.array`` of the list, which converts each array on its own); None when they are
     not all that (a missing or ragged key, mixed types), for the caller to name the bad key."""
     # map() walks the keys in C: a generator's per-key Python step cost more than the join.
-    if not values or len(set(map(type, values))) != 1 or values[0] is None or set(map(len, values)) != {count}:
+    if not values or len(set(map(type, values))) != 1 or values[0] is None:
         return None
     try:
-        flat = np.frombuffer(b"".join(values), np.asarray(values[0]).dtype)
+        # Each key's length from its buffer (len() of a Vt array is a slow pxr call, ~1 us).
+        views = list(map(memoryview, values))
+    except TypeError:
+        return None
+    if set(map(len, views)) != {count}:
+        return None
+    try:
+        flat = np.frombuffer(b"".join(views), np.asarray(views[0]).dtype)
     except (TypeError, ValueError, BufferError):
         return None
     if flat.size != len(values) * count * width:
@@ -270,62 +323,79 @@ def _stacked(values, count, width):
     return flat.astype(np.float64).reshape(len(values), count, width)
 
 
-def _read_clip(anim_prim, skeleton, tcps):
-    anim = UsdSkel.Animation(anim_prim)
+#: SkelAnimation channels: attribute name → components per element.
+_CHANNELS = {"translations": 3, "rotations": 4, "scales": 3, "blendShapeWeights": 1}
+
+
+def _read_clip(anim_prim, skeleton, tcps, skeleton_joints=None):
+    """The ``Clip`` of a SkelAnimation driving ``skeleton`` (None when it drives nothing);
+    ``skeleton_joints``: the skeleton's ``joints`` as read, to share its names when the
+    animation's are the same (the usual case)."""
     name = _Name(anim_prim)
-    joints = list(anim.GetJointsAttr().Get(_FIRST) or [])
+    anim = UsdSkel.Animation(anim_prim)
+    tokens = anim.GetJointsAttr().Get(_FIRST)
+    same = tokens is not None and skeleton_joints is not None and len(tokens) and tokens == skeleton_joints
+    # The same joints in the same order: the skeleton's names in its input order, no new list.
+    joints = [skeleton.names[i] for i in skeleton.input_to_sorted.tolist()] if same else list(tokens or [])
     shapes = list(anim.GetBlendShapesAttr().Get(_FIRST) or [])
-    attrs = {"translations": anim.GetTranslationsAttr(), "rotations": anim.GetRotationsAttr(),
-             "scales": anim.GetScalesAttr(), "blendShapeWeights": anim.GetBlendShapeWeightsAttr()}
     needed = (["translations", "rotations"] if joints else []) + (["blendShapeWeights"] if shapes else [])
-    for field in needed:
-        if not attrs[field].HasValue():
-            raise FormatError(f"animation {name}: '{field}' has no samples (neither a default value nor time samples)")
     if not needed:
         return None  # an animation that drives nothing: the rest pose
-    used = [a for f, a in attrs.items() if f in needed or (f == "scales" and joints)]
-    own_codes = {id(a): list(a.GetTimeSamples()) if a.HasAuthoredValue() else [] for a in used}
-    codes = sorted(set().union(*own_codes.values()))
+    fields = needed + (["scales"] if joints else [])
+    attrs = {f: anim_prim.GetAttribute(f) for f in fields}
+    root_layer = anim_prim.GetStage().GetRootLayer()
+    channels = {f: _channel_samples(attrs[f], root_layer) for f in fields}
+    for field in needed:
+        if channels[field] is None:
+            raise FormatError(f"animation {name}: '{field}' has no samples (neither a default value nor time samples)")
+    codes = sorted(set().union(*(c[0] for c in channels.values() if c is not None)))
     samples = codes or [Usd.TimeCode.Default()]
-    known = set(skeleton.names)
-    keep = np.array([j in known for j in joints], dtype=bool)  # joints the skeleton lacks are ignored, as UsdSkel does
-    if keep.all():
-        keep = slice(None)  # every joint kept (the usual case): no copy of the keys
+    if same:
+        keep = slice(None)
+    else:
+        known = set(skeleton.names)
+        keep = np.array([j in known for j in joints], dtype=bool)  # joints the skeleton lacks are ignored, as UsdSkel does
+        if keep.all():
+            keep = slice(None)  # every joint kept (the usual case): no copy of the keys
     count = len(joints)
 
-    def read(field, width):
-        """(K, N, width) float64 of ``field`` at every key: one pxr Get per key (USD has no bulk
-        time-sample read), one NumPy conversion for all of them."""
-        attr = attrs[field]
-        if not attr.HasValue():
+    def read(field):
+        """(K, N, width) float64 of ``field`` at every key (None when it has no value): the
+        values read with the channel's samples when they are keyed at every key, one value
+        repeated when it is constant, else one resolved Get per key; one NumPy conversion."""
+        if channels[field] is None:
             return None
-        values = _values_at(attr, samples, own_codes[id(attr)]) if codes else [attr.Get(samples[0])]
-        expected = count if field != "blendShapeWeights" else len(shapes)
+        own, values = channels[field]
+        constant = not own and values is not None
+        if values is None or (own != codes and not constant):
+            values = _resolved_values(attrs[field], samples)
+        width, expected = _CHANNELS[field], count if field != "blendShapeWeights" else len(shapes)
         a = _stacked(values, expected, width)
-        if a is not None:
-            return a
-        # A ragged, short or missing key (or keys of mixed types): name the first bad one.
-        sizes = [0 if v is None else len(v) for v in values]
-        if any(n != expected for n in sizes):
-            k = next(i for i, n in enumerate(sizes) if n != expected)
-            at = "default" if not codes else f"time {samples[k]}"
-            raise FormatError(
-                f"animation {name}: '{field}' at {at} has {sizes[k]} values, expected {expected}"
-                f" (one per {'joint' if field != 'blendShapeWeights' else 'blend shape'})"
-            )
-        return np.array(values, dtype=np.float64).reshape(len(samples), expected, width)
+        if a is None:
+            # A ragged, short or missing key (or keys of mixed types): name the first bad one.
+            sizes = [len(v) if hasattr(v, "__len__") else 0 for v in values]
+            if any(n != expected for n in sizes):
+                k = next(i for i, n in enumerate(sizes) if n != expected)
+                at = "default" if constant or not codes else f"time {samples[k]}"
+                raise FormatError(
+                    f"animation {name}: '{field}' at {at} has {sizes[k]} values, expected {expected}"
+                    f" (one per {'joint' if field != 'blendShapeWeights' else 'blend shape'})"
+                )
+            a = np.array(values, dtype=np.float64).reshape(len(values), expected, width)
+        # A constant channel holds at every key of the others.
+        return np.repeat(a, len(samples), axis=0) if constant and len(samples) > 1 else a
 
     if joints:
-        translations = read("translations", 3)[:, keep]
-        rotations = read("rotations", 4)[:, keep]
+        translations = read("translations")[:, keep]
+        rotations = read("rotations")[:, keep]
         if not _QUAT_BUFFER_IS_XYZW:
             rotations = rotations[..., [1, 2, 3, 0]]
-        scales = read("scales", 3)
+        scales = read("scales")
         scales = None if scales is None else scales[:, keep]
     else:
         translations, rotations = np.zeros((len(samples), 0, 3)), np.zeros((len(samples), 0, 4))
         scales = None
-    weights = read("blendShapeWeights", 1)[..., 0] if shapes else None
+    weights = read("blendShapeWeights")[..., 0] if shapes else None
     seconds = np.array(codes, dtype=np.float64) / tcps if codes else np.zeros(1)
     try:
         kept = joints if isinstance(keep, slice) else [j for j, k in zip(joints, keep) if k]
@@ -559,8 +629,8 @@ class _Rigs:
     def get(self, skel_prim, anim_prim):
         key = (skel_prim.GetPath(), anim_prim.GetPath() if anim_prim else None)
         if key not in self.index:
-            skeleton = _read_skeleton(skel_prim)
-            clip = _read_clip(anim_prim, skeleton, self.tcps) if anim_prim else None
+            skeleton, joints = _read_skeleton(skel_prim)
+            clip = _read_clip(anim_prim, skeleton, self.tcps, joints) if anim_prim else None
             self.index[key] = len(self.rigs)
             self.rigs.append(Rig(str(skel_prim.GetPath()), skeleton, clip, _world_track(skel_prim, self.tcps, self.up, self.xform_times)))
         return self.index[key]

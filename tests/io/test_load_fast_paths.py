@@ -112,3 +112,44 @@ def test_stacked_keys_equal_converting_each_key_and_refuse_ragged_or_mixed_keys(
     assert usd._stacked(short, 5, 3) is None
     assert usd._stacked(mixed, 2, 3) is None
     assert usd._stacked([None], 5, 3) is None
+
+
+@pytest.mark.parametrize("offset, scale", [(0.0, 1.0), (10.0, 1.0), (0.0, 2.0)])
+def test_channel_samples_are_the_stage_time_codes_and_resolved_values(tmp_path, offset, scale):
+    # The one-call read keys the samples in stage time: directly for a spec in the root layer,
+    # and only when they equal GetTimeSamples() for a sublayer's (offset or scaled) spec.
+    path = author_arm(tmp_path / "arm.usda") if (offset, scale) == (0.0, 1.0) else _over(tmp_path, offset, scale)
+    stage = Usd.Stage.Open(str(path))
+    attr = UsdSkel.Animation(stage.GetPrimAtPath(ANIM)).GetRotationsAttr()
+    codes, values = usd._channel_samples(attr, stage.GetRootLayer())
+    assert codes == list(attr.GetTimeSamples())
+    if (offset, scale) == (0.0, 1.0):
+        assert values is not None  # the root layer's own spec: read in one call
+    assert values is None or all(np.array_equal(np.asarray(v), r) for v, r in zip(values, _resolved(attr, codes)))
+
+
+def test_constant_channels_read_once_and_hold_at_every_key(tmp_path):
+    # The arm's translations and scales are defaults, its rotations keyed at 5 codes: the
+    # clip carries the default at each of them (what USD resolves there), read with one Get.
+    path = author_arm(tmp_path / "arm.usda")
+    stage = Usd.Stage.Open(str(path))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath(ANIM))
+    assert usd._channel_samples(anim.GetTranslationsAttr(), stage.GetRootLayer())[0] == []
+    clip = usd.load(path).rigs[0].clip
+    assert clip.times.shape == (5,)
+    for field, attr in (("translations", anim.GetTranslationsAttr()), ("scales", anim.GetScalesAttr())):
+        resolved = np.stack(_resolved(attr, [1.0, 2.0, 3.0, 4.0, 5.0])).astype(np.float64)
+        np.testing.assert_array_equal(getattr(clip, field), resolved)
+
+
+def test_blocked_sample_is_not_read_from_the_spec(tmp_path):
+    stage = Usd.Stage.Open(str(author_arm(tmp_path / "arm.usda")))
+    attr = UsdSkel.Animation(stage.GetPrimAtPath(ANIM)).GetRotationsAttr()
+    attr.Set(Sdf.ValueBlock(), 3)
+    assert usd._one_spec_samples(attr) is None
+    codes = list(attr.GetTimeSamples())
+    got = usd._values_at(attr, codes)
+    assert got[codes.index(3.0)] is None
+    for ours, ref in zip(got, _resolved(attr, codes)):
+        if ours is not None:
+            np.testing.assert_array_equal(np.asarray(ours), ref)
