@@ -86,6 +86,19 @@ def _resolve(name, table, what):
     return table[name]
 
 
+INTRA = 0  # the temporal order that codes each motion frame on its own
+#: An intra candidate is not scored when the keyframe's cost with its spatial mode, times the
+#: scored frames, exceeds the best scored candidate by this factor on every axis: an intra frame
+#: costs about what the keyframe costs (within 3% on the shared horse and samba, where intra is
+#: 1.4-2.5x the best), so it cannot win, and the scoring of the encoder is a third shorter.
+INTRA_HOPELESS = 1.2
+
+
+def _intra_is_hopeless(estimate, options):
+    best = np.min(np.stack(list(options.values())), axis=0)
+    return bool((estimate > INTRA_HOPELESS * best).all())
+
+
 def choose_predictors(x, tables, *, spatial="auto", temporal="auto", threads=1):
     """Pick, per axis, the predictors with the smallest estimated residual entropy.
 
@@ -119,9 +132,13 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto", threads=1):
     rigid_scores = pool.submit(score_rigid, 1) if pool else None
     try:
         options = {}
-        for k in k_candidates:
-            y = predict.temporal_forward(x, (k,) * 3, picks)
+        for k in sorted(k_candidates, key=lambda k: k == INTRA):  # intra last: it may be skipped
+            y = None
             for mode in linear:
+                if k == INTRA and options and _intra_is_hopeless(key_costs[mode] * picks.size, options):
+                    continue
+                if y is None:
+                    y = predict.temporal_forward(x, (k,) * 3, picks)
                 options[(k, mode)] = entropy.estimated_bits(tables.residuals(y, (mode,) * 3))
     finally:
         if pool:
@@ -142,25 +159,28 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto", threads=1):
 
 
 def group_residuals(x, tables, choice):
-    """(V, n, 3) residuals of a group, rank-major: frame 0 (keyframe), then the motion frames."""
-    key = tables.residuals(x[:, :1], choice.key)
+    """A group's residuals, rank-major: the keyframe's (V, 3) and the motion frames' (V, n-1, 3)."""
+    key = tables.residuals(x[:, :1], choice.key)[:, 0]
     if x.shape[1] == 1:
-        return key
+        return key, x[:, 1:]
     if choice.spatial[0] == predict.SPATIAL_RIGID:
         err = choice.rigid_errors
         if err is None:
             err = predict.rigid_errors(tables, x)
-        return np.concatenate([key, predict.temporal_forward(err, choice.orders)], axis=1)
-    y = predict.temporal_forward(x, choice.orders)
-    return np.concatenate([key, tables.residuals(y, choice.spatial)], axis=1)
+        return key, predict.temporal_forward(err, choice.orders)
+    return key, tables.residuals(predict.temporal_forward(x, choice.orders), choice.spatial)
 
 
-def residual_stream(residuals):
-    """(V, n, D) residuals → (n·V, D) in stream order: the keyframe's V values, then vertex-major
-    motion (all motion frames of rank 0, then of rank 1, ...): a vertex's residuals are alike
-    over time, and zstd's per-block statistics adapt better to them side by side."""
-    motion = residuals[:, 1:].reshape(-1, residuals.shape[2])
-    return np.concatenate([residuals[:, 0], motion])
+def residual_stream(key, motion):
+    """Keyframe (V, D) and motion (V, n-1, D) residuals → (n·V, D) in stream order: the
+    keyframe's V values, then vertex-major motion (all motion frames of rank 0, then of rank 1,
+    ...): a vertex's residuals are alike over time, and zstd's per-block statistics adapt better
+    to them side by side. One copy of each part (the stream is the group's largest array)."""
+    v, axes = key.shape
+    out = np.empty((v * (1 + motion.shape[1]), axes), dtype=np.int64)
+    out[:v] = key
+    out[v:] = motion.reshape(-1, axes)
+    return out
 
 
 def stream_residuals(stream, n, v):
@@ -183,15 +203,16 @@ def encode_group(x, first_frame, tables, *, level=DEFAULT_LEVEL, normals=None,
     threads = predict.kernel_threads(threads, x.shape[0] * x.shape[1])
 
     def normal_stream():
-        ndata, count = entropy.to_planes(residual_stream(_normal_residuals(normals)))
-        return entropy.compress_residuals(ndata, level), count
+        # Frame 0 as it is, later frames as differences to the previous frame (akc.md §Normals).
+        ndata, count = entropy.to_planes(residual_stream(normals[:, 0], np.diff(normals, axis=1)))
+        return entropy.compress_residuals(ndata, level, threads), count
 
     pool = ThreadPoolExecutor(1) if normals is not None and threads > 1 else None
     pending = pool.submit(normal_stream) if pool else None
     try:
         choice = choose_predictors(x, tables, spatial=spatial, temporal=temporal, threads=threads)
-        data, planes = entropy.to_planes(residual_stream(group_residuals(x, tables, choice)))
-        stream = entropy.compress_residuals(data, level)
+        data, planes = entropy.to_planes(residual_stream(*group_residuals(x, tables, choice)))
+        stream = entropy.compress_residuals(data, level, threads)
     finally:
         if pool:
             pool.shutdown(wait=True)
@@ -202,11 +223,6 @@ def encode_group(x, first_frame, tables, *, level=DEFAULT_LEVEL, normals=None,
     motion = tuple(motion_code(k, s) for k, s in zip(choice.orders, choice.spatial))
     head = GROUP_HEAD.pack(first_frame, x.shape[1], *choice.key, *motion, planes, normal_planes)
     return head + STREAM_LEN.pack(len(stream)) + stream + normal_part
-
-
-def _normal_residuals(oct_q):
-    # Normals: frame 0 as is, later frames as differences to the previous frame.
-    return np.concatenate([oct_q[:, :1], np.diff(oct_q, axis=1)], axis=1)
 
 
 def _read_stream(payload, at, what):
@@ -462,8 +478,9 @@ class Encoder:
     def _flush(self, *, complete_only, progress=None):
         if not self._pending_frames:
             return
-        q = np.concatenate([p[0] for p in self._pending])
-        oct_q = np.concatenate([p[1] for p in self._pending]) if self.normals else None
+        # One chunk (encode's whole array) is used as it is: a copy of it costs a few ms.
+        q = _joined([p[0] for p in self._pending])
+        oct_q = _joined([p[1] for p in self._pending]) if self.normals else None
         size = self.interval or q.shape[0]
         full = q.shape[0] // size * size
         cut = full if complete_only else q.shape[0]
@@ -519,6 +536,10 @@ class Encoder:
         if self.frames_written == 0:
             raise InputError("positions: no frames were written")
         return self.writer.finish()
+
+
+def _joined(chunks):
+    return chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -79,15 +79,39 @@ def compress(data, level):
     return zstandard.ZstdCompressor(compression_params=params).compress(data)
 
 
-def compress_residuals(data, level):
+#: zstd's multi-threaded compressor cuts a stream into jobs of at least this size (its
+#: ZSTDMT_JOBSIZE_MIN); each job is compressed on its own, with a prefix of what precedes it.
+MIN_JOB = 512 << 10
+#: The jobs' prefix is 1/8 of the window (zstd's overlap log 6): on the shared horse and samba
+#: streams -11 bytes and +0.2% against one job, where full-window prefixes would make every job
+#: as large as the window and so leave one job per group.
+JOB_OVERLAP_LOG = 6
+
+
+def _job_size(size):
+    # An even number of equal jobs of at least MIN_JOB bytes: two threads finish together. It
+    # depends on the size alone, never on the thread count, so the bytes do not either.
+    pairs = max(1, size // (2 * MIN_JOB))
+    return max(MIN_JOB, -(-size // (2 * pairs)))
+
+
+def compress_residuals(data, level, threads=1):
     """compress() for a group's residual byte planes: the levels in RESIDUAL_LEVELS use their
-    tuned parameters (window as the level picks it for the size), the others stock zstd."""
-    tuned = RESIDUAL_LEVELS.get(level)
-    if tuned is None:
-        return compress(data, level)
+    tuned parameters (window as the level picks it for the size), the others stock zstd.
+
+    Always zstd's multi-threaded mode with ``threads`` workers (at least one): its jobs are cut
+    by size alone and zstd's multi-threaded output is the same for any number of workers, so
+    the frame does not depend on ``threads``; a stream of several jobs is compressed on up to
+    ``threads`` cores at once.
+    """
     base = zstandard.ZstdCompressionParameters.from_level(level, source_size=len(data))
-    params = zstandard.ZstdCompressionParameters(window_log=base.window_log, write_content_size=True,
-                                                 write_checksum=False, **tuned)
+    tuned = RESIDUAL_LEVELS.get(level)
+    search = tuned if tuned is not None else dict(
+        strategy=base.strategy, chain_log=base.chain_log, hash_log=base.hash_log, search_log=base.search_log,
+        min_match=base.min_match, target_length=base.target_length)
+    params = zstandard.ZstdCompressionParameters(
+        window_log=base.window_log, write_content_size=True, write_checksum=False, threads=max(1, int(threads)),
+        job_size=_job_size(len(data)), overlap_log=JOB_OVERLAP_LOG, **search)
     return zstandard.ZstdCompressor(compression_params=params).compress(data)
 
 

@@ -109,3 +109,17 @@ def test_incremental_levels_equal_the_rule_as_specified(vertices, seed):
     quads = traversal.parallelograms(faces)
     np.testing.assert_array_equal(traversal.levels(vertices, src, dst, quads),
                                   traversal._levels_by_definition(vertices, src, dst, quads))
+
+
+def test_encoder_codes_frames_of_independent_noise_intra():
+    # Every frame is a constant plus fresh noise: coded on its own (with any spatial mode) a
+    # value carries one frame's noise, as a difference to the previous frame the sum of two
+    # (half a bit more), and the extrapolation three. So the encoder, which skips intra
+    # candidates only when the keyframe shows they cannot win, must choose intra on every axis.
+    from animkit.cache import codec
+
+    rest, faces, tables = tables_for(20)
+    rng = np.random.default_rng(7)
+    frames = np.array([5000, 7000, 9000]) + np.rint(rng.normal(0, 30, (9,) + rest.shape)).astype(np.int64)
+    x = np.ascontiguousarray(frames[:, tables.t.order].transpose(1, 0, 2))
+    assert codec.choose_predictors(x, tables).orders == (0, 0, 0)

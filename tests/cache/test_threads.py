@@ -166,3 +166,14 @@ def test_bad_thread_counts_are_refused_naming_the_argument(tmp_path, threads):
         cache.CacheReader(path, threads=threads)
     with pytest.raises(InputError, match="threads"):
         cache.encode(tmp_path / "x.akc", positions, faces, threads=threads)
+
+
+def test_residual_stream_compression_is_the_same_frame_for_any_thread_count():
+    # 1.3 MB, more than two of zstd's 512 KiB jobs: each thread count splits the same jobs
+    # differently between its workers, and the frame must not show it.
+    rng = np.random.default_rng(4)
+    data = np.minimum(rng.geometric(0.08, 1_300_000), 255).astype(np.uint8).tobytes()
+    frames = [entropy.compress_residuals(data, codec.DEFAULT_LEVEL, threads) for threads in (1, 2, 3)]
+    assert frames[0] == frames[1] == frames[2]
+    assert entropy._job_size(len(data)) < len(data)
+    assert entropy.decompress(frames[0], len(data), "test") == data
