@@ -256,9 +256,29 @@ class DecodedGroup:
         return out
 
 
+@dataclasses.dataclass(frozen=True)
+class ParsedGroup:
+    """A GRUP chunk with every field checked and its streams decompressed: all of a group's
+    decoding that does not need the traversal (so it can run while the traversal is built)."""
+
+    first_frame: int
+    frame_count: int
+    choice: GroupChoice
+    planes: int
+    raw: bytes                  # the positions stream's byte planes
+    normals: np.ndarray | None  # (V, n, 2) octahedral indices, rank-major, checked
+    stream_bytes: dict
+
+
 def decode_group(payload, header, tables, expected_first, expected_count, *, threads=1):
     """Inverse of encode_group, validating every field before it allocates. The compiled decoder
     splits the group's frames between ``threads`` threads (the output does not depend on it)."""
+    return reconstruct_group(parse_group(payload, header, expected_first, expected_count), header, tables,
+                             threads=threads)
+
+
+def parse_group(payload, header, expected_first, expected_count):
+    """The first half of decode_group: header fields checked, streams decompressed (ParsedGroup)."""
     what = f"GRUP at frame {expected_first}"
     if len(payload) < GROUP_HEAD.size:
         raise FormatError(f"{what}: chunk too short")
@@ -283,8 +303,6 @@ def decode_group(payload, header, tables, expected_first, expected_count, *, thr
     v = header.vertex_count
     stream, at = _read_stream(payload, GROUP_HEAD.size, what)
     raw = entropy.decompress(stream, 3 * planes * n * v, f"{what} positions")
-    choice = GroupChoice(key, tuple(orders), tuple(spatial))
-    frames = _decode_positions(raw, planes, n, header, tables, choice, what, threads)
     sizes = {"positions": len(stream) + STREAM_LEN.size}
     normals = None
     if has_normals:
@@ -297,7 +315,16 @@ def decode_group(payload, header, tables, expected_first, expected_count, *, thr
     if at != len(payload):
         raise FormatError(f"{what}: {len(payload) - at} unexpected bytes after the streams")
     sizes["group header"] = GROUP_HEAD.size
-    return DecodedGroup(first, frames, normals, tables.t.order, choice, sizes)
+    return ParsedGroup(first, n, GroupChoice(key, tuple(orders), tuple(spatial)), planes, raw, normals, sizes)
+
+
+def reconstruct_group(parsed, header, tables, *, threads=1):
+    """The second half of decode_group: the positions of a ParsedGroup (DecodedGroup)."""
+    what = f"GRUP at frame {parsed.first_frame}"
+    frames = _decode_positions(parsed.raw, parsed.planes, parsed.frame_count, header, tables, parsed.choice, what,
+                               threads)
+    return DecodedGroup(parsed.first_frame, frames, parsed.normals, tables.t.order, parsed.choice,
+                        parsed.stream_bytes)
 
 
 def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1):

@@ -2,10 +2,13 @@
 
 Opening a file reads only its fixed parts (header, faces, index) and validates them against the
 file size; frames are decoded group by group on demand, and only the most recent group is kept,
-so memory stays at one group however the file is read.
+so memory stays at one group however the file is read (a read of several groups, which returns
+them all, has the next group's chunk read and decompressed ahead, on a worker thread).
 """
 
 import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -22,28 +25,38 @@ class CacheReader:
     Iterating yields frames one by one, decoding one group at a time. Use as a context manager
     (or call ``close``) to release the file. ``threads`` (default ``codec.default_threads()``)
     splits each group's frames between threads in the compiled decoder; the frames decoded do
-    not depend on it (the NumPy fallback is single-threaded).
+    not depend on it (the NumPy fallback is single-threaded). ``prefetch``: the frames (as
+    ``read`` takes them) the caller reads first; with threads > 1 the chunk of their first
+    group is read, checked and decompressed on a worker thread while the connectivity is
+    decoded and the traversal built (which need nothing from the groups).
     """
 
-    def __init__(self, path, *, threads=None):
+    def __init__(self, path, *, threads=None, prefetch=None):
         self.threads = codec.check_threads(threads)
         self.path = os.fspath(path)
         self._handle = open(self.path, "rb")
+        self._io = threading.Lock()  # the handle's position, shared with the prefetching thread
+        self._pool = None
+        self._parsed = {}            # group index -> Future of its codec.ParsedGroup
+        self._cached = None
         try:
             size = os.fstat(self._handle.fileno()).st_size
             self._layout = container.read_layout(self._handle, size)
             self._file_size = size
             h = self._layout.header
             self.header = h
+            self._starts = np.array([g[1] for g in self._layout.groups], dtype=np.int64)
+            if prefetch is not None:
+                touched = self._groups_of(self._frames_index(prefetch))
+                if touched.size:
+                    self._prefetch(int(touched.min()))
             self.faces = decode_faces(self._layout.faces_payload, h)
             self._tables = predict.SpatialTables(traversal.build(self.faces, h.vertex_count))
             self.grid = quantize.Grid(np.array(h.lo), np.array(h.hi), h.step, h.bits)
             self.uvs = codec.read_uvs(self._layout.uvs_payload, self._tables) if self._layout.uvs_payload else None
         except BaseException:
-            self._handle.close()
+            self.close()
             raise
-        self._starts = np.array([g[1] for g in self._layout.groups], dtype=np.int64)
-        self._cached = None
 
     # -- metadata -------------------------------------------------------------------------
     @property
@@ -88,16 +101,21 @@ class CacheReader:
 
     def _group_summary(self, i):
         offset, first, count = self._layout.groups[i]
-        self._handle.seek(offset + 4)
-        length = int.from_bytes(self._handle.read(8), "little")
-        head = self._handle.read(codec.GROUP_HEAD.size + codec.STREAM_LEN.size)
+        with self._io:
+            self._handle.seek(offset + 4)
+            length = int.from_bytes(self._handle.read(8), "little")
+            head = self._handle.read(codec.GROUP_HEAD.size + codec.STREAM_LEN.size)
+            normals_length = None
+            if self.has_normals and len(head) == codec.GROUP_HEAD.size + codec.STREAM_LEN.size:
+                (positions,) = codec.STREAM_LEN.unpack_from(head, codec.GROUP_HEAD.size)
+                self._handle.seek(offset + 12 + len(head) + positions)
+                normals_length = int.from_bytes(self._handle.read(8), "little")
         summary = {"first_frame": first, "frames": count, "bytes": length + 16}
         if len(head) == codec.GROUP_HEAD.size + codec.STREAM_LEN.size:
             (positions,) = codec.STREAM_LEN.unpack_from(head, codec.GROUP_HEAD.size)
             summary["positions_bytes"] = positions
             if self.has_normals:
-                self._handle.seek(offset + 12 + len(head) + positions)
-                summary["normals_bytes"] = int.from_bytes(self._handle.read(8), "little")
+                summary["normals_bytes"] = normals_length
             fields = codec.GROUP_HEAD.unpack_from(head)
             summary["keyframe"] = [predict.SPATIAL_NAMES.get(m, "?") for m in fields[2:5]]
             summary["motion"] = [
@@ -106,14 +124,37 @@ class CacheReader:
         return summary
 
     # -- decoding -------------------------------------------------------------------------
-    def _group(self, i):
+    def _group(self, i, then=None):
+        """Decoded group i; ``then``: the group to be asked for next, read ahead meanwhile."""
         if self._cached is not None and self._cached[0] == i:
             return self._cached[1]
-        offset, first, count = self._layout.groups[i]
-        payload, _ = container.read_chunk(self._handle, offset, self._file_size, b"GRUP")
-        group = codec.decode_group(payload, self.header, self._tables, first, count, threads=self.threads)
+        pending = self._parsed.pop(i, None)
+        if then is not None:
+            self._prefetch(then)
+        parsed = pending.result() if pending is not None else self._parse(i)
+        self._cached = None  # memory: the group before is released before this one is built
+        group = codec.reconstruct_group(parsed, self.header, self._tables, threads=self.threads)
         self._cached = (i, group)
         return group
+
+    def _parse(self, i):
+        """Group i's chunk read, CRC-checked, parsed and decompressed (no traversal needed)."""
+        offset, first, count = self._layout.groups[i]
+        with self._io:
+            payload, _ = container.read_chunk(self._handle, offset, self._file_size, b"GRUP")
+        return codec.parse_group(payload, self.header, first, count)
+
+    def _prefetch(self, i):
+        """Start _parse(i) on the worker thread (threads > 1 only); _group(i) takes its result,
+        or the error it raised, which is the error a direct read would raise."""
+        if self.threads < 2 or i in self._parsed or (self._cached is not None and self._cached[0] == i):
+            return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="akc-read")
+        self._parsed[i] = self._pool.submit(self._parse, i)
+
+    def _groups_of(self, idx):
+        return np.searchsorted(self._starts, idx, side="right") - 1
 
     def group_ranges(self):
         """(first_frame, frame_count) of every group, in order."""
@@ -139,10 +180,11 @@ class CacheReader:
     def _decode(self, idx, field):
         v = self.vertex_count
         out = np.empty((idx.size, v, 3), dtype=np.float32)
-        groups = np.searchsorted(self._starts, idx, side="right") - 1
-        for g in np.unique(groups):  # one decode per group touched
+        groups = self._groups_of(idx)
+        touched = np.unique(groups)
+        for k, g in enumerate(touched):  # one decode per group touched, the next one read ahead
             where = np.flatnonzero(groups == g)
-            group = self._group(int(g))
+            group = self._group(int(g), then=int(touched[k + 1]) if k + 1 < touched.size else None)
             local = idx[where] - group.first_frame
             if field == "positions":
                 out[where] = group.positions(local)
@@ -176,6 +218,10 @@ class CacheReader:
             yield first, self._group(i).positions()
 
     def close(self):
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)  # it may be using the handle
+            self._pool = None
+        self._parsed.clear()
         self._handle.close()
 
     def __enter__(self):
@@ -189,6 +235,6 @@ class CacheReader:
 def decode(path, frames=None, *, threads=None):
     """Decoded positions (F, V, 3) float32 of an .akc file; ``frames`` a slice or indices;
     ``threads`` as CacheReader's."""
-    with CacheReader(path, threads=threads) as reader:
+    with CacheReader(path, threads=threads, prefetch=slice(None) if frames is None else frames) as reader:
         return reader.read(frames)
 

@@ -5,7 +5,7 @@ import pytest
 
 import animkit.cache as cache
 from animkit.cache import codec
-from animkit.errors import InputError
+from animkit.errors import FormatError, InputError
 from animkit.math.mesh import vertex_normals
 
 from .helpers import expected_reconstruction, grid_mesh, wave
@@ -22,14 +22,16 @@ def encoded(tmp_path):
 
 @pytest.fixture()
 def count_group_decodes(monkeypatch):
+    # The reader parses (reads, checks, decompresses) a group before reconstructing it, on a
+    # worker thread when it reads ahead: counting the parses counts every group it touches.
     calls = []
-    original = codec.decode_group
+    original = codec.parse_group
 
-    def counting(payload, header, tables, first, count, **options):
+    def counting(payload, header, first, count):
         calls.append(first)
-        return original(payload, header, tables, first, count, **options)
+        return original(payload, header, first, count)
 
-    monkeypatch.setattr(codec, "decode_group", counting)
+    monkeypatch.setattr(codec, "parse_group", counting)
     return calls
 
 
@@ -52,6 +54,33 @@ def test_seeking_one_frame_decodes_only_its_group(encoded, count_group_decodes):
     with cache.CacheReader(path) as r:
         r[17]
     assert count_group_decodes == [15]  # frames 15..19 form the fourth group of 5
+
+
+def test_reading_ahead_parses_each_group_once_and_decodes_the_same(encoded, count_group_decodes):
+    # With two threads, decode() reads and decompresses the first group's chunk while the
+    # traversal is built and each next group while the one before is reconstructed.
+    path, p, _ = encoded
+    full = expected_reconstruction(path, p)
+    np.testing.assert_array_equal(cache.decode(path, threads=2), full)
+    assert sorted(count_group_decodes) == [0, 5, 10, 15, 20]
+    np.testing.assert_array_equal(cache.decode(path, frames=[21, 3], threads=2), full[[21, 3]])
+    assert sorted(count_group_decodes) == [0, 0, 5, 10, 15, 20, 20]
+
+
+def test_a_corrupt_group_read_ahead_raises_format_error(encoded):
+    path, _, _ = encoded
+    with cache.CacheReader(path) as r:
+        offset = r._layout.groups[3][0]
+    data = bytearray(path.read_bytes())
+    data[offset + 40] ^= 0xFF  # inside the fourth group's payload: its CRC no longer matches
+    path.write_bytes(bytes(data))
+    for threads in (1, 2):
+        with pytest.raises(FormatError, match="CRC"):
+            cache.decode(path, threads=threads)
+        with cache.CacheReader(path, threads=threads, prefetch=slice(None)) as r:
+            r[0:15]  # the groups before it decode
+            with pytest.raises(FormatError, match="CRC"):
+                r[15]
 
 
 def test_iteration_streams_one_group_at_a_time(encoded, count_group_decodes):
