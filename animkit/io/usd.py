@@ -119,20 +119,35 @@ _INHERITED = ("primvars:skel:jointIndices", "primvars:skel:jointWeights", "skel:
               "primvars:skel:geomBindTransform", "primvars:skel:skinningMethod")
 
 
-def _inherited_attrs(prim, names=_INHERITED):
-    """name → the nearest authored attribute of that name on ``prim`` or an ancestor (UsdSkel
-    binding properties inherit down namespace); one walk up for all names."""
-    found = {}
-    wanted = set(names)
+def _binding_walk(prim):
+    """``(attrs, owner, rel, in_skel_root, has_shapes)`` of a mesh, from one walk up its namespace
+    (UsdSkel binding properties inherit down it): ``attrs`` name → the nearest authored attribute
+    of each ``_INHERITED`` name on ``prim`` or an ancestor; ``owner``, ``rel`` the nearest prim
+    with authored ``skel:skeleton`` targets and that relationship (or None, None);
+    ``in_skel_root`` whether ``prim`` or an ancestor is a SkelRoot; ``has_shapes`` whether the
+    mesh itself authors ``skel:blendShapes``. One authored-names query per prim answers all
+    (a GetAttribute/GetRelationship per name and prim costs more)."""
+    attrs, wanted = {}, set(_INHERITED)
+    owner = rel = None
+    in_root = False
+    names = prim.GetAuthoredPropertyNames()
+    has_shapes = "skel:blendShapes" in names and prim.GetAttribute("skel:blendShapes").HasAuthoredValue()
     p = prim
-    while wanted and p and not p.IsPseudoRoot():
-        for n in wanted.intersection(p.GetAuthoredPropertyNames()):
+    while True:
+        for n in wanted.intersection(names):
             attr = p.GetAttribute(n)
             if attr and attr.HasAuthoredValue():
-                found[n] = attr
-        wanted.difference_update(found)
+                attrs[n] = attr
+        wanted.difference_update(attrs)
+        if rel is None and "skel:skeleton" in names:
+            candidate = p.GetRelationship("skel:skeleton")
+            if candidate.HasAuthoredTargets():
+                owner, rel = p, candidate
+        in_root = in_root or p.IsA(UsdSkel.Root)
         p = p.GetParent()
-    return found
+        if (not wanted and rel is not None and in_root) or not p or p.IsPseudoRoot():
+            return attrs, owner, rel, in_root, has_shapes
+        names = p.GetAuthoredPropertyNames()
 
 
 def _inherited_rel(prim, name):
@@ -648,13 +663,11 @@ class _Rigs:
     def binding(self, prim, count):
         """(rig index or None, Skin or None) of a mesh."""
         name = _Name(prim)
-        inherited = _inherited_attrs(prim)
+        inherited, owner, rel, in_skel_root, has_shapes = _binding_walk(prim)
         indices_attr = inherited.get("primvars:skel:jointIndices")
         weights_attr = inherited.get("primvars:skel:jointWeights")
-        has_shapes = prim.GetAttribute("skel:blendShapes").HasAuthoredValue()
-        if not (indices_attr or weights_attr or has_shapes) or not _in_skel_root(prim):
+        if not (indices_attr or weights_attr or has_shapes) or not in_skel_root:
             return None, None
-        owner, rel = _inherited_rel(prim, "skel:skeleton")
         if rel is None:
             field = "primvars:skel:jointIndices" if indices_attr or weights_attr else "skel:blendShapes"
             raise FormatError(f"mesh {name}: has '{field}' but no 'skel:skeleton' binding on it or an ancestor")
@@ -664,15 +677,6 @@ class _Rigs:
             return rig, None
         skeleton = self.rigs[rig].skeleton
         return rig, _read_skin(prim, count, inherited, skeleton)
-
-
-def _in_skel_root(prim):
-    p = prim.GetParent()
-    while p and not p.IsPseudoRoot():
-        if p.IsA(UsdSkel.Root):
-            return True
-        p = p.GetParent()
-    return prim.IsA(UsdSkel.Root)
 
 
 def _read_skin(prim, count, inherited, skeleton):
@@ -720,13 +724,13 @@ def _read_skin(prim, count, inherited, skeleton):
     else:
         mapping = skeleton.input_to_sorted.astype(np.int32)
         field = "primvars:skel:jointIndices"
-    bad = (idx < 0) | (idx >= mapping.shape[0])
-    if bad.any():
-        v = int(np.argwhere(bad)[0, 0])
+    # Two reductions decide; the point is looked for only when one fails (a mask of every
+    # slot costs more than both).
+    if idx.size and (idx.min() < 0 or idx.max() >= mapping.shape[0]):
+        v = int(np.argwhere((idx < 0) | (idx >= mapping.shape[0]))[0, 0])
         raise FormatError(f"mesh {name}: '{field}' of point {v} is {idx[v].tolist()}, expected joint indices in [0, {mapping.shape[0]})")
-    bad_w = ~np.isfinite(w)
-    if bad_w.any():
-        v = int(np.argwhere(bad_w)[0, 0])
+    if not np.isfinite(w.sum(dtype=np.float64)):  # any inf or NaN makes the sum so; finite float32 never overflow it
+        v = int(np.argwhere(~np.isfinite(w))[0, 0])
         raise FormatError(f"mesh {name}: 'primvars:skel:jointWeights' of point {v} is not finite")
     geom_attr = inherited.get("primvars:skel:geomBindTransform")
     geom = np.eye(4) if geom_attr is None else np.asarray(geom_attr.Get(_FIRST), dtype=np.float64).T
@@ -758,7 +762,8 @@ def _read_scene(path, *, geometry=True):
     (see ``_read_mesh``), for callers that need the points only."""
     stage = _open(path)
     tcps = float(stage.GetTimeCodesPerSecond()) or 24.0
-    up = Z_UP_TO_Y_UP if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else np.eye(4)
+    up_axis = str(UsdGeom.GetStageUpAxis(stage))
+    up = Z_UP_TO_Y_UP if up_axis == UsdGeom.Tokens.z else np.eye(4)
     rigs = _Rigs(tcps, up)
     meshes = []
     for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()):
@@ -770,7 +775,7 @@ def _read_scene(path, *, geometry=True):
     return Scene(
         meshes=tuple(meshes), rigs=tuple(rigs.rigs), start_time=start, end_time=end,
         frames_per_second=tcps, meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
-        source_up_axis=str(UsdGeom.GetStageUpAxis(stage)), path=str(path),
+        source_up_axis=up_axis, path=str(path),
     )
 
 
