@@ -57,12 +57,13 @@ static void state_free(State *s)
     free(s->value);
 }
 
-/* The distinct neighbours among u's WINDOW most recent adjacency entries, most recent first. */
-static int candidates(const State *s, uint32_t u, uint32_t *out)
+/* The distinct neighbours among u's WINDOW most recent adjacency entries, most recent first;
+ * only the first `want` of them (the decoder needs the list up to one symbol's index). */
+static int candidates_upto(const State *s, uint32_t u, uint32_t *out, int want)
 {
     int count = 0;
     int64_t e = s->head[u];
-    for (int step = 0; step < WINDOW && e >= 0; step++, e = s->next[e]) {
+    for (int step = 0; step < WINDOW && e >= 0 && count < want; step++, e = s->next[e]) {
         const uint32_t w = s->value[e];
         int dup = 0;
         for (int i = 0; i < count && !dup; i++) dup = out[i] == w;
@@ -70,6 +71,8 @@ static int candidates(const State *s, uint32_t u, uint32_t *out)
     }
     return count;
 }
+
+static int candidates(const State *s, uint32_t u, uint32_t *out) { return candidates_upto(s, u, out, WINDOW); }
 
 /* After a corner: first-seen bookkeeping and move-to-front in the cache. */
 static void touch(State *s, uint32_t v)
@@ -158,9 +161,11 @@ static int decode(const uint8_t *symbols, Py_ssize_t triangles, const int64_t *r
             } else if (sym < SYM_NEAR_PREV) {
                 if (sym - SYM_CACHE < s->cached) v = s->cache[sym - SYM_CACHE];
             } else if (sym < SYM_NEAR_FIRST) {
-                if (k >= 1 && sym - SYM_NEAR_PREV < candidates(s, tri[k - 1], near)) v = near[sym - SYM_NEAR_PREV];
+                const int i = sym - SYM_NEAR_PREV;
+                if (k >= 1 && i < candidates_upto(s, tri[k - 1], near, i + 1)) v = near[i];
             } else if (sym < SYM_END) {
-                if (k == 2 && sym - SYM_NEAR_FIRST < candidates(s, tri[0], near)) v = near[sym - SYM_NEAR_FIRST];
+                const int i = sym - SYM_NEAR_FIRST;
+                if (k == 2 && i < candidates_upto(s, tri[0], near, i + 1)) v = near[i];
             } else if (sym == SYM_EXPLICIT) {
                 if (used >= explicit) return -2;
                 const int64_t r = residuals[used++];
