@@ -221,10 +221,11 @@ static inline double dot3(const double *u, const double *v) { return u[0] * v[0]
  * in consecutive frames is contiguous and the per-frame loops below run two frames at a time. */
 #define XAT(x, n, r, a) ((x) + (3 * (Py_ssize_t)(r) + (a)) * (n))
 
-/* Coefficients from the keyframe (frame 0 of x), as predict.RigidMotion.__init__. */
-static void rigid_coefficients(const double *x, Py_ssize_t n, const Lists *L, Rigid *R)
+/* Coefficients of ranks r0..r1-1 from the keyframe (frame 0 of x), as
+ * predict.RigidMotion.__init__; each rank's depend on the keyframe alone. */
+static void rigid_coefficients(const double *x, Py_ssize_t n, const Lists *L, Rigid *R, Py_ssize_t r0, Py_ssize_t r1)
 {
-    for (Py_ssize_t r = 0; r < L->V; r++) {
+    for (Py_ssize_t r = r0; r < r1; r++) {
         R->count[r] = 0;
         for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++) {
             double pv[3], pa[3], e1[3], e2[3], m[3], e3[3], d[3], c23[3], tmp[3];
@@ -396,16 +397,18 @@ static void rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const R
                 xc[i] = XAT(x, n, L->pc[e], i) + t0;
             }
             rigid_triangle(xa, xb, xc, R->coef + 3 * e, w, scratch);
-            if (++summed % RIGID_FLUSH == 0 || summed == u) {
+            if (++summed % RIGID_FLUSH == 0 && summed != u) {
                 for (Py_ssize_t j = 0; j < width; j++) pred[j] += (i64)scratch[j];
-                if (summed != u) memset(scratch, 0, width * sizeof(double));
+                memset(scratch, 0, width * sizeof(double));
             }
         }
-        /* |pred| <= u 2^24: no overflow, and the mean by 2 is a shift. */
-        if (u == 2)
-            for (Py_ssize_t j = 0; j < width; j++) pred[j] = (pred[j] + 1) >> 1;
-        else if (u > 2)
-            for (Py_ssize_t j = 0; j < width; j++) pred[j] = rounded_mean(pred[j], u);
+        /* The last partial sums and the mean: |pred| <= u 2^24, no overflow; by 2 a shift. */
+        if (u == 1)
+            for (Py_ssize_t j = 0; j < width; j++) pred[j] += (i64)scratch[j];
+        else if (u == 2)
+            for (Py_ssize_t j = 0; j < width; j++) pred[j] = (pred[j] + (i64)scratch[j] + 1) >> 1;
+        else
+            for (Py_ssize_t j = 0; j < width; j++) pred[j] = rounded_mean(pred[j] + (i64)scratch[j], u);
         return;
     }
     /* No usable triangle: keyframe plus the earlier neighbours' mean motion since the keyframe. */
@@ -717,7 +720,7 @@ static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
                 XAT(xd, n, r, a)[t] = (double)value;
             }
     if (exact) {
-        rigid_coefficients(xd, n, &L, &R);
+        rigid_coefficients(xd, n, &L, &R, 0, V);
         PredictJob job = {xd, n, &L, &R, out.buf, scratch, pred};
         parallel_for(predict_frames, &job, 0, n, threads);
     }
@@ -822,12 +825,14 @@ static void temporal_ranks(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
     }
 }
 
-/* Rigid mode, frame 0 of ranks r0..r1-1: E_0 = X_0 - pred_0, which reads only the keyframe. */
+/* Rigid mode, frame 0 of ranks r0..r1-1: their coefficients, then E_0 = X_0 - pred_0, which
+ * reads only the keyframe and the rank's own coefficients. */
 static void rigid_anchor(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
 {
     GroupJob *j = ctx;
     const Py_ssize_t n = j->s->n;
     i64 *pred = j->tmp + 9 * n * worker;
+    rigid_coefficients(j->x, n, j->L, (Rigid *)j->R, r0, r1);
     for (Py_ssize_t r = r0; r < r1; r++) {
         rigid_predict(j->x, n, j->L, j->R, r, 0, 1, j->scratch + 3 * n * worker, pred);
         for (int a = 0; a < 3; a++) j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], pred[a]);
@@ -855,34 +860,28 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
             const i64 *pa = pred + a * w;
             double *xr = XAT(j->x, n, r, a);
             const double lo = o->lo[a], step = o->step;
+            /* E_t by the temporal order's decoder column (the frames before t0 only as running
+             * sums), overwriting y[t - 1] for t0..t1-1 */
             i64 e = j->e0[3 * r + a], velocity = 0;
-            /* E_t of the frames before t0, then of t0..t1-1 with X = pred + E */
             switch (j->orders[a]) {
             case 0:
                 break;
             case 1:
-                for (Py_ssize_t t = 1; t < t0; t++) e = wadd(e, y[t - 1]);
+                for (Py_ssize_t t = 1; t < t1; t++) y[t - 1] = e = wadd(e, y[t - 1]);
                 break;
             default:
-                for (Py_ssize_t t = 1; t < t0; t++) {
+                for (Py_ssize_t t = 1; t < t1; t++) {
                     velocity = wadd(velocity, y[t - 1]);
-                    e = wadd(e, velocity);
+                    y[t - 1] = e = wadd(e, velocity);
                 }
             }
-            for (Py_ssize_t t = t0; t < t1; t++) {
-                const i64 residual = y[t - 1];
-                if (j->orders[a] == 0) {
-                    e = residual;
-                } else if (j->orders[a] == 1) {
-                    e = wadd(e, residual);
-                } else {
-                    velocity = wadd(velocity, residual);
-                    e = wadd(e, velocity);
-                }
-                const i64 value = wadd(pa[t - t0], e);
+            /* X = pred + E, checked, kept for later ranks and written out */
+            const i64 *et = y + t0 - 1;
+            for (Py_ssize_t k = 0; k < w; k++) {
+                const i64 value = wadd(pa[k], et[k]);
                 bad |= (u64)value > (u64)o->top;  /* also value < 0 */
-                xr[t] = (double)value;
-                dst[(t * V) * 3 + a] = (float)(lo + (double)value * step);
+                xr[t0 + k] = (double)value;
+                dst[((t0 + k) * V) * 3 + a] = (float)(lo + (double)value * step);
             }
         }
         if (bad) {
@@ -907,7 +906,6 @@ static int decode_group(GroupJob *j, int threads)
                 if (j->keyframe[3 * r + a] < 0 || j->keyframe[3 * r + a] > j->o->top) return 1;
                 XAT(j->x, n, r, a)[0] = (double)j->keyframe[3 * r + a];
             }
-        rigid_coefficients(j->x, n, j->L, (Rigid *)j->R);
         parallel_for(rigid_anchor, j, 0, V, threads);
         parallel_for(rigid_frames, j, 1, n, threads);
     } else {
