@@ -243,38 +243,57 @@ def _channel_samples(attr, root_layer):
     return list(attr.GetTimeSamples()), None
 
 
-def _xform_times(prim, memo):
-    """Time samples of the transform ops of ``prim`` and its ancestors (a new set); ``memo``
-    (prim path → set) shares the ancestors' part between the prims of one load."""
-    path = prim.GetPath()
-    times = memo.get(path)
-    if times is None:
-        parent = prim.GetParent()
-        times = set() if not parent or parent.IsPseudoRoot() else _xform_times(parent, memo)
-        if prim.IsA(UsdGeom.Xformable):
-            xf = UsdGeom.Xformable(prim)
-            # A transform with at most one sample per op is constant: only varying ones are
-            # asked for their samples (a cheap check; GetTimeSamples resolves every op).
+class _Xforms:
+    """World transforms of one load's prims: a ``UsdGeom.XformCache`` (at the default time)
+    shares the ancestors' constant matrices between the prims of one load; ``times`` (prim
+    path → frozenset) the sample times of each chain of ancestors."""
+
+    def __init__(self):
+        self.cache = UsdGeom.XformCache()
+        self.times = {}
+
+    def sample_times(self, prim):
+        """Time samples of the transform ops of ``prim`` and its ancestors (a new set): walked
+        up to a known ancestor, then down again in one loop."""
+        chain = []
+        p = prim
+        while True:
+            path = p.GetPath()
+            known = self.times.get(path)
+            if known is not None:
+                break
+            chain.append((path, p))
+            p = p.GetParent()
+            if not p or p.IsPseudoRoot():
+                known = frozenset()
+                break
+        for path, p in reversed(chain):
+            # A transform with at most one sample per op is constant (False for a prim that is
+            # not Xformable, which asking costs less than testing its type first): only varying
+            # ones are asked for their samples (GetTimeSamples resolves every op).
+            xf = UsdGeom.Xformable(p)
             if xf.TransformMightBeTimeVarying():
-                times.update(xf.GetTimeSamples())
-        memo[path] = times
-    return set(times)
+                known = known.union(xf.GetTimeSamples())
+            self.times[path] = known
+        return set(known)
 
-
-def _world_track(prim, tcps, up, memo=None):
-    """``prim``'s local-to-world transform over time (constant when no transform op of it or
-    its ancestors is animated). ``memo``: see ``_xform_times``."""
-    times = _xform_times(prim, {} if memo is None else memo)
-    xf = UsdGeom.Xformable(prim)
-    if times:
+    def track(self, prim, tcps, up):
+        """``prim``'s local-to-world transform over time (constant when no transform op of it
+        or its ancestors is animated), z-up stages turned by ``up``."""
+        times = self.sample_times(prim)
+        if not times:
+            return TransformTrack(np.zeros(1), up @ np.asarray(self.cache.GetLocalToWorldTransform(prim)).T)
         # Keyed at every authored sample and every whole time code between them, so that a bake
         # at time codes is exact (USD interpolates the ops, not the matrices).
         lo, hi = min(times), max(times)
         times.update(np.arange(np.ceil(lo), np.floor(hi) + 1).tolist())
-    codes = sorted(times) or [Usd.TimeCode.Default()]
-    mats = np.stack([np.asarray(xf.ComputeLocalToWorldTransform(t), dtype=np.float64).T for t in codes])
-    seconds = np.array([0.0]) if not times else np.array(codes) / tcps
-    return TransformTrack(seconds, up @ mats)
+        codes = sorted(times)
+        cache = UsdGeom.XformCache()
+        mats = []
+        for t in codes:
+            cache.SetTime(t)
+            mats.append(cache.GetLocalToWorldTransform(prim))
+        return TransformTrack(np.array(codes) / tcps, up @ np.array(mats).transpose(0, 2, 1))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -483,7 +502,7 @@ def _primvar_values(prim, names, attr_fallback=None):
     return None, None
 
 
-def _read_mesh(prim, tcps, up, rig_of, xform_times=None, *, geometry=True):
+def _read_mesh(prim, tcps, up, rig_of, xforms, *, geometry=True):
     """A ``Mesh`` of ``prim``. ``geometry=False`` (``bake``, which returns points only) reads
     what the points need and nothing else: no faces, normals or UVs (the mesh gets empty
     connectivity and none of them), which is most of a mesh's read time, and for a skinned mesh
@@ -516,7 +535,7 @@ def _read_mesh(prim, tcps, up, rig_of, xform_times=None, *, geometry=True):
     placed = skin is None or topology is not None
     return Mesh(
         path=str(prim.GetPath()), points=points,
-        local_to_world=_world_track(prim, tcps, up, xform_times) if placed else _UNPLACED,
+        local_to_world=xforms.track(prim, tcps, up) if placed else _UNPLACED,
         point_times=point_times, point_samples=point_samples, rig=rig, skin=skin, blend_shapes=blend_shapes,
         **surface,
     )
@@ -638,7 +657,7 @@ class _Rigs:
         self.tcps, self.up = tcps, up
         self.index = {}
         self.rigs = []
-        self.xform_times = {}  # prim path → its transform chain's time samples, see _xform_times
+        self.xforms = _Xforms()
         self.animations = {}  # skeleton path → its bound SkelAnimation prim (or None)
 
     def get(self, skel_prim, anim_prim):
@@ -647,7 +666,7 @@ class _Rigs:
             skeleton, joints = _read_skeleton(skel_prim)
             clip = _read_clip(anim_prim, skeleton, self.tcps, joints) if anim_prim else None
             self.index[key] = len(self.rigs)
-            self.rigs.append(Rig(str(skel_prim.GetPath()), skeleton, clip, _world_track(skel_prim, self.tcps, self.up, self.xform_times)))
+            self.rigs.append(Rig(str(skel_prim.GetPath()), skeleton, clip, self.xforms.track(skel_prim, self.tcps, self.up)))
         return self.index[key]
 
     def _animation(self, skel_prim):
@@ -768,7 +787,7 @@ def _read_scene(path, *, geometry=True):
     meshes = []
     for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies()):
         if prim.IsA(UsdGeom.Mesh):
-            meshes.append(_read_mesh(prim, tcps, up, rigs.binding, rigs.xform_times, geometry=geometry))
+            meshes.append(_read_mesh(prim, tcps, up, rigs.binding, rigs.xforms, geometry=geometry))
     start = end = None
     if stage.HasAuthoredTimeCodeRange():
         start, end = stage.GetStartTimeCode() / tcps, stage.GetEndTimeCode() / tcps
