@@ -529,8 +529,8 @@ def _read_mesh(prim, tcps, up, rig_of, xforms, *, geometry=True):
     count = points.shape[0]
     surface = _NO_SURFACE if topology is None else _read_surface(
         prim, mesh, name, count, topology, codes if point_samples is not None else None)
-    rig, skin = rig_of(prim, count)
-    blend_shapes = _read_blend_shapes(prim, count) if rig is not None else ()
+    rig, skin, has_shapes = rig_of(prim, count)
+    blend_shapes = _read_blend_shapes(prim, count) if has_shapes else ()
     # Skinned points never use the mesh's own transform: a points-only read leaves it unread.
     placed = skin is None or topology is not None
     return Mesh(
@@ -680,22 +680,23 @@ class _Rigs:
         return self.animations[path]
 
     def binding(self, prim, count):
-        """(rig index or None, Skin or None) of a mesh."""
+        """``(rig index or None, Skin or None, has_shapes)`` of a mesh; ``has_shapes``: it is
+        bound to a rig and authors ``skel:blendShapes`` (whose targets are still to be read)."""
         name = _Name(prim)
         inherited, owner, rel, in_skel_root, has_shapes = _binding_walk(prim)
         indices_attr = inherited.get("primvars:skel:jointIndices")
         weights_attr = inherited.get("primvars:skel:jointWeights")
         if not (indices_attr or weights_attr or has_shapes) or not in_skel_root:
-            return None, None
+            return None, None, False
         if rel is None:
             field = "primvars:skel:jointIndices" if indices_attr or weights_attr else "skel:blendShapes"
             raise FormatError(f"mesh {name}: has '{field}' but no 'skel:skeleton' binding on it or an ancestor")
         skel_prim = _single_target(owner, rel, "skel:skeleton", UsdSkel.Skeleton, "Skeleton")
         rig = self.get(skel_prim, self._animation(skel_prim))
         if not (indices_attr or weights_attr):
-            return rig, None
+            return rig, None, has_shapes
         skeleton = self.rigs[rig].skeleton
-        return rig, _read_skin(prim, count, inherited, skeleton)
+        return rig, _read_skin(prim, count, inherited, skeleton), has_shapes
 
 
 def _read_skin(prim, count, inherited, skeleton):
