@@ -8,11 +8,12 @@ bounding box up front (the grid must be fixed before the first group is written)
 computes the box from the whole array it is given.
 """
 
+import contextlib
 import dataclasses
 import os
 import struct
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
@@ -44,6 +45,11 @@ def default_threads():
     """Threads a decode (or encode) uses unless told: one per core, at most 2 (a group's frames
     are split between them; on the shared 2-core machine more only adds contention)."""
     return min(2, os.cpu_count() or 1)
+
+
+def check_level(level):
+    if not isinstance(level, (int, np.integer)) or not 1 <= level <= 22:
+        raise InputError(f"level: expected a zstd level 1..22, got {level!r}")
 
 
 def check_threads(threads):
@@ -106,8 +112,8 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto", threads=1):
     group's own data, so groups stay independent and encoding stays deterministic. The rigid
     motion mode predicts all three axes together, so it is chosen for all axes or none. With
     ``threads`` > 1 the rigid candidate is scored in a second thread while this one scores the
-    linear ones (the compiled kernels release the GIL); every score, and so the choice, is the
-    same either way.
+    keyframe and the linear ones (the compiled kernels release the GIL); every score, and so the
+    choice, is the same either way.
     """
     force_s = _resolve(spatial, SPATIAL_BY_NAME, "spatial")
     force_k = _resolve(temporal, TEMPORAL_BY_NAME, "temporal")
@@ -116,10 +122,12 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto", threads=1):
     use_rigid = force_s in (None, predict.SPATIAL_RIGID)
     k_candidates = predict.TEMPORAL_ORDERS if force_k is None else (force_k,)
 
-    key_costs = {m: entropy.estimated_bits(tables.residuals(x[:, :1], (m,) * 3)) for m in key_candidates}
-    key = tuple(int(min(key_costs, key=lambda m: (key_costs[m][a], m))) for a in range(3))
+    def key_choice():
+        costs = {m: entropy.estimated_bits(tables.residuals(x[:, :1], (m,) * 3)) for m in key_candidates}
+        return costs, tuple(int(min(costs, key=lambda m: (costs[m][a], m))) for a in range(3))
+
     if x.shape[1] == 1:
-        return GroupChoice(key, (0, 0, 0), (0, 0, 0))
+        return GroupChoice(key_choice()[1], (0, 0, 0), (0, 0, 0))
     # Score on a few evenly spaced motion frames.
     n = x.shape[1] - 1
     picks = np.unique(np.linspace(1, n, min(n, SCORE_FRAMES)).round().astype(int)) - 1
@@ -128,9 +136,12 @@ def choose_predictors(x, tables, *, spatial="auto", temporal="auto", threads=1):
         err = predict.rigid_errors(tables, x, threads=kernel_threads)
         return err, {k: entropy.estimated_bits(predict.temporal_forward(err, (k,) * 3, picks)) for k in k_candidates}
 
+    # The rigid candidate (about half the scoring work) starts first; the keyframe and the linear
+    # candidates are scored meanwhile.
     pool = ThreadPoolExecutor(1) if use_rigid and threads > 1 else None
     rigid_scores = pool.submit(score_rigid, 1) if pool else None
     try:
+        key_costs, key = key_choice()
         options = {}
         for k in sorted(k_candidates, key=lambda k: k == INTRA):  # intra last: it may be skipped
             y = None
@@ -436,16 +447,18 @@ class Encoder:
     ``threads`` (default ``default_threads()``): the connectivity is compressed while the
     traversal is built and the first group encoded, groups are encoded concurrently, and within a
     group predictors are scored and streams compressed in parallel; the bytes never depend on it.
+    ``faces_payload``: the FACE chunk's payload (``faces.encode_faces`` of these faces at this
+    level), or a Future of it, when the caller started it already (``encode`` does, to code it
+    while it computes the bounding box); None: the encoder codes it.
     """
 
     def __init__(self, handle, faces, vertex_count, bounds, *, bits=16, keyframe_interval=32,
                  level=DEFAULT_LEVEL, normals=False, normal_bits=DEFAULT_NORMAL_BITS, uvs=None,
-                 spatial="auto", temporal="auto", threads=None):
+                 spatial="auto", temporal="auto", threads=None, faces_payload=None):
         threads = check_threads(threads)
         if not isinstance(keyframe_interval, (int, np.integer)) or keyframe_interval < 0 or keyframe_interval > 2**31:
             raise InputError(f"keyframe_interval: expected an integer >= 0, got {keyframe_interval!r}")
-        if not isinstance(level, (int, np.integer)) or not 1 <= level <= 22:
-            raise InputError(f"level: expected a zstd level 1..22, got {level!r}")
+        check_level(level)
         if normals and not 2 <= normal_bits <= 16:
             raise InputError(f"normal_bits: expected 2..16, got {normal_bits!r}")
         _resolve(spatial, SPATIAL_BY_NAME, "spatial")
@@ -457,9 +470,11 @@ class Encoder:
             raise InputError(f"bounds: expected two (3,) corners, got {self.grid.lo.shape}")
         self.level = int(level)
         # The FACE chunk's zstd (about a tenth of a short file's encode) runs beside the rest.
-        self._faces_pool = ThreadPoolExecutor(1) if threads > 1 else None
-        self._faces_payload = (self._faces_pool.submit(encode_faces, self.faces, self.level) if self._faces_pool
-                               else encode_faces(self.faces, self.level))
+        self._faces_pool = ThreadPoolExecutor(1) if threads > 1 and faces_payload is None else None
+        if faces_payload is None:
+            faces_payload = (self._faces_pool.submit(encode_faces, self.faces, self.level) if self._faces_pool
+                             else encode_faces(self.faces, self.level))
+        self._faces_payload = faces_payload
         self.tables = predict.SpatialTables(traversal.build(self.faces, self.vertex_count))
         self.interval = int(keyframe_interval)
         self.normals, self.normal_bits = bool(normals), int(normal_bits)
@@ -547,8 +562,9 @@ class Encoder:
         """The ContainerWriter (header, FACE and UVS_ chunks written when first asked for)."""
         if self._writer is None:
             faces_payload = self._faces_payload
-            if self._faces_pool is not None:
+            if isinstance(faces_payload, Future):
                 faces_payload = faces_payload.result()
+            if self._faces_pool is not None:
                 self._faces_pool.shutdown()
             self._writer = container.ContainerWriter(self._handle, self._header, faces_payload, self._uv_bytes)
         return self._writer
@@ -598,17 +614,24 @@ def encode(path, positions, faces, *, bits=16, keyframe_interval=32, max_error=N
     """
     start = time.perf_counter()
     positions = _check_positions(positions)
-    lo, hi = bounding_box_named(positions)
-    if max_error is not None:
-        bits = quantize.bits_for_error(lo, hi, max_error)
-    quantize.check_bits(bits)
-    with atomic_write(path) as handle:
-        encoder = Encoder(handle, faces, positions.shape[1], (lo, hi), bits=bits,
-                          keyframe_interval=keyframe_interval, level=level,
-                          normals=normals is not None, normal_bits=normal_bits, uvs=uvs,
-                          spatial=spatial, temporal=temporal, threads=threads)
-        encoder.write_frames(positions, normals, progress=progress)
-        size = encoder.finish(progress=progress)
+    threads = check_threads(threads)
+    check_level(level)
+    checked_faces = traversal.check_faces(faces, positions.shape[1])
+    # With threads, the FACE chunk is coded while this thread passes over every frame for the
+    # bounding box (it needs only the triangles; 10-15% of a short file's encode).
+    with ThreadPoolExecutor(1) if threads > 1 else contextlib.nullcontext() as pool:
+        faces_payload = pool.submit(encode_faces, checked_faces, int(level)) if pool else None
+        lo, hi = bounding_box_named(positions)
+        if max_error is not None:
+            bits = quantize.bits_for_error(lo, hi, max_error)
+        quantize.check_bits(bits)
+        with atomic_write(path) as handle:
+            encoder = Encoder(handle, checked_faces, positions.shape[1], (lo, hi), bits=bits,
+                              keyframe_interval=keyframe_interval, level=level,
+                              normals=normals is not None, normal_bits=normal_bits, uvs=uvs,
+                              spatial=spatial, temporal=temporal, threads=threads, faces_payload=faces_payload)
+            encoder.write_frames(positions, normals, progress=progress)
+            size = encoder.finish(progress=progress)
     return EncodeStats(str(path), size, positions.shape[0] * positions.shape[1] * 12, encoder.grid.bits,
                        encoder.grid.error_bound(), time.perf_counter() - start)
 
