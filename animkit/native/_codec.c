@@ -1305,16 +1305,14 @@ typedef struct {
     Py_ssize_t levels, nbr_count, par_count;
 } TraversalOut;
 
-/* Index of w in the sorted list v[0..count-1] (present by construction). */
+/* Index of w in the sorted list v[0..count-1] of distinct values (present by construction).
+ * Branch-free halving (the step is a conditional move): on short, unpredictable lists a
+ * mispredicted branch per step cost more than the search itself. */
 static i64 find_sorted(const i32 *v, i64 count, i32 w)
 {
-    i64 lo = 0, hi = count - 1;
-    while (lo < hi) {
-        const i64 mid = lo + (hi - lo) / 2;
-        if (v[mid] < w) lo = mid + 1;
-        else hi = mid;
-    }
-    return lo;
+    const i32 *base = v;
+    for (i64 n = count; n > 1; n -= n / 2) base = base[n / 2] <= w ? base + n / 2 : base;
+    return base - v;
 }
 
 /* The traversal's work arrays, carved from one block (work_take) whose size bounds them all
@@ -1520,12 +1518,15 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
                 const i32 *tri = good + 3 * g;
                 for (int k = 0; k < 3; k++) {
                     const i32 edge = tri_edge[3 * g + k], c = tri[k];
+                    /* Without branches (the tests are data-dependent): next[nnext] is always
+                     * written, and kept when taken. At most the V - seeds unvisited vertices are
+                     * taken, so nnext stays below V. */
                     for (i64 j = gptr[edge]; j < gptr[edge + 1]; j++) {
                         const i32 v = group[j];
-                        if (v != c && !visited[v] && mark[v] != L + 1) {
-                            mark[v] = (i32)(L + 1);
-                            next[nnext++] = v;
-                        }
+                        const int take = (v != c) & !visited[v] & (mark[v] != L + 1);
+                        mark[v] = take ? (i32)(L + 1) : mark[v];
+                        next[nnext] = v;
+                        nnext += take;
                     }
                 }
             }
@@ -1534,11 +1535,13 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
          * were visited since are dropped only when the list is used, which empties it, so the
          * whole traversal stays O(V + E) however many levels it has. */
         for (Py_ssize_t i = 0; i < ncur; i++)
-            for (i64 e = nptr[cur[i]]; e < nptr[cur[i] + 1]; e++)
-                if (!visited[adj[e]] && !inb[adj[e]]) {
-                    inb[adj[e]] = 1;
-                    bnd[nb++] = adj[e];
-                }
+            for (i64 e = nptr[cur[i]]; e < nptr[cur[i] + 1]; e++) {  /* branch-free, as above */
+                const i32 w = adj[e];
+                const int take = !visited[w] & !inb[w];
+                inb[w] |= (unsigned char)take;
+                bnd[nb] = w;
+                nb += take;
+            }
         if (remaining == 0) break;
         if (nnext == 0) {
             for (Py_ssize_t i = 0; i < nb; i++)
