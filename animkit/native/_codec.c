@@ -1411,11 +1411,13 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
          * compacting in place works because nptr[v] <= aptr[v]. */
         i32 *list = adj + nptr[v];
         i64 kept = 0;
-        for (i64 i = aptr[v]; i < aptr[v + 1]; i++)
-            if (mark[adj[i]] != v) {
-                mark[adj[i]] = (i32)v;
-                list[kept++] = adj[i];
-            }
+        for (i64 i = aptr[v]; i < aptr[v + 1]; i++) {  /* branch-free: list[kept] is at or before i */
+            const i32 w = adj[i];
+            const int take = mark[w] != v;
+            mark[w] = (i32)v;
+            list[kept] = w;
+            kept += take;
+        }
         sort_i32(list, kept);
         nptr[v + 1] = nptr[v] + kept;
     }
@@ -1581,11 +1583,11 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     Py_ssize_t nc = 0;
     for (Py_ssize_t r = 0; r < V; r++) {
         const i64 v = out->order[r], start = nc;
-        for (i64 e = nptr[v]; e < nptr[v + 1]; e++)
-            if (level[adj[e]] < level[v]) {
-                out->nbr_rank[nc] = r;
-                out->nbr_other[nc++] = rank[adj[e]];
-            }
+        for (i64 e = nptr[v]; e < nptr[v + 1]; e++) {  /* branch-free: nc <= e < E */
+            out->nbr_rank[nc] = r;
+            out->nbr_other[nc] = rank[adj[e]];
+            nc += level[adj[e]] < level[v];
+        }
         sort_i64(out->nbr_other + start, nc - start);
     }
     out->nbr_count = nc;
@@ -1608,14 +1610,14 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
             const i32 a = tri[(k + 1) % 3], b = tri[(k + 2) % 3];
             if (level[a] >= level[v] || level[b] >= level[v]) continue;
             const i32 edge = tri_edge[corner];
+            /* branch-free: pc stays below the iterations so far, so below the bound */
             for (i64 j = gptr[edge]; j < gptr[edge + 1]; j++) {
                 const i32 c = group[j];
-                if (c == v || level[c] >= level[v]) continue;
                 out->par_rank[pc] = r;
                 out->par_abc[3 * pc] = rank[a];
                 out->par_abc[3 * pc + 1] = rank[b];
                 out->par_abc[3 * pc + 2] = rank[c];
-                pc++;
+                pc += (c != v) & (level[c] < level[v]);
             }
         }
         sort_triples(out->par_abc + 3 * start, pc - start);
