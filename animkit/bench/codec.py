@@ -272,8 +272,13 @@ def run(*, data_dir, quick, report):
                     "single-threaded",
                     "with threads, decode splits a group's motion frames between them after a serial keyframe pass; "
                     "single-threaded still: opening the file (FACE decode, traversal), each group's zstd "
-                    "decompression and keyframe, and in encode the positions stream's zstd (about 60% of encode "
-                    "CPU), which runs beside the FACE chunk's zstd and the predictor scoring only in part"]
+                    "decompression and keyframe",
+                    "with threads, encode compresses a group's positions stream (about 55% of its CPU) in zstd's "
+                    "multi-threaded mode (jobs of >= 512 KiB cut by size alone: a stream of over 512 KiB on both "
+                    "threads, e.g. horse-24's 1.8 MB as two equal jobs), codes the FACE chunk beside the "
+                    "bounding-box pass and scores the rigid predictor beside the others; single-threaded still: the "
+                    "bounding box, traversal, quantization and residuals (about a quarter of horse-24's encode), "
+                    "and a stream under 512 KiB"]
     for table in (goals, main, sweep):
         report.add(table)
     if _optional("matplotlib") is None:
