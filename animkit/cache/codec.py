@@ -329,27 +329,31 @@ def parse_group(payload, header, expected_first, expected_count):
     return ParsedGroup(first, n, GroupChoice(key, tuple(orders), tuple(spatial)), planes, raw, normals, sizes)
 
 
-def reconstruct_group(parsed, header, tables, *, threads=1):
-    """The second half of decode_group: the positions of a ParsedGroup (DecodedGroup)."""
+def reconstruct_group(parsed, header, tables, *, threads=1, out=None):
+    """The second half of decode_group: the positions of a ParsedGroup (DecodedGroup), written
+    into ``out`` when given (a C-contiguous (n, V, 3) float32 array, e.g. the caller's slice of a
+    whole-file result, which saves a copy of every frame)."""
     what = f"GRUP at frame {parsed.first_frame}"
     frames = _decode_positions(parsed.raw, parsed.planes, parsed.frame_count, header, tables, parsed.choice, what,
-                               threads)
+                               threads, out)
     return DecodedGroup(parsed.first_frame, frames, parsed.normals, tables.t.order, parsed.choice,
                         parsed.stream_bytes)
 
 
-def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1):
+def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1, out=None):
     """Positions (n, V, 3) float32 in vertex order from a positions stream's bytes ``raw``."""
     v, top = header.vertex_count, (1 << header.bits) - 1
+    if out is None:
+        out = np.empty((n, v, 3), dtype=np.float32)
+    elif out.shape != (n, v, 3) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise InputError(f"out: expected a C-contiguous ({n}, {v}, 3) float32 array, got {out.dtype} {out.shape}")
     if _native is None:
         x = _reconstruct_group(raw, planes, n, v, top, tables, choice, what)
         grid = quantize.Grid(np.array(header.lo), np.array(header.hi), header.step, header.bits)
-        out = np.empty((n, v, 3), dtype=np.float32)
         out[:, tables.t.order] = quantize.dequantize(x, grid).transpose(1, 0, 2)
         return out
     # Byte planes, prediction (spatial, temporal or rigid), range check and dequantization in one
     # compiled pass, rank by rank.
-    out = np.empty((n, v, 3), dtype=np.float32)
     status = _native.decode_group(raw, planes, n, choice.key, choice.orders, choice.spatial, header.bits,
                                   tables.lists, tables.order, np.array(header.lo, dtype=np.float64),
                                   float(header.step), out, predict.kernel_threads(threads, n * v))

@@ -124,17 +124,21 @@ class CacheReader:
         return summary
 
     # -- decoding -------------------------------------------------------------------------
-    def _group(self, i, then=None):
-        """Decoded group i; ``then``: the group to be asked for next, read ahead meanwhile."""
+    def _group(self, i, then=None, out=None):
+        """Decoded group i; ``then``: the group to be asked for next, read ahead meanwhile;
+        ``out``: the caller's array for all its frames (that group is then not kept: the caller
+        owns its frames)."""
         if self._cached is not None and self._cached[0] == i:
+            if out is not None:
+                out[...] = self._cached[1].frames
             return self._cached[1]
         pending = self._parsed.pop(i, None)
         if then is not None:
             self._prefetch(then)
         parsed = pending.result() if pending is not None else self._parse(i)
         self._cached = None  # memory: the group before is released before this one is built
-        group = codec.reconstruct_group(parsed, self.header, self._tables, threads=self.threads)
-        self._cached = (i, group)
+        group = codec.reconstruct_group(parsed, self.header, self._tables, threads=self.threads, out=out)
+        self._cached = (i, group) if out is None else None
         return group
 
     def _parse(self, i):
@@ -184,7 +188,14 @@ class CacheReader:
         touched = np.unique(groups)
         for k, g in enumerate(touched):  # one decode per group touched, the next one read ahead
             where = np.flatnonzero(groups == g)
-            group = self._group(int(g), then=int(touched[k + 1]) if k + 1 < touched.size else None)
+            then = int(touched[k + 1]) if k + 1 < touched.size else None
+            first, count = self._layout.groups[g][1:]
+            if field == "positions" and where.size == count and where[-1] - where[0] == count - 1 and (
+                    np.array_equal(idx[where], np.arange(first, first + count))):
+                # All its frames in order, side by side in the result: decoded in place.
+                self._group(int(g), then=then, out=out[where[0]:where[0] + count])
+                continue
+            group = self._group(int(g), then=then)
             local = idx[where] - group.first_frame
             if field == "positions":
                 out[where] = group.positions(local)
