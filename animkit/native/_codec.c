@@ -840,50 +840,83 @@ static void rigid_anchor(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
     }
 }
 
-/* Rigid mode, frames t0..t1-1 (t0 >= 1) of every rank, level order: the residuals of frames
- * 1..t1-1 give E by the temporal order's decoder column from E_0 (the frames before t0 only
- * as running sums), the predictions read frames t0..t1-1 of earlier ranks, X = pred + E,
- * checked, kept for later ranks and written out, axis by axis. */
+#if defined(__GNUC__)
+#define ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define ALWAYS_INLINE inline
+#endif
+
+/* Zigzagged value i of a stream part whose P planes are N bytes apart. */
+static ALWAYS_INLINE u64 plane_z(const unsigned char *p, Py_ssize_t N, int P, Py_ssize_t i)
+{
+    u64 z = p[i];
+    if (P > 1) z |= (u64)p[N + i] << 8;
+    if (P > 2) z |= (u64)p[2 * N + i] << 16;
+    if (P > 3) z |= (u64)p[3 * N + i] << 24;
+    return z;
+}
+
+/* One axis of one rank in the rigid mode, frames t0..t1-1 (t0 >= 1), in one pass: the motion
+ * residual of frame t at p[t - 1] (P planes), E_t by the temporal order's decoder column from
+ * e = E_0 (the frames before t0 only as running sums), X = pred + E (pred[t - t0]) checked,
+ * kept in xr[t] for later ranks and written out to dst[t stride]. Returns nonzero if an X leaves
+ * 0..top. Inlined with constant P and order (rigid_axis_any), so each variant is a plain loop. */
+static ALWAYS_INLINE u64 rigid_axis(const unsigned char *p, Py_ssize_t N, int P, int order, i64 e, Py_ssize_t t0,
+                                    Py_ssize_t t1, const i64 *pred, double *xr, float *dst, Py_ssize_t stride,
+                                    double lo, double step, u64 top)
+{
+    i64 velocity = 0;
+    u64 bad = 0;
+    for (Py_ssize_t t = 1; order > 0 && t < t0; t++) {
+        const i64 residual = unzigzag(plane_z(p, N, P, t - 1));
+        if (order == 2) velocity = wadd(velocity, residual);
+        e = wadd(e, order == 2 ? velocity : residual);
+    }
+    for (Py_ssize_t t = t0; t < t1; t++) {
+        const i64 residual = unzigzag(plane_z(p, N, P, t - 1));
+        if (order == 2) velocity = wadd(velocity, residual);
+        e = order == 0 ? residual : wadd(e, order == 2 ? velocity : residual);
+        const i64 value = wadd(pred[t - t0], e);
+        bad |= (u64)value > top;  /* also value < 0 */
+        xr[t] = (double)value;
+        dst[t * stride] = (float)(lo + (double)value * step);
+    }
+    return bad;
+}
+
+#define RIGID_AXIS_CASE(P_, K_)                                                                  \
+    case 4 * (P_) + (K_):                                                                        \
+        return rigid_axis(p, N, P_, K_, e, t0, t1, pred, xr, dst, stride, lo, step, top);
+
+static u64 rigid_axis_any(const unsigned char *p, Py_ssize_t N, int P, int order, i64 e, Py_ssize_t t0,
+                          Py_ssize_t t1, const i64 *pred, double *xr, float *dst, Py_ssize_t stride, double lo,
+                          double step, u64 top)
+{
+    switch (4 * P + order) {
+        RIGID_AXIS_CASE(1, 0) RIGID_AXIS_CASE(1, 1) RIGID_AXIS_CASE(1, 2)
+        RIGID_AXIS_CASE(2, 0) RIGID_AXIS_CASE(2, 1) RIGID_AXIS_CASE(2, 2)
+        RIGID_AXIS_CASE(3, 0) RIGID_AXIS_CASE(3, 1) RIGID_AXIS_CASE(3, 2)
+        RIGID_AXIS_CASE(4, 0) RIGID_AXIS_CASE(4, 1) RIGID_AXIS_CASE(4, 2)
+    }
+    return 1;  /* unreachable: P and the orders are checked by the caller */
+}
+
+/* Rigid mode, frames t0..t1-1 (t0 >= 1) of every rank, level order: the predictions read frames
+ * t0..t1-1 of earlier ranks, then each axis by rigid_axis. */
 static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
     GroupJob *j = ctx;
     const Planes *s = j->s;
     const Output *o = j->o;
     const Py_ssize_t n = s->n, V = s->V, w = t1 - t0;
-    i64 *pred = j->tmp + 9 * n * worker, *y = pred + 3 * n;
+    i64 *pred = j->tmp + 9 * n * worker;
     for (Py_ssize_t r = 0; r < V; r++) {
         rigid_predict(j->x, n, j->L, j->R, r, t0, t1, j->scratch + 3 * n * worker, pred);
-        float *dst = o->out + o->order[r] * 3;
         u64 bad = 0;
-        for (int a = 0; a < 3; a++) {
-            plane_values(s, a, V + r * (n - 1), t1 - 1, y, 1);  /* y[t - 1]: residual of frame t */
-            const i64 *pa = pred + a * w;
-            double *xr = XAT(j->x, n, r, a);
-            const double lo = o->lo[a], step = o->step;
-            /* E_t by the temporal order's decoder column (the frames before t0 only as running
-             * sums), overwriting y[t - 1] for t0..t1-1 */
-            i64 e = j->e0[3 * r + a], velocity = 0;
-            switch (j->orders[a]) {
-            case 0:
-                break;
-            case 1:
-                for (Py_ssize_t t = 1; t < t1; t++) y[t - 1] = e = wadd(e, y[t - 1]);
-                break;
-            default:
-                for (Py_ssize_t t = 1; t < t1; t++) {
-                    velocity = wadd(velocity, y[t - 1]);
-                    y[t - 1] = e = wadd(e, velocity);
-                }
-            }
-            /* X = pred + E, checked, kept for later ranks and written out */
-            const i64 *et = y + t0 - 1;
-            for (Py_ssize_t k = 0; k < w; k++) {
-                const i64 value = wadd(pa[k], et[k]);
-                bad |= (u64)value > (u64)o->top;  /* also value < 0 */
-                xr[t0 + k] = (double)value;
-                dst[((t0 + k) * V) * 3 + a] = (float)(lo + (double)value * step);
-            }
-        }
+        for (int a = 0; a < 3; a++)
+            bad |= rigid_axis_any(s->raw + (Py_ssize_t)a * s->P * s->N + V + r * (n - 1), s->N, s->P, j->orders[a],
+                                  j->e0[3 * r + a], t0, t1, pred + a * w, XAT(j->x, n, r, a),
+                                  o->out + o->order[r] * 3 + a, V * 3, o->lo[a], o->step, (u64)o->top);
         if (bad) {
             j->status[worker] = 2;
             return;
