@@ -29,6 +29,7 @@ own transform.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -58,19 +59,26 @@ _FIRST = Usd.TimeCode.EarliestTime()
 
 
 def _open(path):
+    """The stage of ``path``, composed cold. The path is checked (missing, a folder) only when
+    USD cannot open it: the file system calls would otherwise be paid on every load."""
+    try:
+        stage = Usd.Stage.Open(os.fspath(path), Usd.Stage.LoadAll)
+    except Tf.ErrorException as exc:
+        _check_path(path)
+        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unreadable"
+        raise FormatError(f"{path}: not a readable USD stage ({first.strip()})") from None
+    if stage is None:
+        _check_path(path)
+        raise FormatError(f"{path}: not a readable USD stage")
+    return stage
+
+
+def _check_path(path):
     path = Path(path)
     if not path.exists():
         raise InputError(f"path: USD file {str(path)!r} does not exist")
     if path.is_dir():
         raise InputError(f"path: {str(path)!r} is a folder, expected a .usd/.usda/.usdc/.usdz file")
-    try:
-        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
-    except Tf.ErrorException as exc:
-        first = str(exc).strip().splitlines()[-1] if str(exc).strip() else "unreadable"
-        raise FormatError(f"{path}: not a readable USD stage ({first.strip()})") from None
-    if stage is None:
-        raise FormatError(f"{path}: not a readable USD stage")
-    return stage
 
 
 # ---------------------------------------------------------------------------------------------
