@@ -127,11 +127,9 @@ class SpatialTables:
     def __init__(self, traversal):
         t = traversal
         self.t = t
-        ranks = np.arange(t.vertex_count + 1)
-        # The lists in CSR form for the compiled kernels: offsets of each rank's entries.
-        self.lists = (np.searchsorted(t.nbr_rank, ranks), np.ascontiguousarray(t.nbr_other, dtype=np.int64),
-                      np.searchsorted(t.par_rank, ranks), *(np.ascontiguousarray(c, dtype=np.int64)
-                                                            for c in (t.par_a, t.par_b, t.par_c)))
+        # The lists in CSR form for the compiled kernels (no copies of the compiled build's arrays).
+        self.lists = tuple(np.ascontiguousarray(c, dtype=np.int64)
+                           for c in (t.nbr_ptr, t.nbr_other, t.par_ptr, t.par_a, t.par_b, t.par_c))
         self.has_parallelogram = np.diff(self.lists[2]) > 0
         self.order = np.ascontiguousarray(t.order, dtype=np.int64)
 

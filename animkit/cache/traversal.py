@@ -28,7 +28,8 @@ class Traversal:
     ``order[r]`` is the vertex decoded r-th; level L occupies ranks
     ``level_starts[L]:level_starts[L+1]``. Neighbour pairs ``(nbr_rank, nbr_other)`` and
     parallelograms ``(par_rank, par_a, par_b, par_c)`` are sorted by their first column, and
-    their other columns always have an earlier level than the first.
+    their other columns always have an earlier level than the first; rank r's entries are
+    ``nbr_ptr[r]:nbr_ptr[r+1]`` and ``par_ptr[r]:par_ptr[r+1]`` (CSR offsets, V + 1 each).
     """
 
     order: np.ndarray
@@ -39,6 +40,8 @@ class Traversal:
     par_a: np.ndarray
     par_b: np.ndarray
     par_c: np.ndarray
+    nbr_ptr: np.ndarray
+    par_ptr: np.ndarray
 
     @property
     def vertex_count(self):
@@ -193,10 +196,10 @@ def build(faces, vertex_count):
 
 def _build_compiled(faces, vertex_count):
     parts = _native.traversal(np.ascontiguousarray(faces, dtype=np.int64), int(vertex_count))
-    order, level_starts, nbr_rank, nbr_other, par_rank, par_abc = (np.frombuffer(b, dtype=np.int64) for b in parts)
-    par_abc = par_abc.reshape(-1, 3)
+    order, level_starts, nbr_ptr, nbr_rank, nbr_other, par_ptr, par_rank, par_a, par_b, par_c = (
+        np.frombuffer(b, dtype=np.int64) for b in parts)
     return Traversal(order=order, level_starts=level_starts, nbr_rank=nbr_rank, nbr_other=nbr_other,
-                     par_rank=par_rank, par_a=par_abc[:, 0], par_b=par_abc[:, 1], par_c=par_abc[:, 2])
+                     par_rank=par_rank, par_a=par_a, par_b=par_b, par_c=par_c, nbr_ptr=nbr_ptr, par_ptr=par_ptr)
 
 
 def _build_numpy(faces, vertex_count):
@@ -218,5 +221,7 @@ def _build_numpy(faces, vertex_count):
     # Canonical order (rank, a, b, c): prediction only sums over a vertex's entries, so any order
     # decodes the same; a fixed one makes the two builds comparable array for array.
     par = par[np.lexsort((par[:, 3], par[:, 2], par[:, 1], par[:, 0]))]
+    ranks = np.arange(vertex_count + 1)
     return Traversal(order=order, level_starts=level_starts, nbr_rank=nbr[:, 0], nbr_other=nbr[:, 1],
-                     par_rank=par[:, 0], par_a=par[:, 1], par_b=par[:, 2], par_c=par[:, 3])
+                     par_rank=par[:, 0], par_a=par[:, 1], par_b=par[:, 2], par_c=par[:, 3],
+                     nbr_ptr=np.searchsorted(nbr[:, 0], ranks), par_ptr=np.searchsorted(par[:, 0], ranks))

@@ -1334,7 +1334,7 @@ static void sort_i32(i32 *v, i64 count)
 }
 
 typedef struct {
-    i64 *order, *level_starts, *nbr_rank, *nbr_other, *par_rank, *par_abc;
+    i64 *order, *level_starts, *nbr_ptr, *nbr_rank, *nbr_other, *par_ptr, *par_rank, *par_abc;
     Py_ssize_t levels, nbr_count, par_count;
 } TraversalOut;
 
@@ -1365,13 +1365,13 @@ static void *arena_alloc(Arena *a, size_t bytes)
 }
 
 /* Bytes for every array build_traversal takes from its arena: with E <= 6T directed edges
- * (before duplicates are dropped) and L + 2 <= V + 1 levels, six int64 arrays of at most V + 2
+ * (before duplicates are dropped) and L + 2 <= V + 1 levels, eight int64 arrays of at most V + 2
  * entries and four of 6T + 1, int32 arrays of 7V and 18T entries in all, bytes of 2V + T, and
- * 16 bytes of alignment for each of the 25 arrays. */
+ * 16 bytes of alignment for each of the 27 arrays. */
 static size_t traversal_bytes(Py_ssize_t V, Py_ssize_t T)
 {
     const size_t v = (size_t)V, t = (size_t)T;
-    return 8 * (6 * (v + 2) + 4 * (6 * t + 1)) + 4 * (7 * v + 18 * t) + 2 * v + t + 25 * 16;
+    return 8 * (8 * (v + 2) + 4 * (6 * t + 1)) + 4 * (7 * v + 18 * t) + 2 * v + t + 27 * 16;
 }
 
 #define TALLOC(ptr, count)                                                                       \
@@ -1611,11 +1611,13 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
     }
 
     /* 6. Neighbours of earlier levels, by (rank, other rank). */
+    TALLOC(out->nbr_ptr, V + 1);
     TALLOC(out->nbr_rank, E);
     TALLOC(out->nbr_other, E);
     Py_ssize_t nc = 0;
     for (Py_ssize_t r = 0; r < V; r++) {
         const i64 v = out->order[r], start = nc;
+        out->nbr_ptr[r] = start;
         for (i64 e = nptr[v]; e < nptr[v + 1]; e++) {  /* branch-free: nc <= e < E */
             out->nbr_rank[nc] = r;
             out->nbr_other[nc] = rank[adj[e]];
@@ -1624,6 +1626,7 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
         sort_i64(out->nbr_other + start, nc - start);
     }
     out->nbr_count = nc;
+    out->nbr_ptr[V] = nc;
 
     /* 7. Complete parallelograms of earlier levels, by (rank, a, b, c): for each corner
      * (v, a, b) of v, every opposite vertex c != v across {a, b} (one per such corner). */
@@ -1632,11 +1635,13 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
         pc += (gptr[e + 1] - gptr[e]) * (gptr[e + 1] - gptr[e]);
         if (pc > PY_SSIZE_T_MAX / 32) goto fail;
     }
+    TALLOC(out->par_ptr, V + 1);
     TMALLOC(out->par_rank, pc);
     TMALLOC(out->par_abc, 3 * pc);
     pc = 0;
     for (Py_ssize_t r = 0; r < V; r++) {
         const i64 v = out->order[r], start = pc;
+        out->par_ptr[r] = start;
         for (i64 e = cptr[v]; e < cptr[v + 1]; e++) {
             const i32 corner = corners[e], k = corner % 3;
             const i32 *tri = good + 3 * (corner / 3);
@@ -1656,6 +1661,7 @@ static int build_traversal(const i64 *f, Py_ssize_t T, Py_ssize_t V, TraversalOu
         sort_triples(out->par_abc + 3 * start, pc - start);
     }
     out->par_count = pc;
+    out->par_ptr[V] = pc;
     status = 0;
 fail:
     return status;
@@ -1671,8 +1677,18 @@ static PyObject *i64_bytes(const i64 *v, Py_ssize_t count)
     return PyBytes_FromStringAndSize((const char *)v, count * (Py_ssize_t)sizeof(i64));
 }
 
-/* traversal(faces (T, 3) int64, V) -> (order, level_starts, nbr_rank, nbr_other, par_rank,
- * par_abc (E, 3)) as bytes of int64 */
+/* Column k of count (a, b, c) triples, as int64 bytes. */
+static PyObject *column_bytes(const i64 *abc, Py_ssize_t count, int k)
+{
+    PyObject *b = PyBytes_FromStringAndSize(NULL, count * (Py_ssize_t)sizeof(i64));
+    if (!b) return NULL;
+    i64 *dst = (i64 *)PyBytes_AS_STRING(b);
+    for (Py_ssize_t i = 0; i < count; i++) dst[i] = abc[3 * i + k];
+    return b;
+}
+
+/* traversal(faces (T, 3) int64, V) -> (order, level_starts, nbr_ptr, nbr_rank, nbr_other, par_ptr,
+ * par_rank, par_a, par_b, par_c) as bytes of int64 (the ptr arrays: CSR offsets by rank) */
 static PyObject *py_traversal(PyObject *Py_UNUSED(self), PyObject *args)
 {
     Py_buffer faces;
@@ -1704,9 +1720,11 @@ static PyObject *py_traversal(PyObject *Py_UNUSED(self), PyObject *args)
     else if (status < 0)
         PyErr_NoMemory();
     else
-        result = Py_BuildValue("(NNNNNN)", i64_bytes(out.order, V), i64_bytes(out.level_starts, out.levels + 1),
-                               i64_bytes(out.nbr_rank, out.nbr_count), i64_bytes(out.nbr_other, out.nbr_count),
-                               i64_bytes(out.par_rank, out.par_count), i64_bytes(out.par_abc, 3 * out.par_count));
+        result = Py_BuildValue("(NNNNNNNNNN)", i64_bytes(out.order, V), i64_bytes(out.level_starts, out.levels + 1),
+                               i64_bytes(out.nbr_ptr, V + 1), i64_bytes(out.nbr_rank, out.nbr_count),
+                               i64_bytes(out.nbr_other, out.nbr_count), i64_bytes(out.par_ptr, V + 1),
+                               i64_bytes(out.par_rank, out.par_count), column_bytes(out.par_abc, out.par_count, 0),
+                               column_bytes(out.par_abc, out.par_count, 1), column_bytes(out.par_abc, out.par_count, 2));
     free_traversal(&out);
     work_give(arena.base);
     return result;

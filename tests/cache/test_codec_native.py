@@ -21,7 +21,7 @@ pytestmark = pytest.mark.skipif(predict._native is None,
                                 reason="animkit.native._codec not built (no compiler) or ANIMKIT_NO_NATIVE=1")
 
 MODULES = (traversal, predict, codec, entropy, quantize)
-FIELDS = ("order", "level_starts", "nbr_rank", "nbr_other", "par_rank", "par_a", "par_b", "par_c")
+FIELDS = ("order", "level_starts", "nbr_rank", "nbr_other", "par_rank", "par_a", "par_b", "par_c", "nbr_ptr", "par_ptr")
 
 
 @contextlib.contextmanager
