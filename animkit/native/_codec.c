@@ -901,6 +901,28 @@ static u64 rigid_axis_any(const unsigned char *p, Py_ssize_t N, int P, int order
     return 1;  /* unreachable: P and the orders are checked by the caller */
 }
 
+/* The keyframe (V, 3) of a rigid group from its residuals (value r of each axis's planes) by
+ * the key modes: spatial_pass for one frame, without its per-width loops (this pass is serial). */
+static void keyframe_pass(const Planes *s, const Lists *L, const int *key, i64 *kf)
+{
+    for (Py_ssize_t r = 0; r < L->V; r++) {
+        const i64 np_ = L->pptr[r + 1] - L->pptr[r], nn = L->nptr[r + 1] - L->nptr[r];
+        for (int a = 0; a < 3; a++) {
+            const i64 residual = unzigzag(plane_z(s->raw + (Py_ssize_t)a * s->P * s->N, s->N, s->P, r));
+            i64 pred = 0, total = 0;
+            if (key[a] == 2 && np_ > 0) {
+                for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++)
+                    total = wadd(total, wsub(wadd(kf[3 * L->pa[e] + a], kf[3 * L->pb[e] + a]), kf[3 * L->pc[e] + a]));
+                pred = spatial_mean(total, np_);
+            } else if ((key[a] == 1 || key[a] == 2) && nn > 0) {
+                for (i64 e = L->nptr[r]; e < L->nptr[r + 1]; e++) total = wadd(total, kf[3 * L->nother[e] + a]);
+                pred = spatial_mean(total, nn);
+            }
+            kf[3 * r + a] = wadd(residual, pred);
+        }
+    }
+}
+
 /* Rigid mode, frames t0..t1-1 (t0 >= 1) of every rank, level order: the predictions read frames
  * t0..t1-1 of earlier ranks, then each axis by rigid_axis. */
 static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
@@ -933,7 +955,7 @@ static int decode_group(GroupJob *j, int threads)
     if (n > 1 && j->spatial[0] == 3) {
         /* The keyframe by its spatial modes, checked, then each rank's frames carried along:
          * every value a later rank reads has been checked to lie on the grid. */
-        spatial_pass(j->keyframe, j->keyframe, s, j->L, 1, 3, j->key, j->key, 0, 1, 1, j->tmp, j->tmp + 3);
+        keyframe_pass(s, j->L, j->key, j->keyframe);
         for (Py_ssize_t r = 0; r < V; r++)
             for (int a = 0; a < 3; a++) {
                 if (j->keyframe[3 * r + a] < 0 || j->keyframe[3 * r + a] > j->o->top) return 1;
