@@ -128,20 +128,31 @@ _INHERITED = ("primvars:skel:jointIndices", "primvars:skel:jointWeights", "skel:
 
 
 def _binding_walk(prim):
-    """``(attrs, owner, rel, in_skel_root, has_shapes)`` of a mesh, from one walk up its namespace
-    (UsdSkel binding properties inherit down it): ``attrs`` name → the nearest authored attribute
-    of each ``_INHERITED`` name on ``prim`` or an ancestor; ``owner``, ``rel`` the nearest prim
-    with authored ``skel:skeleton`` targets and that relationship (or None, None);
-    ``in_skel_root`` whether ``prim`` or an ancestor is a SkelRoot; ``has_shapes`` whether the
-    mesh itself authors ``skel:blendShapes``. One authored-names query per prim answers all
-    (a GetAttribute/GetRelationship per name and prim costs more)."""
+    """``(attrs, owner, rel, in_skel_root, has_shapes)`` of a mesh, as UsdSkel binds it: binding
+    properties inherit down namespace from the outermost SkelRoot above the mesh (UsdSkel
+    populates each outermost SkelRoot's subtree; opinions above it bind nothing). ``attrs``:
+    name → the nearest authored attribute of each ``_INHERITED`` name on ``prim`` or an
+    ancestor in that scope; ``owner``, ``rel``: the nearest prim there with authored
+    ``skel:skeleton`` targets and that relationship (or None, None); ``in_skel_root``: there is
+    such a SkelRoot; ``has_shapes``: the mesh itself authors ``skel:blendShapes``. One walk up
+    for the scope, then one authored-names query per prim of it (a GetAttribute or
+    GetRelationship per name and prim costs more)."""
+    chain, outermost = [], -1
+    p = prim
+    while p and not p.IsPseudoRoot():
+        if p.IsA(UsdSkel.Root):
+            outermost = len(chain)
+        chain.append(p)
+        p = p.GetParent()
+    if outermost < 0:
+        return {}, None, None, False, False
     attrs, wanted = {}, set(_INHERITED)
     owner = rel = None
-    in_root = False
     names = prim.GetAuthoredPropertyNames()
     has_shapes = "skel:blendShapes" in names and prim.GetAttribute("skel:blendShapes").HasAuthoredValue()
-    p = prim
-    while True:
+    for level, p in enumerate(chain[:outermost + 1]):
+        if level:
+            names = p.GetAuthoredPropertyNames()
         for n in wanted.intersection(names):
             attr = p.GetAttribute(n)
             if attr and attr.HasAuthoredValue():
@@ -151,11 +162,9 @@ def _binding_walk(prim):
             candidate = p.GetRelationship("skel:skeleton")
             if candidate.HasAuthoredTargets():
                 owner, rel = p, candidate
-        in_root = in_root or p.IsA(UsdSkel.Root)
-        p = p.GetParent()
-        if (not wanted and rel is not None and in_root) or not p or p.IsPseudoRoot():
-            return attrs, owner, rel, in_root, has_shapes
-        names = p.GetAuthoredPropertyNames()
+        if not wanted and rel is not None:
+            break
+    return attrs, owner, rel, True, has_shapes
 
 
 def _inherited_rel(prim, name):
@@ -698,7 +707,8 @@ class _Rigs:
             return None, None, False
         if rel is None:
             field = "primvars:skel:jointIndices" if indices_attr or weights_attr else "skel:blendShapes"
-            raise FormatError(f"mesh {name}: has '{field}' but no 'skel:skeleton' binding on it or an ancestor")
+            raise FormatError(f"mesh {name}: has '{field}' but no 'skel:skeleton' binding on it or an ancestor"
+                              " within its SkelRoot (UsdSkel ignores bindings above the outermost SkelRoot)")
         skel_prim = _single_target(owner, rel, "skel:skeleton", UsdSkel.Skeleton, "Skeleton")
         rig = self.get(skel_prim, self._animation(skel_prim))
         if not (indices_attr or weights_attr):

@@ -9,7 +9,7 @@ per operation, a few dozen operations deep; normals within 1e-4 rad for the same
 
 import numpy as np
 import pytest
-from pxr import Gf, Usd, UsdGeom, Vt
+from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
 
 from animkit.errors import FormatError, InputError
 from animkit.io import usd
@@ -143,6 +143,41 @@ def test_several_skeletons_in_one_stage_each_drive_their_mesh(tmp_path):
     assert len(scene.rigs) == 2 and len(scene.meshes) == 2
     baked = usd.bake(tmp_path / "two.usda")
     np.testing.assert_allclose(baked["/B/Mesh"] - baked["/A/Mesh"], np.broadcast_to([0, 5, 0], (5, 10, 3)), atol=1e-5)
+
+
+def _arm_under(tmp_path, outer_type, bind_on):
+    """The arm (no skel:skeleton of its own) referenced as </Top/World/Arm> under </Top> (an
+    Xform) and </Top/World> (``outer_type``), its skeleton bound on the prim ``bind_on``."""
+    arm = author_arm(tmp_path / "arm.usda", skeleton_rel=False)
+    stage = Usd.Stage.CreateNew(str(tmp_path / "top.usda"))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(5)
+    stage.DefinePrim("/Top", "Xform")
+    stage.DefinePrim("/Top/World", outer_type)
+    stage.DefinePrim("/Top/World/Arm").GetReferences().AddReference(str(arm), "/Arm")
+    UsdSkel.BindingAPI.Apply(stage.GetPrimAtPath(bind_on)).CreateSkeletonRel().SetTargets(["/Top/World/Arm/Skel"])
+    stage.GetRootLayer().Save()
+    return tmp_path / "top.usda"
+
+
+@pytest.mark.parametrize("outer_type, bind_on", [("Xform", "/Top/World/Arm"), ("SkelRoot", "/Top/World")],
+                         ids=["on-the-skel-root", "on-an-outer-skel-root"])
+def test_bindings_inherit_down_from_the_outermost_skel_root(tmp_path, outer_type, bind_on):
+    # UsdSkel populates each outermost SkelRoot's subtree: a binding on it (or on a SkelRoot
+    # nested in it) reaches the mesh, and animkit skins it as USD does.
+    scene = _compare(_arm_under(tmp_path, outer_type, bind_on))
+    assert scene.meshes[0].skin is not None
+
+
+@pytest.mark.parametrize("outer_type", ["Xform", "SkelRoot"])
+def test_a_binding_above_the_outermost_skel_root_binds_nothing(tmp_path, outer_type):
+    # USD leaves the mesh unskinned (its binding lies outside every SkelRoot's scope); animkit
+    # says so instead of skinning it as if the binding applied.
+    path = _arm_under(tmp_path, outer_type, "/Top" if outer_type == "SkelRoot" else "/Top/World")
+    ref, _, _ = usd.usdskel_bake(path, [1.0, 5.0])["/Top/World/Arm/Mesh"]
+    np.testing.assert_array_equal(ref[0], ref[1])  # USD did not pose it
+    with pytest.raises(FormatError, match=r"</Top/World/Arm/Mesh>.*no 'skel:skeleton' binding.*within its SkelRoot"):
+        usd.load(path)
 
 
 def test_triangulate_fans_each_polygon_and_maps_triangles_to_faces():
