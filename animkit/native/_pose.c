@@ -5,20 +5,54 @@
  * matmul call per joint; here every matrix stays in cache.
  *
  * The TRS composition repeats animkit.math.quat.to_matrix's arithmetic in its order and scales
- * the rotation's columns as xform.compose_trs does (bit-equal to it); the 4x4 products are full
- * (not assumed affine) and summed in k order. The Python wrapper checks shapes and dtypes; this
- * file re-checks every buffer length and every index it follows.
+ * the rotation's columns as xform.compose_trs does (bit-equal to it). The 4x4 products sum in
+ * k order; when every input matrix is affine (last row exactly 0 0 0 1: the composed locals
+ * always are, USD's rest, bind and world transforms in practice) they skip the terms that
+ * multiply that row's zeros and give the same values (a zero's sign aside). The skeleton's
+ * world transform is applied to the roots, so that it reaches every joint down the chain (one
+ * product per joint and frame instead of one more on every skinning transform; the twin
+ * multiplies it last, which rounds differently only in the last bits). The Python wrapper
+ * checks shapes and dtypes; this file re-checks every buffer length and every index it follows.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <string.h>
 
 /* c = a @ b for row-major 4x4 matrices (c must not alias a or b). */
-static void mul4(const double *a, const double *b, double *c)
+static inline void mul4(const double *a, const double *b, double *c)
 {
     for (int i = 0; i < 4; i++)
         for (int j = 0; j < 4; j++)
             c[4 * i + j] = a[4 * i] * b[j] + a[4 * i + 1] * b[4 + j] + a[4 * i + 2] * b[8 + j] + a[4 * i + 3] * b[12 + j];
+}
+
+/* mul4 for affine a and b (last rows 0 0 0 1): the same sums without the terms that are a
+ * product with a zero of b's last row, and the last row written, not computed. */
+static inline void mul4_affine(const double *a, const double *b, double *c)
+{
+    for (int i = 0; i < 3; i++) {
+        const double a0 = a[4 * i], a1 = a[4 * i + 1], a2 = a[4 * i + 2];
+        for (int j = 0; j < 3; j++) c[4 * i + j] = a0 * b[j] + a1 * b[4 + j] + a2 * b[8 + j];
+        c[4 * i + 3] = a0 * b[3] + a1 * b[7] + a2 * b[11] + a[4 * i + 3];
+    }
+    c[12] = 0.0; c[13] = 0.0; c[14] = 0.0; c[15] = 1.0;
+}
+
+/* c = a @ b by mul4_affine or mul4 (a direct call of each, so that both inline). */
+static inline void mul(int affine, const double *a, const double *b, double *c)
+{
+    if (affine)
+        mul4_affine(a, b, c);
+    else
+        mul4(a, b, c);
+}
+
+/* Whether each of the ``count`` 4x4 matrices at ``m`` has the last row 0 0 0 1 exactly. */
+static int all_affine(const double *m, Py_ssize_t count)
+{
+    for (Py_ssize_t k = 0; k < count; k++, m += 16)
+        if (m[12] != 0.0 || m[13] != 0.0 || m[14] != 0.0 || m[15] != 1.0) return 0;
+    return 1;
 }
 
 /* m = T R S from translation t (3), quaternion q (x, y, z, w) and scale s (3); the rotation is
@@ -44,16 +78,18 @@ static void compose(const double *t, const double *q, const double *s, double *m
 }
 
 /* mode[j]: 0 = not evaluated (output = fill), 1 = evaluated for its descendants only (output =
- * fill), 2 = evaluated and output. anim_of[j]: the clip joint driving joint j, or -1 (rest). */
+ * fill), 2 = evaluated and output. anim_of[j]: the clip joint driving joint j, or -1 (rest).
+ * ``world`` holds the frame's world matrices, premultiplied by to_world when it is given. */
 static void pose(const double *trans, const double *rot, const double *scale, const long long *keys,
                  const Py_ssize_t *anim_of, const double *rest, const long long *parents,
                  const unsigned char *mode, const double *inv_bind, const double *to_world,
                  Py_ssize_t world_step, const double *fill, double *out, double *world,
-                 Py_ssize_t frames, Py_ssize_t joints, Py_ssize_t animated)
+                 Py_ssize_t frames, Py_ssize_t joints, Py_ssize_t animated, int affine)
 {
-    double local[16], skin[16];
+    double local[16];
     for (Py_ssize_t f = 0; f < frames; f++) {
         const Py_ssize_t row = (Py_ssize_t)keys[f] * animated;
+        const double *top = to_world == NULL ? NULL : to_world + f * world_step;
         double *dst = out + f * joints * 16;
         for (Py_ssize_t j = 0; j < joints; j++) {
             if (mode[j] == 0) continue;
@@ -63,20 +99,18 @@ static void pose(const double *trans, const double *rot, const double *scale, co
                 compose(trans + 3 * (row + a), rot + 4 * (row + a), scale + 3 * (row + a), local);
                 l = local;
             }
-            if (parents[j] < 0)
-                memcpy(world + 16 * j, l, sizeof local);
+            if (parents[j] >= 0)
+                mul(affine, world + 16 * parents[j], l, world + 16 * j);
+            else if (top != NULL)
+                mul(affine, top, l, world + 16 * j);
             else
-                mul4(world + 16 * parents[j], l, world + 16 * j);
+                memcpy(world + 16 * j, l, sizeof local);
         }
         for (Py_ssize_t j = 0; j < joints; j++) {
-            if (mode[j] != 2) {
+            if (mode[j] != 2)
                 memcpy(dst + 16 * j, fill, sizeof local);
-            } else if (to_world == NULL) {
-                mul4(world + 16 * j, inv_bind + 16 * j, dst + 16 * j);
-            } else {
-                mul4(world + 16 * j, inv_bind + 16 * j, skin);
-                mul4(to_world + f * world_step, skin, dst + 16 * j);
-            }
+            else
+                mul(affine, world + 16 * j, inv_bind + 16 * j, dst + 16 * j);
         }
     }
 }
@@ -144,8 +178,10 @@ static PyObject *py_skinning_transforms(PyObject *self, PyObject *args)
     const double *to_world = v[TO_WORLD].len ? v[TO_WORLD].buf : NULL;
     const Py_ssize_t world_step = v[TO_WORLD].len == 16 * d ? 0 : 16;
     Py_BEGIN_ALLOW_THREADS
+    const int affine = all_affine(v[REST].buf, joints) && all_affine(v[INV_BIND].buf, joints) &&
+                       (to_world == NULL || all_affine(to_world, world_step ? frames : 1));
     pose(v[TRANS].buf, v[ROT].buf, v[SCALE].buf, keys, anim_of, v[REST].buf, parents, mode, v[INV_BIND].buf,
-         to_world, world_step, v[FILL].buf, v[OUT].buf, world, frames, joints, animated);
+         to_world, world_step, v[FILL].buf, v[OUT].buf, world, frames, joints, animated, affine);
     Py_END_ALLOW_THREADS
     PyMem_Free(anim_of);
     PyMem_Free(world);

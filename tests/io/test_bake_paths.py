@@ -114,3 +114,36 @@ def test_skinning_together_keeps_meshes_of_other_influence_counts_and_blend_shap
         together = evaluate_meshes(scene, times)
         for mesh in scene.meshes:
             np.testing.assert_array_equal(together[mesh.path], evaluate(scene, mesh, times))
+
+
+@pytest.mark.parametrize("projective", [None, "rest", "to_world"])
+def test_pose_kernel_equals_its_numpy_twin_for_affine_and_projective_matrices(projective):
+    # animkit/native/_pose.c multiplies affine matrices without their last row's zeros and
+    # applies the skeleton's world transform at the roots; a projective rest or world
+    # transform must take the full products (the affine ones would drop its last row). The
+    # twin's matmul may round each 4-term sum differently (BLAS) and applies the world
+    # transform last: a few ulps per product over a 4-joint chain of O(1) entries, far below
+    # 1e-12, while a dropped projective row would be off by ~1e-2.
+    from animkit.anim import skeleton as module
+    from animkit.anim.clip import Clip
+    from animkit.math import quat, xform
+
+    if module._native is None:
+        pytest.skip("animkit.native._pose is not built")
+    rng = np.random.default_rng(5)
+    local = xform.compose_trs(rng.normal(size=(4, 3)), quat.normalize(rng.normal(size=(4, 4))), rng.uniform(0.5, 2, (4, 3)))
+    parents = np.array([-1, 0, 1, 2])
+    bind = np.stack([local[0], local[0] @ local[1], local[0] @ local[1] @ local[2], local[0] @ local[1] @ local[2] @ local[3]])
+    rest = local.copy()
+    if projective == "rest":
+        rest[3, 3] = [0.1, -0.05, 0.02, 1.0]  # the undriven joint
+    skel = module.Skeleton(["a", "a/b", "a/b/c", "a/b/c/d"], parents, bind, rest)
+    keys = 5
+    clip = Clip(np.arange(keys) / 24.0, ["a", "a/b", "a/b/c"], rng.normal(size=(keys, 3, 3)),
+                quat.normalize(rng.normal(size=(keys, 3, 4))), rng.uniform(0.5, 2, (keys, 3, 3)))
+    to_world = None if projective is None else xform.compose_trs(rng.normal(size=3), quat.normalize(rng.normal(size=4)))
+    if projective == "to_world":
+        to_world[3] = [0.03, 0.0, -0.02, 1.0]
+    got = skel.evaluate(clip, to_world=to_world)
+    ref = skel._evaluate_numpy(clip, None, None, "slerp", to_world, np.full((4, 4), np.nan))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
