@@ -14,7 +14,10 @@ nowhere else:
 - UsdSkel: skinning happens in skeleton space: ``geomBindTransform`` first, then the skinning
   transforms ``skelSpace_i · bind_i⁻¹``; world = skinned · skelLocalToWorld. A mesh's own
   ``skel:joints`` orders its joint indices; an animation's ``joints`` order is matched by name.
-  LBS weights are used as authored (not renormalized).
+  LBS weights are used as authored (not renormalized). Binding properties (``skel:skeleton``,
+  the influences, ``skel:joints``, geomBindTransform, skinning method) inherit down namespace
+  from the outermost SkelRoot above the mesh, as UsdSkel populates them; the animation source
+  is found on the skeleton or an ancestor of it.
 
 What is kept of a mesh: points (and time samples of them: point caches), polygons fan-
 triangulated with a triangle → polygon map, normals (``primvars:normals`` over ``normals``;
