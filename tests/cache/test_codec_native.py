@@ -3,6 +3,7 @@ reference: equal traversals, bit-equal decoded frames, byte-equal files, the sam
 corrupt residuals, and forged predictor lists refused before anything is read out of bounds."""
 
 import contextlib
+import dataclasses
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from animkit.cache import codec, container, entropy, predict, quantize, traversa
 from animkit.errors import AnimkitError
 
 from ..conftest import shared_file
-from .helpers import grid_mesh, wave
+from .helpers import expected_reconstruction, grid_mesh, wave
 from .test_speed_paths import collapsed_keyframe_wave
 
 pytestmark = pytest.mark.skipif(predict._native is None,
@@ -137,6 +138,25 @@ def decode_or_error(payload, header, tables, first, count, threads=1):
         return codec.decode_group(payload, header, tables, first, count, threads=threads).positions()
     except AnimkitError as exc:
         return type(exc)
+
+
+@pytest.mark.parametrize("key", [(0, 0, 0), (1, 1, 1), (2, 2, 2), (0, 1, 2)])
+def test_compiled_rigid_keyframe_matches_numpy_for_every_keyframe_mode(tmp_path, monkeypatch, key):
+    # The encoder keeps the cheapest keyframe mode; here it is made to keep ``key`` with rigid
+    # motion, and both decoders must return the same frames (those the encoder quantized).
+    chosen = codec.choose_predictors
+    monkeypatch.setattr(codec, "choose_predictors",
+                        lambda *args, **options: dataclasses.replace(chosen(*args, **options), key=key))
+    positions, faces = collapsed_keyframe_wave(6)
+    path = tmp_path / "k.akc"
+    cache.encode(path, positions, faces, keyframe_interval=6, spatial="rigid", temporal="previous")
+    payload, header, tables, first, count = group_payload(path)
+    assert tuple(payload[8:11]) == key and set(payload[11:14]) == {0x13}  # previous + rigid
+    native = codec.decode_group(payload, header, tables, first, count).positions()
+    with numpy_path():
+        reference = codec.decode_group(payload, header, tables, first, count).positions()
+    np.testing.assert_array_equal(native, reference)
+    np.testing.assert_array_equal(native, expected_reconstruction(path, positions))
 
 
 @pytest.mark.parametrize("spatial", ["parallelogram", "rigid"])

@@ -83,6 +83,19 @@ def test_a_corrupt_group_read_ahead_raises_format_error(encoded):
                 r[15]
 
 
+def test_a_group_reconstructed_into_the_callers_array_is_the_same(encoded):
+    path, _, _ = encoded
+    with cache.CacheReader(path) as r:
+        parsed = r._parse(1)
+        expected = codec.reconstruct_group(parsed, r.header, r._tables).frames
+        out = np.full((5, r.vertex_count, 3), np.nan, dtype=np.float32)
+        group = codec.reconstruct_group(parsed, r.header, r._tables, out=out)
+        assert group.frames is out
+        np.testing.assert_array_equal(out, expected)
+        with pytest.raises(InputError, match="out"):
+            codec.reconstruct_group(parsed, r.header, r._tables, out=np.empty((5, r.vertex_count, 3)))
+
+
 def test_iteration_streams_one_group_at_a_time(encoded, count_group_decodes):
     path, p, _ = encoded
     full = expected_reconstruction(path, p)
