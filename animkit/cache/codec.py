@@ -279,6 +279,9 @@ class ParsedGroup:
     raw: bytes                  # the positions stream's byte planes
     normals: np.ndarray | None  # (V, n, 2) octahedral indices, rank-major, checked
     stream_bytes: dict
+    #: a rigid group's motion sums (3, V, n-1) for the compiled decoder (None: it computes them),
+    #: taken here since they need no traversal (the reader parses while the traversal is built)
+    motion_sums: np.ndarray | None = None
 
 
 def decode_group(payload, header, tables, expected_first, expected_count, *, threads=1):
@@ -326,7 +329,11 @@ def parse_group(payload, header, expected_first, expected_count):
     if at != len(payload):
         raise FormatError(f"{what}: {len(payload) - at} unexpected bytes after the streams")
     sizes["group header"] = GROUP_HEAD.size
-    return ParsedGroup(first, n, GroupChoice(key, tuple(orders), tuple(spatial)), planes, raw, normals, sizes)
+    sums = None
+    if _native is not None and n > 1 and spatial[0] == predict.SPATIAL_RIGID:
+        sums = np.empty((3, v, n - 1), dtype=np.int64)
+        _native.motion_sums(raw, planes, n, orders, sums)
+    return ParsedGroup(first, n, GroupChoice(key, tuple(orders), tuple(spatial)), planes, raw, normals, sizes, sums)
 
 
 def reconstruct_group(parsed, header, tables, *, threads=1, out=None):
@@ -335,12 +342,12 @@ def reconstruct_group(parsed, header, tables, *, threads=1, out=None):
     whole-file result, which saves a copy of every frame)."""
     what = f"GRUP at frame {parsed.first_frame}"
     frames = _decode_positions(parsed.raw, parsed.planes, parsed.frame_count, header, tables, parsed.choice, what,
-                               threads, out)
+                               threads, out, parsed.motion_sums)
     return DecodedGroup(parsed.first_frame, frames, parsed.normals, tables.t.order, parsed.choice,
                         parsed.stream_bytes)
 
 
-def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1, out=None):
+def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1, out=None, motion_sums=None):
     """Positions (n, V, 3) float32 in vertex order from a positions stream's bytes ``raw``."""
     v, top = header.vertex_count, (1 << header.bits) - 1
     if out is None:
@@ -356,7 +363,7 @@ def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1, o
     # compiled pass, rank by rank.
     status = _native.decode_group(raw, planes, n, choice.key, choice.orders, choice.spatial, header.bits,
                                   tables.lists, tables.order, np.array(header.lo, dtype=np.float64),
-                                  float(header.step), out, predict.kernel_threads(threads, n * v))
+                                  float(header.step), out, predict.kernel_threads(threads, n * v), motion_sums)
     if status == 1:
         raise FormatError(f"{what}: decoded keyframe leaves 0..{top} (corrupt residuals)")
     if status:

@@ -797,6 +797,8 @@ typedef struct {
     const Rigid *R;
     double *x;
     i64 *y, *keyframe, *e0, *tmp;
+    i64 *sums;                /* rigid mode: the motion sums (3, V, n - 1), given or computed */
+    int compute_sums;         /* whether the anchor pass computes them */
     double *scratch;
     int status[MAX_THREADS];  /* per worker: 0, or 2 when a decoded index left the grid */
 } GroupJob;
@@ -825,21 +827,6 @@ static void temporal_ranks(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
     }
 }
 
-/* Rigid mode, frame 0 of ranks r0..r1-1: their coefficients, then E_0 = X_0 - pred_0, which
- * reads only the keyframe and the rank's own coefficients. */
-static void rigid_anchor(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
-{
-    GroupJob *j = ctx;
-    const Py_ssize_t n = j->s->n;
-    i64 *pred = j->tmp + 9 * n * worker;
-    rigid_coefficients(j->x, n, j->L, (Rigid *)j->R, r0, r1);
-    for (Py_ssize_t r = r0; r < r1; r++) {
-        rigid_predict(j->x, n, j->L, j->R, r, 0, 1, j->scratch + 3 * n * worker, pred);
-        for (int a = 0; a < 3; a++) j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], pred[a]);
-        emit_row(j->o, j->keyframe + 3 * r, r, 0, 1, j->s->V);  /* checked with the keyframe */
-    }
-}
-
 #if defined(__GNUC__)
 #define ALWAYS_INLINE inline __attribute__((always_inline))
 #else
@@ -856,49 +843,64 @@ static ALWAYS_INLINE u64 plane_z(const unsigned char *p, Py_ssize_t N, int P, Py
     return z;
 }
 
-/* One axis of one rank in the rigid mode, frames t0..t1-1 (t0 >= 1), in one pass: the motion
- * residual of frame t at p[t - 1] (P planes), E_t by the temporal order's decoder column from
- * e = E_0 (the frames before t0 only as running sums), X = pred + E (pred[t - t0]) checked,
- * kept in xr[t] for later ranks and written out to dst[t stride]. Returns nonzero if an X leaves
- * 0..top. Inlined with constant P and order (rigid_axis_any), so each variant is a plain loop. */
-static ALWAYS_INLINE u64 rigid_axis(const unsigned char *p, Py_ssize_t N, int P, int order, i64 e, Py_ssize_t t0,
-                                    Py_ssize_t t1, const i64 *pred, double *xr, float *dst, Py_ssize_t stride,
-                                    double lo, double step, u64 top)
+/* The motion sums of one rank and axis, frames t = 1..count (dst[t - 1]): E_t - E_0 by the
+ * temporal order's decoder column started from 0 (orders 1, 2), or E_t itself, the residual
+ * (order 0), from the residuals at p[t - 1] (P planes N bytes apart). Wrapping sums, so
+ * E_0 + dst[t - 1] is the decoder column started from E_0. Inlined with constant P and order
+ * (motion_row_any): each variant is a plain loop. */
+static ALWAYS_INLINE void motion_row(const unsigned char *p, Py_ssize_t N, int P, int order, Py_ssize_t count,
+                                     i64 *dst)
 {
-    i64 velocity = 0;
-    u64 bad = 0;
-    for (Py_ssize_t t = 1; order > 0 && t < t0; t++) {
-        const i64 residual = unzigzag(plane_z(p, N, P, t - 1));
-        if (order == 2) velocity = wadd(velocity, residual);
-        e = wadd(e, order == 2 ? velocity : residual);
-    }
-    for (Py_ssize_t t = t0; t < t1; t++) {
-        const i64 residual = unzigzag(plane_z(p, N, P, t - 1));
+    i64 e = 0, velocity = 0;
+    for (Py_ssize_t i = 0; i < count; i++) {
+        const i64 residual = unzigzag(plane_z(p, N, P, i));
         if (order == 2) velocity = wadd(velocity, residual);
         e = order == 0 ? residual : wadd(e, order == 2 ? velocity : residual);
-        const i64 value = wadd(pred[t - t0], e);
-        bad |= (u64)value > top;  /* also value < 0 */
-        xr[t] = (double)value;
-        dst[t * stride] = (float)(lo + (double)value * step);
+        dst[i] = e;
     }
-    return bad;
 }
 
-#define RIGID_AXIS_CASE(P_, K_)                                                                  \
+#define MOTION_ROW_CASE(P_, K_)                                                                  \
     case 4 * (P_) + (K_):                                                                        \
-        return rigid_axis(p, N, P_, K_, e, t0, t1, pred, xr, dst, stride, lo, step, top);
+        motion_row(p, N, P_, K_, count, dst);                                                    \
+        return;
 
-static u64 rigid_axis_any(const unsigned char *p, Py_ssize_t N, int P, int order, i64 e, Py_ssize_t t0,
-                          Py_ssize_t t1, const i64 *pred, double *xr, float *dst, Py_ssize_t stride, double lo,
-                          double step, u64 top)
+static void motion_row_any(const unsigned char *p, Py_ssize_t N, int P, int order, Py_ssize_t count, i64 *dst)
 {
-    switch (4 * P + order) {
-        RIGID_AXIS_CASE(1, 0) RIGID_AXIS_CASE(1, 1) RIGID_AXIS_CASE(1, 2)
-        RIGID_AXIS_CASE(2, 0) RIGID_AXIS_CASE(2, 1) RIGID_AXIS_CASE(2, 2)
-        RIGID_AXIS_CASE(3, 0) RIGID_AXIS_CASE(3, 1) RIGID_AXIS_CASE(3, 2)
-        RIGID_AXIS_CASE(4, 0) RIGID_AXIS_CASE(4, 1) RIGID_AXIS_CASE(4, 2)
+    switch (4 * P + order) {  /* P and the orders are checked by the callers */
+        MOTION_ROW_CASE(1, 0) MOTION_ROW_CASE(1, 1) MOTION_ROW_CASE(1, 2)
+        MOTION_ROW_CASE(2, 0) MOTION_ROW_CASE(2, 1) MOTION_ROW_CASE(2, 2)
+        MOTION_ROW_CASE(3, 0) MOTION_ROW_CASE(3, 1) MOTION_ROW_CASE(3, 2)
+        MOTION_ROW_CASE(4, 0) MOTION_ROW_CASE(4, 1) MOTION_ROW_CASE(4, 2)
     }
-    return 1;  /* unreachable: P and the orders are checked by the caller */
+}
+
+/* The rigid mode's motion sums of ranks r0..r1-1 for every axis, at sums[(a V + r)(n - 1)]:
+ * they need the residuals alone (no traversal, no prediction), so a reader can compute them
+ * while it builds the traversal (motion_sums below). */
+static void motion_sum_ranks(const Planes *s, const int *orders, Py_ssize_t r0, Py_ssize_t r1, i64 *sums)
+{
+    const Py_ssize_t V = s->V, m = s->n - 1;
+    for (int a = 0; a < 3; a++)
+        for (Py_ssize_t r = r0; r < r1; r++)
+            motion_row_any(s->raw + (Py_ssize_t)a * s->P * s->N + V + r * m, s->N, s->P, orders[a], m,
+                           sums + (a * V + r) * m);
+}
+
+/* Rigid mode, frame 0 of ranks r0..r1-1: their motion sums (unless given), coefficients, then
+ * E_0 = X_0 - pred_0, which reads only the keyframe and the rank's own coefficients. */
+static void rigid_anchor(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
+{
+    GroupJob *j = ctx;
+    const Py_ssize_t n = j->s->n;
+    i64 *pred = j->tmp + 9 * n * worker;
+    if (j->compute_sums) motion_sum_ranks(j->s, j->orders, r0, r1, j->sums);
+    rigid_coefficients(j->x, n, j->L, (Rigid *)j->R, r0, r1);
+    for (Py_ssize_t r = r0; r < r1; r++) {
+        rigid_predict(j->x, n, j->L, j->R, r, 0, 1, j->scratch + 3 * n * worker, pred);
+        for (int a = 0; a < 3; a++) j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], pred[a]);
+        emit_row(j->o, j->keyframe + 3 * r, r, 0, 1, j->s->V);  /* checked with the keyframe */
+    }
 }
 
 /* The keyframe (V, 3) of a rigid group from its residuals (value r of each axis's planes) by
@@ -923,22 +925,31 @@ static void keyframe_pass(const Planes *s, const Lists *L, const int *key, i64 *
     }
 }
 
-/* Rigid mode, frames t0..t1-1 (t0 >= 1) of every rank, level order: the predictions read frames
- * t0..t1-1 of earlier ranks, then each axis by rigid_axis. */
+/* Rigid mode, frames t0..t1-1 (t0 >= 1) of every rank, level order: the predictions read those
+ * frames of earlier ranks; X = pred + E_t with E_t = E_0 + the motion sum (orders 1, 2) or the
+ * sum itself (order 0), checked, kept for later ranks and written out. */
 static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
     GroupJob *j = ctx;
-    const Planes *s = j->s;
     const Output *o = j->o;
-    const Py_ssize_t n = s->n, V = s->V, w = t1 - t0;
+    const Py_ssize_t n = j->s->n, V = j->s->V, w = t1 - t0;
     i64 *pred = j->tmp + 9 * n * worker;
     for (Py_ssize_t r = 0; r < V; r++) {
         rigid_predict(j->x, n, j->L, j->R, r, t0, t1, j->scratch + 3 * n * worker, pred);
+        float *dst = o->out + o->order[r] * 3;
         u64 bad = 0;
-        for (int a = 0; a < 3; a++)
-            bad |= rigid_axis_any(s->raw + (Py_ssize_t)a * s->P * s->N + V + r * (n - 1), s->N, s->P, j->orders[a],
-                                  j->e0[3 * r + a], t0, t1, pred + a * w, XAT(j->x, n, r, a),
-                                  o->out + o->order[r] * 3 + a, V * 3, o->lo[a], o->step, (u64)o->top);
+        for (int a = 0; a < 3; a++) {
+            const i64 *pa = pred + a * w, *sum = j->sums + (a * V + r) * (n - 1) - 1;  /* sum[t]: frame t */
+            const i64 e0 = j->orders[a] ? j->e0[3 * r + a] : 0;
+            double *xr = XAT(j->x, n, r, a);
+            const double lo = o->lo[a], step = o->step;
+            for (Py_ssize_t t = t0; t < t1; t++) {
+                const i64 value = wadd(pa[t - t0], wadd(e0, sum[t]));
+                bad |= (u64)value > (u64)o->top;  /* also value < 0 */
+                xr[t] = (double)value;
+                dst[t * V * 3 + a] = (float)(lo + (double)value * step);
+            }
+        }
         if (bad) {
             j->status[worker] = 2;
             return;
@@ -974,17 +985,18 @@ static int decode_group(GroupJob *j, int threads)
     return 0;
 }
 
-/* decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out[, threads])
- * -> status: out (n, V, 3) float32 in vertex order; 0, or 1 / 2 as decode_group above. */
+/* decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out[, threads[,
+ * sums]]) -> status: out (n, V, 3) float32 in vertex order; 0, or 1 / 2 as decode_group above.
+ * sums: a rigid group's motion sums from motion_sums (None: computed here). */
 static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
 {
-    Py_buffer raw, order, lo, out;
+    Py_buffer raw, order, lo, out, given = {.buf = NULL, .obj = NULL};
     int P, bits, threads = 1;
     Py_ssize_t n;
     double step;
-    PyObject *key_obj, *orders_obj, *spatial_obj, *lists;
-    if (!PyArg_ParseTuple(args, "y*inOOOiOy*y*dw*|i", &raw, &P, &n, &key_obj, &orders_obj, &spatial_obj, &bits,
-                          &lists, &order, &lo, &step, &out, &threads))
+    PyObject *key_obj, *orders_obj, *spatial_obj, *lists, *sums_obj = Py_None;
+    if (!PyArg_ParseTuple(args, "y*inOOOiOy*y*dw*|iO", &raw, &P, &n, &key_obj, &orders_obj, &spatial_obj, &bits,
+                          &lists, &order, &lo, &step, &out, &threads, &sums_obj))
         return NULL;
     PyObject *result = NULL;
     ListBuffers lb = {.held = 0};
@@ -1016,9 +1028,18 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
             goto done;
         }
     const int rigid = n > 1 && spatial[0] == 3;
+    if (sums_obj != Py_None) {
+        if (PyObject_GetBuffer(sums_obj, &given, PyBUF_SIMPLE) < 0) goto done;
+        if (!rigid || given.len != 3 * V * (n - 1) * (Py_ssize_t)sizeof(i64)) {
+            PyErr_SetString(PyExc_ValueError, "decode_group: sums must hold a rigid group's (3, V, n-1) int64");
+            goto done;
+        }
+    }
     threads = threads_for(threads, MAX_THREADS);
-    /* x (or y) (V, n, 3), then the keyframe and E_0 (V, 3) each */
-    work = work_take((size_t)V * (n + 2) * 3 * sizeof(i64));
+    /* x (or y) (V, n, 3), then the keyframe and E_0 (V, 3) each, then the rigid mode's motion
+     * sums (3, V, n - 1) when they are not given */
+    const size_t sums_size = rigid && !given.buf ? (size_t)V * (n - 1) * 3 : 0;
+    work = work_take(((size_t)V * (n + 2) * 3 + sums_size) * sizeof(i64));
     tmp = malloc((size_t)threads * 3 * n * 3 * sizeof(i64));
     scratch = malloc((size_t)threads * 3 * n * sizeof(double));
     if (!work || !tmp || !scratch || (rigid && !rigid_alloc(&R, V, L.pptr[V]))) {
@@ -1029,7 +1050,8 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
     const Output o = {ov, lo.buf, step, ((i64)1 << bits) - 1, out.buf};
     GroupJob job = {.s = &s, .key = key, .orders = orders, .spatial = spatial, .L = &L, .o = &o, .R = &R,
                     .x = work, .y = work, .keyframe = (i64 *)work + V * n * 3, .e0 = (i64 *)work + V * (n + 1) * 3,
-                    .tmp = tmp, .scratch = scratch};
+                    .tmp = tmp, .scratch = scratch,
+                    .sums = given.buf ? given.buf : (i64 *)work + V * (n + 2) * 3, .compute_sums = !given.buf};
     int status;
     Py_BEGIN_ALLOW_THREADS
     status = decode_group(&job, threads);
@@ -1041,9 +1063,39 @@ done:
     free(scratch);
     rigid_free(&R);
     release_lists(&lb);
+    if (given.obj) PyBuffer_Release(&given);
     PyBuffer_Release(&raw);
     PyBuffer_Release(&order);
     PyBuffer_Release(&lo);
+    PyBuffer_Release(&out);
+    return result;
+}
+
+/* motion_sums(raw, planes, n, orders, out (3, V, n-1) int64): a rigid group's motion sums, from
+ * its positions stream alone (a reader computes them while it builds the traversal). */
+static PyObject *py_motion_sums(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer raw, out;
+    int P;
+    Py_ssize_t n;
+    PyObject *orders_obj;
+    if (!PyArg_ParseTuple(args, "y*inOw*", &raw, &P, &n, &orders_obj, &out)) return NULL;
+    PyObject *result = NULL;
+    int orders[3];
+    const Py_ssize_t V = P >= 1 && P <= 4 && n >= 2 ? raw.len / (3 * P * n) : 0;
+    if (V < 1 || raw.len != 3 * P * n * V || out.len != 3 * V * (n - 1) * (Py_ssize_t)sizeof(i64)) {
+        PyErr_SetString(PyExc_ValueError, "motion_sums: raw must hold 3*planes*n*V bytes (n >= 2), out (3, V, n-1) int64");
+        goto done;
+    }
+    if (!get_modes(orders_obj, 3, orders, 2, "temporal orders")) goto done;
+    const Planes s = {raw.buf, P, n * V, V, n};
+    Py_BEGIN_ALLOW_THREADS
+    motion_sum_ranks(&s, orders, 0, V, out.buf);
+    Py_END_ALLOW_THREADS
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyBuffer_Release(&raw);
     PyBuffer_Release(&out);
     return result;
 }
@@ -1757,6 +1809,7 @@ static PyMethodDef methods[] = {
     {"spatial", py_spatial, METH_VARARGS,
      "spatial(values, out, lists, n, D, key_modes, motion_modes, decode): spatial prediction"},
     {"rigid_predict_all", py_rigid_predict_all, METH_VARARGS, "rigid_predict_all(x, out, lists, n)"},
+    {"motion_sums", py_motion_sums, METH_VARARGS, "motion_sums(raw, planes, n, orders, out): rigid motion sums"},
     {"decode_group", py_decode_group, METH_VARARGS,
      "decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out) -> 0 ok, 1 keyframe, 2 range"},
     {"quantize", py_quantize, METH_VARARGS, "quantize(values, is_double, lo, step, max_q, out) -> -1 or first bad index"},
