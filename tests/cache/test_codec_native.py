@@ -157,6 +157,12 @@ def test_compiled_rigid_keyframe_matches_numpy_for_every_keyframe_mode(tmp_path,
         reference = codec.decode_group(payload, header, tables, first, count).positions()
     np.testing.assert_array_equal(native, reference)
     np.testing.assert_array_equal(native, expected_reconstruction(path, positions))
+    # The motion sums parse_group takes ahead are those the kernel computes when not given.
+    parsed = codec.parse_group(payload, header, first, count)
+    alone = np.empty_like(native)
+    predict._native.decode_group(parsed.raw, parsed.planes, count, key, parsed.choice.orders, (3, 3, 3),
+                                 header.bits, tables.lists, tables.order, np.array(header.lo), header.step, alone, 2)
+    np.testing.assert_array_equal(alone, native)
 
 
 @pytest.mark.parametrize("spatial", ["parallelogram", "rigid"])
