@@ -29,6 +29,9 @@ from animkit.math.mesh import bounding_box
 ANCHOR_LEVEL = 19
 #: Decode timings are medians of at least this many runs, --quick included.
 DECODE_REPEAT = 5
+#: The goals table's encode columns alternate the thread counts this many times (at least): with
+#: 3, one disturbed run on the shared machine moved a median by a third.
+GOAL_ENCODE_ROUNDS = 5
 PREDICTORS = [(t, s) for t in ("intra", "previous", "extrapolate") for s in ("none", "average", "parallelogram", "rigid")]
 
 
@@ -251,7 +254,7 @@ def run(*, data_dir, quick, report):
             goal_methods = [animkit_method(m, faces, folder, threads=t, bits=16, keyframe_interval=32,
                                            level=DEFAULT_LEVEL) for t in (threads, 1)]
             ours_dec, serial_dec, zstd_dec = interleaved_decode_mb(m, goal_methods + [anchor_zstd_raw(m)])
-            ours_enc, serial_enc = interleaved_mb(m, [enc for enc, _ in goal_methods], max(3, repeat))
+            ours_enc, serial_enc = interleaved_mb(m, [enc for enc, _ in goal_methods], max(GOAL_ENCODE_ROUNDS, repeat))
             goals.add(name, ours[0], best, anchors[best][0], ours[0] / anchors[best][0], ours[0],
                       ours_dec, zstd_dec, ours_dec / zstd_dec, ours_enc, serial_dec / zstd_dec, serial_enc)
     main.notes += [
@@ -266,7 +269,7 @@ def run(*, data_dir, quick, report):
     goals.notes += ["horse-48 repeats its 24-frame cycle exactly; horse-24 is the fair horse figure",
                     f"decode columns: animkit's whole-file decode and the zstd anchor's decompression alternated "
                     f"{3 * DECODE_REPEAT} times, medians (the other tables time each method on its own); encode "
-                    f"columns: {threads} thread(s) and 1 thread alternated {max(3, repeat)} times, medians",
+                    f"columns: {threads} thread(s) and 1 thread alternated {max(GOAL_ENCODE_ROUNDS, repeat)} times, medians",
                     f"animkit threads: {threads} (codec.default_threads(), os.cpu_count() = {os.cpu_count()}) in "
                     "every table, except the '1 thread' columns (threads=1); zstd's decompression (anchor) is "
                     "single-threaded",
