@@ -95,27 +95,39 @@ typedef struct {
 
 static inline i64 unzigzag(u64 z) { return (i64)(z >> 1) ^ -(i64)(z & 1); }
 
-/* count consecutive stream values from index i of an axis into dst[0], dst[stride], ... */
-static inline void plane_values(const Planes *s, int axis, Py_ssize_t i, Py_ssize_t count, i64 *dst,
-                                Py_ssize_t stride)
+#if defined(__GNUC__)
+#define ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define ALWAYS_INLINE inline
+#endif
+
+/* Zigzagged value i of a stream part whose P planes are N bytes apart. */
+static ALWAYS_INLINE u64 plane_z(const unsigned char *p, Py_ssize_t N, int P, Py_ssize_t i)
+{
+    u64 z = p[i];
+    if (P > 1) z |= (u64)p[N + i] << 8;
+    if (P > 2) z |= (u64)p[2 * N + i] << 16;
+    if (P > 3) z |= (u64)p[3 * N + i] << 24;
+    return z;
+}
+
+/* count consecutive stream values from index i of an axis into dst[0], dst[3], dst[6], ... */
+static inline void plane_values(const Planes *s, int axis, Py_ssize_t i, Py_ssize_t count, i64 *dst)
 {
     const Py_ssize_t N = s->N;
     const unsigned char *p = s->raw + (Py_ssize_t)axis * s->P * N + i;
     switch (s->P) {  /* one loop per plane count, so each is a plain unrolled gather */
     case 1:
-        for (Py_ssize_t j = 0; j < count; j++) dst[stride * j] = unzigzag(p[j]);
+        for (Py_ssize_t j = 0; j < count; j++) dst[3 * j] = unzigzag(plane_z(p, N, 1, j));
         break;
     case 2:
-        for (Py_ssize_t j = 0; j < count; j++) dst[stride * j] = unzigzag(p[j] | (u64)p[N + j] << 8);
+        for (Py_ssize_t j = 0; j < count; j++) dst[3 * j] = unzigzag(plane_z(p, N, 2, j));
         break;
     case 3:
-        for (Py_ssize_t j = 0; j < count; j++)
-            dst[stride * j] = unzigzag(p[j] | (u64)p[N + j] << 8 | (u64)p[2 * N + j] << 16);
+        for (Py_ssize_t j = 0; j < count; j++) dst[3 * j] = unzigzag(plane_z(p, N, 3, j));
         break;
     default:
-        for (Py_ssize_t j = 0; j < count; j++)
-            dst[stride * j] =
-                unzigzag(p[j] | (u64)p[N + j] << 8 | (u64)p[2 * N + j] << 16 | (u64)p[3 * N + j] << 24);
+        for (Py_ssize_t j = 0; j < count; j++) dst[3 * j] = unzigzag(plane_z(p, N, 4, j));
     }
 }
 
@@ -125,10 +137,10 @@ static void plane_row(const Planes *s, Py_ssize_t r, Py_ssize_t t0, Py_ssize_t t
     for (int a = 0; a < 3; a++) {
         Py_ssize_t t = t0;
         if (t == 0) {
-            plane_values(s, a, r, 1, dst + a, 3);
+            plane_values(s, a, r, 1, dst + a);
             t = 1;
         }
-        if (t < t1) plane_values(s, a, s->V + r * (s->n - 1) + t - 1, t1 - t, dst + (t - t0) * 3 + a, 3);
+        if (t < t1) plane_values(s, a, s->V + r * (s->n - 1) + t - 1, t1 - t, dst + (t - t0) * 3 + a);
     }
 }
 
@@ -825,22 +837,6 @@ static void temporal_ranks(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
             return;
         }
     }
-}
-
-#if defined(__GNUC__)
-#define ALWAYS_INLINE inline __attribute__((always_inline))
-#else
-#define ALWAYS_INLINE inline
-#endif
-
-/* Zigzagged value i of a stream part whose P planes are N bytes apart. */
-static ALWAYS_INLINE u64 plane_z(const unsigned char *p, Py_ssize_t N, int P, Py_ssize_t i)
-{
-    u64 z = p[i];
-    if (P > 1) z |= (u64)p[N + i] << 8;
-    if (P > 2) z |= (u64)p[2 * N + i] << 16;
-    if (P > 3) z |= (u64)p[3 * N + i] << 24;
-    return z;
 }
 
 /* The motion sums of one rank and axis, frames t = 1..count (dst[t - 1]): E_t - E_0 by the
