@@ -78,11 +78,19 @@ def bounding_box(positions):
     Non-finite coordinates raise InputError naming the first offending entry.
     """
     positions = np.asarray(positions)
-    finite = np.isfinite(positions)
-    if not finite.all():
-        where = np.argwhere(~finite)[0]
-        raise InputError(f"positions: non-finite value at index {tuple(int(i) for i in where)}")
-    flat = positions.reshape(-1, 3)
-    if flat.shape[0] == 0:
+    if positions.ndim == 0 or positions.shape[-1] != 3:
+        raise InputError(f"positions: expected (..., 3) coordinates, got shape {positions.shape}")
+    if positions.size == 0:
         raise InputError("positions: no vertices")
-    return flat.min(0).astype(np.float64), flat.max(0).astype(np.float64)
+    # Reducing an (N, 3) array over axis 0 walks it three values at a time (~10x slower than a
+    # wide reduction): fold it into rows of 192 values (64 points) first, then the leftover.
+    flat = np.ascontiguousarray(positions).reshape(-1)
+    wide = (flat.size // 192) * 192
+    parts = [flat[:wide].reshape(-1, 192), flat[wide:].reshape(1, -1)] if wide else [flat.reshape(1, -1)]
+    lo = np.min([p.min(0).reshape(-1, 3).min(0) for p in parts if p.size], axis=0).astype(np.float64)
+    hi = np.max([p.max(0).reshape(-1, 3).max(0) for p in parts if p.size], axis=0).astype(np.float64)
+    # min/max propagate NaN and keep infinities, so finite corners mean finite input.
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        where = np.argwhere(~np.isfinite(positions))[0]
+        raise InputError(f"positions: non-finite value at index {tuple(int(i) for i in where)}")
+    return lo, hi
