@@ -23,6 +23,7 @@ from animkit.errors import FormatError, InputError
 from animkit.math.mesh import bounding_box
 
 from . import container, entropy, predict, quantize, traversal
+from . import weld as welding
 from .faces import encode_faces
 
 #: zstd level: 16, which entropy.compress_residuals tunes for the residual planes (stock 16 gave
@@ -314,15 +315,16 @@ def parse_group(payload, header, expected_first, expected_count):
     has_normals = bool(header.flags & container.FLAG_NORMALS)
     if has_normals != (normal_planes > 0) or normal_planes > entropy.MAX_PLANES:
         raise FormatError(f"{what}: normal plane count {normal_planes} does not match the header flags")
-    v = header.vertex_count
+    # Positions of the coded vertices (V' in a welded file), normals of all V (akc.md §WELD).
+    v, vn = header.coded_vertex_count, header.vertex_count
     stream, at = _read_stream(payload, GROUP_HEAD.size, what)
     raw = entropy.decompress(stream, 3 * planes * n * v, f"{what} positions")
     sizes = {"positions": len(stream) + STREAM_LEN.size}
     normals = None
     if has_normals:
         nstream, at = _read_stream(payload, at, what)
-        nraw = entropy.decompress(nstream, 2 * normal_planes * n * v, f"{what} normals")
-        normals = np.cumsum(stream_residuals(entropy.from_planes(nraw, normal_planes, (n * v, 2)), n, v), axis=1)
+        nraw = entropy.decompress(nstream, 2 * normal_planes * n * vn, f"{what} normals")
+        normals = np.cumsum(stream_residuals(entropy.from_planes(nraw, normal_planes, (n * vn, 2)), n, vn), axis=1)
         if normals.min() < 0 or normals.max() > (1 << header.normal_bits) - 1:
             raise FormatError(f"{what}: decoded normals leave their {header.normal_bits}-bit grid")
         sizes["normals"] = len(nstream) + STREAM_LEN.size
@@ -336,24 +338,36 @@ def parse_group(payload, header, expected_first, expected_count):
     return ParsedGroup(first, n, GroupChoice(key, tuple(orders), tuple(spatial)), planes, raw, normals, sizes, sums)
 
 
-def reconstruct_group(parsed, header, tables, *, threads=1, out=None):
+def reconstruct_group(parsed, header, tables, *, threads=1, out=None, normal_order=None):
     """The second half of decode_group: the positions of a ParsedGroup (DecodedGroup), written
     into ``out`` when given (a C-contiguous (n, V, 3) float32 array, e.g. the caller's slice of a
-    whole-file result, which saves a copy of every frame)."""
+    whole-file result, which saves a copy of every frame). In a welded file ``tables`` are the
+    welded triangles' (V' vertices), the frames are expanded to all V, and ``normal_order`` is the
+    rank order of the caller's triangles, which the normals stream follows (akc.md §WELD)."""
     what = f"GRUP at frame {parsed.first_frame}"
+    weld = header.weld
+    if weld is not None and out is not None:
+        _check_out(out, parsed.frame_count, header.vertex_count)
     frames = _decode_positions(parsed.raw, parsed.planes, parsed.frame_count, header, tables, parsed.choice, what,
-                               threads, out, parsed.motion_sums)
-    return DecodedGroup(parsed.first_frame, frames, parsed.normals, tables.t.order, parsed.choice,
-                        parsed.stream_bytes)
+                               threads, out if weld is None else None, parsed.motion_sums)
+    if weld is not None:
+        frames = weld.expand(frames, out)
+    return DecodedGroup(parsed.first_frame, frames, parsed.normals,
+                        tables.t.order if normal_order is None else normal_order, parsed.choice, parsed.stream_bytes)
+
+
+def _check_out(out, n, v):
+    if out.shape != (n, v, 3) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise InputError(f"out: expected a C-contiguous ({n}, {v}, 3) float32 array, got {out.dtype} {out.shape}")
 
 
 def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1, out=None, motion_sums=None):
     """Positions (n, V, 3) float32 in vertex order from a positions stream's bytes ``raw``."""
-    v, top = header.vertex_count, (1 << header.bits) - 1
+    v, top = header.coded_vertex_count, (1 << header.bits) - 1
     if out is None:
         out = np.empty((n, v, 3), dtype=np.float32)
-    elif out.shape != (n, v, 3) or out.dtype != np.float32 or not out.flags.c_contiguous:
-        raise InputError(f"out: expected a C-contiguous ({n}, {v}, 3) float32 array, got {out.dtype} {out.shape}")
+    else:
+        _check_out(out, n, v)
     if _native is None:
         x = _reconstruct_group(raw, planes, n, v, top, tables, choice, what)
         grid = quantize.Grid(np.array(header.lo), np.array(header.hi), header.step, header.bits)
@@ -461,11 +475,15 @@ class Encoder:
     ``faces_payload``: the FACE chunk's payload (``faces.encode_faces`` of these faces at this
     level), or a Future of it, when the caller started it already (``encode`` does, to code it
     while it computes the bounding box); None: the encoder codes it.
+    ``weld``: a weld.Weld of the whole sequence (``weld.find``: vertices equal on the grid in
+    every frame), whose duplicates are then not coded (a version 3.0 file, akc.md §WELD); the
+    frames written must keep every duplicate on its representative (InputError otherwise).
+    None: every vertex is coded (version 2.0).
     """
 
     def __init__(self, handle, faces, vertex_count, bounds, *, bits=16, keyframe_interval=32,
                  level=DEFAULT_LEVEL, normals=False, normal_bits=DEFAULT_NORMAL_BITS, uvs=None,
-                 spatial="auto", temporal="auto", threads=None, faces_payload=None):
+                 spatial="auto", temporal="auto", threads=None, faces_payload=None, weld=None):
         threads = check_threads(threads)
         if not isinstance(keyframe_interval, (int, np.integer)) or keyframe_interval < 0 or keyframe_interval > 2**31:
             raise InputError(f"keyframe_interval: expected an integer >= 0, got {keyframe_interval!r}")
@@ -486,7 +504,16 @@ class Encoder:
             faces_payload = (self._faces_pool.submit(encode_faces, self.faces, self.level) if self._faces_pool
                              else encode_faces(self.faces, self.level))
         self._faces_payload = faces_payload
-        self.tables = predict.SpatialTables(traversal.build(self.faces, self.vertex_count))
+        if weld is not None and weld.vertex_count != self.vertex_count:
+            raise InputError(f"weld: made for {weld.vertex_count} vertices, the mesh has {self.vertex_count}")
+        self.weld = weld
+        # Positions are predicted along the traversal of the welded triangles; normals and UVs,
+        # which differ across a seam, along that of the caller's triangles (akc.md §WELD).
+        self.tables = predict.SpatialTables(traversal.build(self.faces, self.vertex_count) if weld is None else
+                                            traversal.build(weld.coded_faces(self.faces), weld.coded_count))
+        self.attribute_tables = self.tables
+        if weld is not None and (normals or uvs is not None):
+            self.attribute_tables = predict.SpatialTables(traversal.build(self.faces, self.vertex_count))
         self.interval = int(keyframe_interval)
         self.normals, self.normal_bits = bool(normals), int(normal_bits)
         self.spatial, self.temporal, self.threads = spatial, temporal, threads
@@ -494,15 +521,17 @@ class Encoder:
         header = container.Header(
             self.vertex_count, int(self.faces.shape[0]), self.interval, self.grid.bits, flags,
             self.normal_bits if normals else 0, tuple(self.grid.lo), tuple(self.grid.hi),
-            self.grid.step, self.grid.error_bound())
+            self.grid.step, self.grid.error_bound(),
+            container.VERSION if weld is None else container.WELDED_VERSION, weld)
         uv_bytes = None
         if uvs is not None:
             uvs = np.asarray(uvs, dtype=np.float64)
             if uvs.shape != (self.vertex_count, 2):
                 raise InputError(f"uvs: expected shape ({self.vertex_count}, 2) (one UV per vertex), got {uvs.shape}")
             quantize.first_non_finite(uvs[None], "uvs")
-            uv_bytes = uvs_payload(uvs, self.tables, self.level)
+            uv_bytes = uvs_payload(uvs, self.attribute_tables, self.level)
         self._handle, self._header, self._uv_bytes = handle, header, uv_bytes
+        self._weld_bytes = weld.payload(self.level) if weld is not None else None
         self._writer = None   # created with the first group, once the FACE payload is ready
         self._pending = []    # buffered (positions, normals) chunks of the group being filled
         self._pending_frames = 0
@@ -519,6 +548,9 @@ class Encoder:
                                  f"{None if normals is None else np.shape(normals)}")
         first = self.frames_written + self._pending_frames
         q = quantize.quantize(positions, self.grid, first_frame=first)
+        if self.weld is not None:
+            self.weld.check_frames(q, first)
+            q = self.weld.coded_frames(q)
         oct_q = None
         if self.normals:
             quantize.first_non_finite(np.asarray(normals), "normals", first)
@@ -542,7 +574,7 @@ class Encoder:
 
         def one(start):
             part = rank_major(q[start:start + size], self.tables)
-            nrm = rank_major(oct_q[start:start + size], self.tables) if oct_q is not None else None
+            nrm = rank_major(oct_q[start:start + size], self.attribute_tables) if oct_q is not None else None
             return encode_group(part, base + start, self.tables, level=self.level, normals=nrm,
                                 spatial=self.spatial, temporal=self.temporal, threads=self.threads), part.shape[1]
 
@@ -577,7 +609,8 @@ class Encoder:
                 faces_payload = faces_payload.result()
             if self._faces_pool is not None:
                 self._faces_pool.shutdown()
-            self._writer = container.ContainerWriter(self._handle, self._header, faces_payload, self._uv_bytes)
+            self._writer = container.ContainerWriter(self._handle, self._header, faces_payload, self._uv_bytes,
+                                                     self._weld_bytes)
         return self._writer
 
     def _append(self, payload, frame_count):
@@ -612,7 +645,7 @@ class EncodeStats:
 
 def encode(path, positions, faces, *, bits=16, keyframe_interval=32, max_error=None,
            level=DEFAULT_LEVEL, normals=None, normal_bits=DEFAULT_NORMAL_BITS, uvs=None,
-           spatial="auto", temporal="auto", threads=None, progress=None):
+           spatial="auto", temporal="auto", threads=None, weld=True, progress=None):
     """Encode positions (F, V, 3) with fixed connectivity ``faces`` (T, 3) to the .akc ``path``.
 
     ``bits`` (1..16) sets the grid; ``max_error`` instead picks the fewest bits whose bound meets
@@ -620,7 +653,9 @@ def encode(path, positions, faces, *, bits=16, keyframe_interval=32, max_error=N
     them a reader recomputes normals from the positions. ``uvs`` (V, 2) are stored once.
     ``spatial``/``temporal`` force one predictor ("auto" lets the encoder choose per group and
     axis); ``threads`` as Encoder's (default ``default_threads()``; the bytes do not depend on
-    it). ``progress``
+    it). ``weld``: code once the vertices that are the same grid point in every frame (UV and
+    normal seams; a version 3.0 file when there are any, else 2.0; the decoded positions are
+    the same either way); False: always 2.0. ``progress``
     is called with the number of frames just encoded. Returns EncodeStats.
     """
     start = time.perf_counter()
@@ -636,11 +671,13 @@ def encode(path, positions, faces, *, bits=16, keyframe_interval=32, max_error=N
         if max_error is not None:
             bits = quantize.bits_for_error(lo, hi, max_error)
         quantize.check_bits(bits)
+        found = welding.find(positions, quantize.grid_for(lo, hi, bits)) if weld else None
         with atomic_write(path) as handle:
             encoder = Encoder(handle, checked_faces, positions.shape[1], (lo, hi), bits=bits,
                               keyframe_interval=keyframe_interval, level=level,
                               normals=normals is not None, normal_bits=normal_bits, uvs=uvs,
-                              spatial=spatial, temporal=temporal, threads=threads, faces_payload=faces_payload)
+                              spatial=spatial, temporal=temporal, threads=threads, faces_payload=faces_payload,
+                              weld=found)
             encoder.write_frames(positions, normals, progress=progress)
             size = encoder.finish(progress=progress)
     return EncodeStats(str(path), size, positions.shape[0] * positions.shape[1] * 12, encoder.grid.bits,

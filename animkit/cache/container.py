@@ -1,7 +1,7 @@
 """The .akc container: signature, CRC-checked chunks, the group index and the trailer.
 
-Layout (normative, data_formats/akc.md §Container): signature, HEAD, FACE, [UVS_], one GRUP per
-group, INDX, trailer. Every chunk is ``tag (4 bytes) · length (u64) · payload · crc32(u32)``,
+Layout (normative, data_formats/akc.md §Container): signature, HEAD, FACE, [WELD] (version 3.0),
+[UVS_], one GRUP per group, INDX, trailer. Every chunk is ``tag (4 bytes) · length (u64) · payload · crc32(u32)``,
 little endian, the CRC-32 (zlib's polynomial) covering tag, length and payload. The trailer
 (u64 offset of INDX, then b"AKCTAIL\\0") lets a writer stream groups out before it knows how
 many there are, and a reader seek to any group through the index.
@@ -15,6 +15,7 @@ import numpy as np
 
 from animkit.errors import FormatError
 
+from . import weld as welding
 from .entropy import MAX_EXPANSION
 from .quantize import grid_for
 
@@ -24,10 +25,13 @@ TRAILER = struct.Struct("<Q8s")
 CHUNK_HEAD = struct.Struct("<4sQ")
 CRC = struct.Struct("<I")
 FLOAT32_MAX = float(np.finfo(np.float32).max)
-#: Written by this version. 2.0 added the FACE chunk's cache method (data_formats/akc.md §FACE);
-#: its files are otherwise laid out as 1.0's, so this reader decodes both majors.
+#: Written by this version for a mesh without coincident vertices. 2.0 added the FACE chunk's
+#: cache method (data_formats/akc.md §FACE); its files are otherwise laid out as 1.0's.
 VERSION = (2, 0)
-READABLE_MAJORS = (1, 2)
+#: Written when some vertices are welded (§WELD): a 2.0 reader cannot ignore the WELD chunk (its
+#: groups hold fewer vertices than the header's count), hence a new major.
+WELDED_VERSION = (3, 0)
+READABLE_MAJORS = (1, 2, 3)
 
 # HEAD payload: version major, minor, V, T, keyframe interval, bits, flags, normal bits, reserved,
 # lo[3], hi[3], step, error bound.
@@ -53,6 +57,14 @@ class Header:
     step: float
     error_bound: float
     version: tuple = VERSION
+    #: the file's weld.Weld (version 3.0), set by read_layout once the WELD chunk is checked;
+    #: not part of HEAD's bytes
+    weld: object = dataclasses.field(default=None, compare=False, repr=False)
+
+    @property
+    def coded_vertex_count(self):
+        """Vertices per frame in the positions streams: V' representatives when welded, else V."""
+        return self.weld.coded_count if self.weld is not None else self.vertex_count
 
     def pack(self):
         return HEADER.pack(self.version[0], self.version[1], self.vertex_count, self.triangle_count,
@@ -99,7 +111,9 @@ def chunk(tag, payload):
 class ContainerWriter:
     """Writes chunks to a binary file object in order and remembers where each group went."""
 
-    def __init__(self, handle, header, faces_payload, uvs_payload=None):
+    def __init__(self, handle, header, faces_payload, uvs_payload=None, weld_payload=None):
+        if (weld_payload is not None) != (header.version[0] == WELDED_VERSION[0]):
+            raise ValueError(f"a WELD chunk goes with version {WELDED_VERSION[0]} and only with it")
         self.handle = handle
         self.offset = 0
         self.groups = []
@@ -107,6 +121,8 @@ class ContainerWriter:
         self._write(SIGNATURE)
         self._write(chunk(b"HEAD", header.pack()))
         self._write(chunk(b"FACE", faces_payload))
+        if weld_payload is not None:
+            self._write(chunk(b"WELD", weld_payload))
         if uvs_payload is not None:
             self._write(chunk(b"UVS_", uvs_payload))
 
@@ -177,6 +193,13 @@ def read_layout(handle, file_size):
     faces, at = read_chunk(handle, at, file_size, b"FACE")
     sizes = {"header": len(SIGNATURE) + CHUNK_HEAD.size + HEADER.size + CRC.size,
              "faces": len(faces) + CHUNK_HEAD.size + CRC.size}
+    weld_payload, coded_count = None, header.vertex_count
+    if header.version[0] == WELDED_VERSION[0]:
+        weld_payload, end = read_chunk(handle, at, file_size, b"WELD")
+        # Only the counts now: V' is bounded by the groups below before the map is decoded.
+        coded_count = welding.parse_head(weld_payload, header.vertex_count)[0]
+        sizes["weld"] = end - at
+        at = end
     uvs = None
     if header.flags & FLAG_UVS:
         uvs, end = read_chunk(handle, at, file_size, b"UVS_")
@@ -213,9 +236,9 @@ def read_layout(handle, file_size):
         (length,) = struct.unpack("<Q", handle.read(8))
         # The group's positions stream must decompress to 3·planes·count·V >= 3·count·V bytes, at
         # most MAX_EXPANSION times its size: this bounds V by the file size before any allocation.
-        if 3 * count * header.vertex_count > MAX_EXPANSION * length + 1024:
+        if 3 * count * coded_count > MAX_EXPANSION * length + 1024:
             raise FormatError(f"INDX: group {i} of {length} bytes cannot hold {count} frames of "
-                              f"{header.vertex_count} vertices")
+                              f"{coded_count} vertices")
         expect_offset = offset + CHUNK_HEAD.size + length + CRC.size
         expect_frame = first + count
     if expect_offset != index_at or expect_frame != frame_count:
@@ -223,4 +246,7 @@ def read_layout(handle, file_size):
                           f"but the file has {frame_count} frames and the index at byte {index_at}")
     sizes["groups"] = index_at - first_group
     sizes["index"] = file_size - index_at
+    if weld_payload is not None:
+        # V = V' + D: V' is bounded by the groups, D by the WELD chunk (its stream's expansion).
+        header = dataclasses.replace(header, weld=welding.from_payload(weld_payload, header.vertex_count))
     return Layout(header, faces, uvs, frame_count, groups, sizes)

@@ -5,7 +5,9 @@ Groups of frames are independent by design (data_formats/akc.md), so a file is e
 cluster — and assembled in frame order by ``container.ContainerWriter`` behind the header that
 ``codec.Encoder`` writes. The grid, the groups and each group's predictor choice are the serial
 encoder's, so the bytes are identical to ``animkit.cache.encode`` whichever way they were made;
-only the order of computation changes.
+only the order of computation changes. Welding (akc.md §WELD) needs the vertices equal in every
+frame before the first group is written: a sliceable source gets a pass over the trajectories of
+frame 0's coincident vertices (nothing more without them); an iterator of chunks is not welded.
 
 Memory: ``encode_parallel`` reads its source a group at a time (a memory-mapped .npy, any array
 with frame slicing such as a CacheReader, or an iterable of frame chunks) and keeps at most
@@ -34,6 +36,7 @@ from animkit.atomic import atomic_write
 from animkit.errors import AnimkitError, InputError, require
 
 from . import codec, predict, quantize, traversal
+from . import weld as welding
 
 #: Times Dask resubmits a task that raised (a worker that dies is rescheduled by Dask itself).
 DEFAULT_RETRIES = 2
@@ -47,26 +50,38 @@ BOUNDS_CHUNK_FRAMES = 256
 class GroupPlan:
     """Everything a worker needs to encode any group of one file (small; sent with each task)."""
 
-    key: str              # digest of the connectivity: workers cache their traversal tables under it
-    faces: np.ndarray     # (T, 3) int64
+    key: str              # digest of the connectivity (and weld): workers cache their tables under it
+    faces: np.ndarray     # (T, 3) int64, the caller's
     vertex_count: int
     grid: quantize.Grid
     level: int
     normal_bits: int      # 0: no normals stored
     spatial: str
     temporal: str
+    weld: object = None   # weld.Weld or None
 
 
 _TABLES = collections.OrderedDict()  # per worker process: plan key → predict.SpatialTables
 _TABLES_KEPT = 4
 
 
-def _tables(plan):
+def _table_key(plan, attributes):
+    return plan.key + ("/attributes" if attributes and plan.weld is not None else "")
+
+
+def _tables(plan, *, attributes=False):
+    """The positions' tables (over the welded triangles when welded), or with ``attributes`` the
+    normals' (over the caller's triangles)."""
     # Building the traversal costs about as much as encoding a few frames: once per process and mesh.
-    tables = _TABLES.get(plan.key)
+    key = _table_key(plan, attributes)
+    tables = _TABLES.get(key)
     if tables is None:
-        tables = predict.SpatialTables(traversal.build(plan.faces, plan.vertex_count))
-        _TABLES[plan.key] = tables
+        if plan.weld is not None and not attributes:
+            built = traversal.build(plan.weld.coded_faces(plan.faces), plan.weld.coded_count)
+        else:
+            built = traversal.build(plan.faces, plan.vertex_count)
+        tables = predict.SpatialTables(built)
+        _TABLES[key] = tables
         while len(_TABLES) > _TABLES_KEPT:
             _TABLES.popitem(last=False)
     return tables
@@ -75,12 +90,16 @@ def _tables(plan):
 def encode_group_task(plan, first_frame, positions, normals=None):
     """GRUP payload of frames ``first_frame ...`` (n, V, 3): the serial encoder's steps for one group."""
     q = quantize.quantize(positions, plan.grid, first_frame=first_frame)
+    if plan.weld is not None:
+        plan.weld.check_frames(q, first_frame)
+        q = plan.weld.coded_frames(q)
     tables = _tables(plan)
     oct_q = None
     if plan.normal_bits:
         normals = np.asarray(normals)
         quantize.first_non_finite(normals, "normals", first_frame)
-        oct_q = codec.rank_major(quantize.octahedral_encode(normals, plan.normal_bits), tables)
+        oct_q = codec.rank_major(quantize.octahedral_encode(normals, plan.normal_bits),
+                                 _tables(plan, attributes=True))
     return codec.encode_group(codec.rank_major(q, tables), first_frame, tables, level=plan.level,
                               normals=oct_q, spatial=plan.spatial, temporal=plan.temporal)
 
@@ -221,8 +240,9 @@ def _process_pool(workers):
 def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None, bits=16,
                     keyframe_interval=32, max_error=None, level=codec.DEFAULT_LEVEL, normals=None,
                     normal_bits=codec.DEFAULT_NORMAL_BITS, uvs=None, spatial="auto", temporal="auto",
-                    bounds=None, in_flight=None, retries=DEFAULT_RETRIES, timeout=None, progress=None):
-    """Encode like ``animkit.cache.encode`` (same options, same bytes), its groups in parallel.
+                    bounds=None, in_flight=None, retries=DEFAULT_RETRIES, timeout=None, weld=True, progress=None):
+    """Encode like ``animkit.cache.encode(..., weld=False)`` (same options, same bytes), its
+    groups in parallel.
 
     ``positions_or_reader``: an (F, V, 3) array, a memory-mapped .npy (array or path), any object
     sliceable by frame with ``len()`` (e.g. a CacheReader), or an iterable of (n, V, 3) chunks
@@ -231,8 +251,9 @@ def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None,
     the same kind, frame-aligned with the positions, or None. ``workers`` local processes (1:
     this process), or ``client`` a dask.distributed Client. At most ``in_flight`` groups (default
     2 × workers) are read and not yet written, which bounds memory. ``timeout`` (seconds) bounds
-    the wait for each group. ``progress`` is called with the number of frames written. Returns
-    codec.EncodeStats.
+    the wait for each group. ``weld`` as ``encode``'s (a sliceable source only: an iterator of
+    chunks is read once, so it is not welded). ``progress`` is called with the number of frames
+    written. Returns codec.EncodeStats.
     """
     start_time = time.perf_counter()
     if client is None:
@@ -245,6 +266,7 @@ def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None,
     quantize.check_bits(bits)
     frames = _FrameSource(positions_or_reader, "positions")
     normal_frames = _FrameSource(normals, "normals") if normals is not None else None
+    found = streaming_weld(frames, quantize.grid_for(lo, hi, bits)) if weld and frames.sliceable else None
     if in_flight is None:
         in_flight = 2 * (_cluster_size(client) if client is not None else workers)
     if not isinstance(in_flight, (int, np.integer)) or in_flight < 1:
@@ -260,7 +282,7 @@ def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None,
                     encoder = codec.Encoder(handle, faces, chunk.shape[1], (lo, hi), bits=bits,
                                             keyframe_interval=keyframe_interval, level=level,
                                             normals=normals is not None, normal_bits=normal_bits,
-                                            uvs=uvs, spatial=spatial, temporal=temporal,
+                                            uvs=uvs, spatial=spatial, temporal=temporal, weld=found,
                                             threads=1)  # no thread alive when worker processes fork
                     plan = _plan(encoder, normal_bits if normals is not None else 0)
                 while len(pending) >= in_flight:
@@ -281,6 +303,19 @@ def encode_parallel(path, positions_or_reader, faces, *, workers=1, client=None,
     raw = encoder.frames_written * encoder.vertex_count * 12
     return codec.EncodeStats(str(path), size, raw, encoder.grid.bits, encoder.grid.error_bound(),
                              time.perf_counter() - start_time)
+
+
+def streaming_weld(frames, grid):
+    """welding.find over a sliceable _FrameSource, reading frame 0 and then, only when some of
+    its vertices coincide, their columns a chunk of frames at a time (the same Weld)."""
+    first = frames.source[:1]
+    found = welding.candidates(quantize.quantize(frames._check(first), grid)[0])
+    if found is None:
+        return None
+    # Whole chunks quantized (a bad value is named by its own vertex), the candidates kept.
+    trajectories = np.concatenate([quantize.quantize(chunk, grid, first_frame=start)[:, found]
+                                   for start, chunk in frames.ranges(BOUNDS_CHUNK_FRAMES)])
+    return welding.from_trajectories(found, trajectories, frames.vertex_count)
 
 
 def _cluster_size(client):
@@ -309,10 +344,14 @@ def _plan(encoder, normal_bits):
     faces = np.ascontiguousarray(encoder.faces, dtype=np.int64)
     digest = hashlib.blake2b(faces.tobytes(), digest_size=16)
     digest.update(str(encoder.vertex_count).encode())
+    if encoder.weld is not None:
+        digest.update(encoder.weld.duplicates.tobytes() + encoder.weld.representatives.tobytes())
+    plan = GroupPlan(digest.hexdigest(), faces, encoder.vertex_count, encoder.grid, encoder.level,
+                     normal_bits, encoder.spatial, encoder.temporal, encoder.weld)
     # The encoder built the tables already: inline tasks, and workers forked from here, reuse them.
-    _TABLES[digest.hexdigest()] = encoder.tables
-    return GroupPlan(digest.hexdigest(), faces, encoder.vertex_count, encoder.grid, encoder.level,
-                     normal_bits, encoder.spatial, encoder.temporal)
+    _TABLES[_table_key(plan, False)] = encoder.tables
+    _TABLES[_table_key(plan, True)] = encoder.attribute_tables
+    return plan
 
 
 def _write_next(encoder, pending, progress, timeout):

@@ -51,9 +51,15 @@ class CacheReader:
                 if touched.size:
                     self._prefetch(int(touched.min()))
             self.faces = decode_faces(self._layout.faces_payload, h)
-            self._tables = predict.SpatialTables(traversal.build(self.faces, h.vertex_count))
+            self._tables = predict.SpatialTables(traversal.build(self.faces, h.vertex_count) if h.weld is None else
+                                                 traversal.build(h.weld.coded_faces(self.faces), h.weld.coded_count))
+            # Normals and UVs follow the caller's triangles, also in a welded file (akc.md §WELD).
+            attribute_tables = self._tables
+            if h.weld is not None and (self.has_normals or self._layout.uvs_payload):
+                attribute_tables = predict.SpatialTables(traversal.build(self.faces, h.vertex_count))
+            self._normal_order = attribute_tables.t.order
             self.grid = quantize.Grid(np.array(h.lo), np.array(h.hi), h.step, h.bits)
-            self.uvs = codec.read_uvs(self._layout.uvs_payload, self._tables) if self._layout.uvs_payload else None
+            self.uvs = codec.read_uvs(self._layout.uvs_payload, attribute_tables) if self._layout.uvs_payload else None
         except BaseException:
             self.close()
             raise
@@ -89,6 +95,8 @@ class CacheReader:
             "normals": self.has_normals, "normal_bits": h.normal_bits if self.has_normals else None,
             "uvs": self.uvs is not None, "file_bytes": self._file_size, "raw_float32_bytes": raw,
             "ratio": raw / self._file_size, "sizes": dict(lay.sizes), "group_count": len(lay.groups),
+            "weld": None if h.weld is None else {"coded_vertices": h.weld.coded_count,
+                                                 "duplicates": int(h.weld.duplicates.size)},
         }
         summaries = [self._group_summary(i) for i in range(len(lay.groups))]
         # Per-stream totals inside the groups, from the group headers (nothing is decompressed).
@@ -137,7 +145,8 @@ class CacheReader:
             self._prefetch(then)
         parsed = pending.result() if pending is not None else self._parse(i)
         self._cached = None  # memory: the group before is released before this one is built
-        group = codec.reconstruct_group(parsed, self.header, self._tables, threads=self.threads, out=out)
+        group = codec.reconstruct_group(parsed, self.header, self._tables, threads=self.threads, out=out,
+                                        normal_order=self._normal_order)
         self._cached = (i, group) if out is None else None
         return group
 

@@ -1,4 +1,4 @@
-"""A slow reference decoder of .akc versions 1.0 and 2.0, written from data_formats/akc.md alone.
+"""A slow reference decoder of .akc versions 1.0, 2.0 and 3.0, written from data_formats/akc.md alone.
 
 Plain Python integers and loops over vertices and frames, no NumPy in the decoding logic and no
 code shared with the fast decoder (codec.py, predict.py, traversal.py), so that a test comparing
@@ -275,15 +275,43 @@ def _decode_rigid(group, stream, key_modes, motion, order, lower, pars, n, v):
                 group[f][vert][i] = pred[i] + e
 
 
+def _weld_map(payload, v):
+    """§WELD: the coded index of every vertex (duplicates share their representative's)."""
+    if len(payload) < 9:
+        raise FormatError("reference: WELD too short")
+    coded, count, planes = struct.unpack_from("<IIB", payload)
+    if coded < 1 or count < 1 or coded + count != v or not 1 <= planes <= 4:
+        raise FormatError("reference: WELD counts")
+    gaps, spans = _values(_unzstd(payload[9:], 2 * planes * count), count, planes, 2)
+    representative_of, previous = {}, -1
+    for gap, span in zip(gaps, spans):
+        if gap < 0 or span < 0:
+            raise FormatError("reference: WELD negative value")
+        duplicate = previous + 1 + gap
+        representative_of[duplicate] = duplicate - 1 - span
+        previous = duplicate
+    if previous >= v or any(r < 0 or r in representative_of for r in representative_of.values()):
+        raise FormatError("reference: WELD index")
+    code, next_code = [0] * v, 0
+    for vertex in range(v):
+        if vertex in representative_of:
+            code[vertex] = code[representative_of[vertex]]  # smaller: already numbered
+        else:
+            code[vertex] = next_code
+            next_code += 1
+    return code
+
+
 def _read_fixed(path):
-    """(file bytes, HEAD fields, triangles) of a file: signature, HEAD and FACE by the spec."""
+    """(file bytes, HEAD fields, triangles, coded index of each vertex or None) of a file:
+    signature, HEAD, FACE and, in 3.0, WELD by the spec."""
     with open(path, "rb") as handle:
         data = handle.read()
     if data[:8] != b"\x89AKC\r\n\x1a\n":
         raise FormatError("reference: bad signature")
     head, at = _chunk(data, 8, b"HEAD")
     major, _, v, t = struct.unpack_from("<HHII", head)
-    if major not in (1, 2):
+    if major not in (1, 2, 3):
         raise FormatError("reference: unknown version")
     face_payload, at = _chunk(data, at, b"FACE")
     if major >= 2 and face_payload[0] == 0x81:
@@ -299,19 +327,28 @@ def _read_fixed(path):
         raise FormatError("reference: unknown FACE method")
     if any(not 0 <= i < v for i in flat):
         raise FormatError("reference: face index out of range")
-    return data, head, [tuple(flat[3 * i:3 * i + 3]) for i in range(t)]
+    code = None
+    if major == 3:
+        weld_payload, at = _chunk(data, at, b"WELD")
+        code = _weld_map(weld_payload, v)
+    return data, head, [tuple(flat[3 * i:3 * i + 3]) for i in range(t)], code
 
 
 def faces(path):
     """The triangles of an .akc file as int32 (T, 3), the slow way."""
-    _, _, tris = _read_fixed(path)
+    _, _, tris, _ = _read_fixed(path)
     return np.array(tris, dtype=np.int32).reshape(-1, 3)
 
 
 def decode(path):
     """Every frame of an .akc file as float32 (F, V, 3), the slow way."""
-    data, head, faces = _read_fixed(path)
-    _, _, v, _, _, bits = struct.unpack_from("<HHIIIB", head)
+    data, head, faces, code = _read_fixed(path)
+    _, _, full_v, _, _, bits = struct.unpack_from("<HHIIIB", head)
+    v = full_v
+    if code is not None:
+        # Welded: the groups hold the coded vertices, traversed along the welded triangles.
+        v = max(code) + 1
+        faces = [tuple(code[i] for i in tri) for tri in faces]
     lo = struct.unpack_from("<3d", head, 20)
     (step,) = struct.unpack_from("<d", head, 68)
     order, lower, pars = traversal(faces, v)
@@ -354,7 +391,9 @@ def decode(path):
                     group[f][vert][axis] = value
                     previous[vert] = value
         frames.extend(group)
-    q = np.array(frames, dtype=np.float64).reshape(frame_count, v, 3)
+    if code is not None:
+        frames = [[frame[code[vertex]] for vertex in range(full_v)] for frame in frames]
+    q = np.array(frames, dtype=np.float64).reshape(frame_count, full_v, 3)
     if ((q < 0) | (q > 2**bits - 1)).any():
         raise FormatError("reference: grid index out of range")
     return (np.array(lo) + q * step).astype(np.float32)

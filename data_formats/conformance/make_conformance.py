@@ -1,8 +1,9 @@
-"""How the conformance files were made (version 1.0 by animkit 0.1.0, then version 2.0).
+"""How the conformance files were made (version 1.0 by animkit 0.1.0, then versions 2.0 and 3.0).
 
 Run as python data_formats/conformance/make_conformance.py; the files it wrote are committed and
 never rewritten: the script only writes files that do not exist yet, and only the cases of the
-version the library now writes (``cases_2_0``). ``cases_1_0`` records how the 1.0 files were made;
+versions the library now writes (``cases_2_0`` for meshes without coincident vertices,
+``cases_3_0`` for welded ones). ``cases_1_0`` records how the 1.0 files were made;
 this version cannot remake them (it writes 2.0), so a missing 1.0 file is an error. Each NAME.akc has NAME.expected.npz with the
 decoded `positions` (F, V, 3) float32 (computed by the slow reference decoder
 animkit/cache/reference.py, and equal to the encoder's own reconstruction), `faces`, and
@@ -64,6 +65,28 @@ def one_vertex_one_frame():
     return dict(positions=np.float32([[[1.5, -2.0, 3.25]]]), faces=np.zeros((0, 3), np.int64))
 
 
+def split_cube():
+    """A cube as glTF stores it: each of its 6 faces has its own 4 vertices (24 vertices on 8
+    corners, 6 connected pieces), with per-face normals and UVs, so every corner is a seam."""
+    corners = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], np.float64)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    corner_of = np.array(quads).reshape(-1)                      # vertex 4·f + k is corner quads[f][k]
+    local = np.array([[0, 1, 2], [0, 2, 3]])
+    faces = (4 * np.arange(6)[:, None, None] + local[None]).reshape(-1, 3)
+    uvs = np.tile(np.float32([[0, 0], [1, 0], [1, 1], [0, 1]]), (6, 1)) * 0.25
+    uvs += np.repeat(np.float32([[0, 0], [0.25, 0], [0.5, 0], [0, 0.5], [0.25, 0.5], [0.5, 0.5]]), 4, axis=0)
+    normal_of_face = np.float32([[-1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 1, 0], [0, 0, -1], [0, 0, 1]])
+    return corners[corner_of], faces, uvs, np.repeat(normal_of_face, 4, axis=0)
+
+
+def turning(points, frames):
+    """The points turned about z by 0.15 rad per frame and stretched along x."""
+    t = np.arange(frames)[:, None]
+    c, s = np.cos(0.15 * t), np.sin(0.15 * t)
+    x, y = points[None, :, 0] * (1 + 0.1 * t), points[None, :, 1]
+    return np.stack([c * x - s * y, s * x + c * y, np.broadcast_to(points[:, 2], x.shape)], axis=-1).astype(np.float32)
+
+
 def cases_1_0():
     rest, faces = grid_mesh(6)
     yield "quad_4bit", quad_4bit()
@@ -100,11 +123,28 @@ def cases_2_0():
     yield "v2_one_vertex_one_frame", one_vertex_one_frame()
 
 
+def cases_3_0():
+    """Version 3.0: the WELD chunk (coincident vertices coded once) on the split cube."""
+    cube, faces, uvs, normals = split_cube()
+    yield "v3_cube_split_k4", dict(positions=turning(cube, 10), faces=faces, keyframe_interval=4)
+    # Two extra vertices: 24 equals corner 0 in every frame (welded, its triangle becomes
+    # degenerate), 25 only in frame 0 (not welded); rigid motion, 12 bits.
+    extra = np.concatenate([cube, cube[:1], cube[:1]])
+    moving = turning(extra, 6)
+    moving[1:, 25, 2] += np.float32(0.3)
+    extra_faces = np.concatenate([faces, [[24, 1, 2], [25, 5, 6]]])
+    yield "v3_cube_extra_rigid", dict(positions=moving, faces=extra_faces, spatial="rigid", temporal="previous",
+                                      bits=12)
+    rotation = turning(normals, 4)
+    yield "v3_cube_normals_uvs", dict(positions=turning(cube, 4), faces=faces, uvs=uvs,
+                                      normals=rotation / np.linalg.norm(rotation, axis=-1, keepdims=True))
+
+
 def main():
     for name, _ in cases_1_0():
         if not (HERE / f"{name}.akc").exists():
             raise SystemExit(f"{name}.akc (version 1.0) is missing: restore it from git, it cannot be remade")
-    for name, kwargs in cases_2_0():
+    for name, kwargs in (*cases_2_0(), *cases_3_0()):
         path = HERE / f"{name}.akc"
         if path.exists():
             continue  # committed conformance files are never rewritten

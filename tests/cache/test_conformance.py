@@ -1,4 +1,4 @@
-"""The committed conformance files (versions 1.0 and 2.0) keep decoding to their committed arrays, forever."""
+"""The committed conformance files (versions 1.0, 2.0 and 3.0) keep decoding to their committed arrays, forever."""
 
 import struct
 from pathlib import Path
@@ -27,13 +27,17 @@ def test_conformance_folder_is_populated():
 def test_both_versions_and_both_face_methods_are_covered():
     # 1.0 files use the delta FACE method (first byte = plane count 1..4); 2.0 files named v2_*
     # the cache method (0x81). A 1.0 file rewritten by a newer encoder would fail here.
+    # 3.0 files named v3_* (the WELD chunk) use the cache method too.
     for path in FILES:
         major, method = file_version(path)
         if path.stem.startswith("v2_"):
             assert (major, method) == (2, 0x81), path.name
+        elif path.stem.startswith("v3_"):
+            assert (major, method) == (3, 0x81), path.name
         else:
             assert major == 1 and 1 <= method <= 4, path.name
     assert sum(p.stem.startswith("v2_") for p in FILES) >= 6
+    assert sum(p.stem.startswith("v3_") for p in FILES) >= 3
 
 
 @pytest.mark.parametrize("path", FILES, ids=[p.stem for p in FILES])
