@@ -161,6 +161,9 @@ def info(input_path, as_json, groups):
     click.echo(f"{data['path']}: akc version {data['version']}")
     click.echo(f"  frames {data['frames']}, vertices {data['vertices']}, triangles {data['triangles']}, "
                f"keyframe interval {data['keyframe_interval'] or 'all'} ({data['group_count']} groups)")
+    if data["weld"]:
+        click.echo(f"  welded: positions of {data['weld']['coded_vertices']} representatives stored, "
+                   f"{data['weld']['duplicates']} duplicate vertices decoded from them")
     click.echo(f"  grid {data['bits']} bits, step {data['grid_step']:.6g}, bbox {data['bbox_lo']} .. {data['bbox_hi']}")
     click.echo(f"  error bound {data['error_bound']:.6g} per coordinate "
                f"({data['error_bound_relative']:.3g} of the bbox diagonal)")

@@ -323,3 +323,17 @@ def test_parallel_encoder_welds_a_sliceable_source_to_the_serial_bytes(tmp_path)
     parallel.encode_parallel(tmp_path / "it.akc", iter([positions[:5], positions[5:]]), faces,
                              bounds=bounding_box(positions), normals=frame_normals, keyframe_interval=4)
     assert (tmp_path / "it.akc").read_bytes() == (tmp_path / "unwelded.akc").read_bytes()
+
+
+def test_info_shows_the_weld(tmp_path):
+    from click.testing import CliRunner
+
+    from animkit_cli.main import cli
+
+    cube, faces, _, _ = split_cube()
+    cache.encode(tmp_path / "w.akc", turning(cube, 3), faces)
+    result = CliRunner().invoke(cli, ["info", str(tmp_path / "w.akc"), "--no-groups"])
+    assert result.exit_code == 0, result.output
+    assert "akc version 3.0" in result.output
+    assert "welded: positions of 8 representatives stored, 16 duplicate vertices" in result.output
+    assert "weld " in result.output.split("sizes:")[1]   # the WELD chunk's bytes
