@@ -1,7 +1,8 @@
 """`animkit bench codec`: the .akc codec against the tools users have today, in the same run.
 
 Per sequence (horse first 24 frames — its 48 frames are two identical cycles, so 24 is the fair
-figure —, horse 48, samba) and setting (bits 11, 14, 16; each predictor forced; keyframe
+figure —, horse 48, samba, and CesiumMan's 48-frame bake: a smooth glTF character whose UV seams
+split its vertices, so it is welded) and setting (bits 11, 14, 16; each predictor forced; keyframe
 interval 8, 32, 0): ratio (raw float32 bytes / file bytes), max error as a fraction of the
 bounding-box diagonal, encode and decode MB/s of raw float32. Anchors on the same grid: zstd-19 of
 the raw float32; frame deltas + zigzag + byte planes + zstd-19; meshoptimizer's vertex codec on
@@ -42,9 +43,24 @@ def _optional(name):
         return None
 
 
+def cesium_man(data_dir):
+    """CesiumMan baked by animkit.io.usd (48 frames, 3273 vertices) and its triangles, or (None,
+    why it is skipped): it needs usd-core and the shared file."""
+    path = Path(data_dir) / "usd" / "CesiumMan.usdz"
+    if not path.exists():
+        return None, f"cesium-48 skipped: {path} is absent"
+    try:
+        from animkit.io import usd
+    except ImportError as exc:
+        return None, f"cesium-48 skipped: USD is not available ({exc})"
+    positions = next(iter(usd.bake(path).values()))
+    return (positions, np.asarray(usd.load(path).meshes[0].faces)), None
+
+
 def sequences(data_dir, quick):
+    """(name, positions, faces) of every sequence found, and notes on those skipped."""
     path = Path(data_dir) / "caches"
-    out = []
+    out, notes = [], []
     horse, samba = path / "horse_gallop.npz", path / "samba.npz"
     if horse.exists():
         d = np.load(horse)
@@ -55,7 +71,12 @@ def sequences(data_dir, quick):
         d = np.load(samba)
         out.append(("samba" if not quick else "samba-48", d["positions"] if not quick else d["positions"][:48],
                     d["faces"]))
-    return out
+    cesium, why = cesium_man(data_dir)
+    if cesium is not None:
+        out.append(("cesium-48", *cesium))
+    else:
+        notes.append(why)
+    return out, notes
 
 
 class Measure:
@@ -198,19 +219,21 @@ def animkit_method(m, faces, folder, threads=None, **options):
 def run(*, data_dir, quick, report):
     meshopt, draco = _optional("meshoptimizer"), _optional("DracoPy")
     repeat = 1 if quick else 3
-    seqs = sequences(data_dir, quick)
+    seqs, skipped = sequences(data_dir, quick)
     columns = ["sequence", "method", "bits", "predictor", "keyframe interval", "ratio",
                "max error / diagonal", "encode MB/s", "decode MB/s"]
     main = Table("codec: animkit vs anchors (same grid, same run)", columns)
     sweep = Table("codec: predictors and keyframe intervals (16 bits)", columns)
     goals = Table("codec: issue 4 goals (16 bits, keyframe interval 32)",
                   ["sequence", "animkit ratio", "best anchor", "anchor ratio", "× best anchor (goal ≥ 1.5)",
-                   "ratio vs raw (goal ≥ 10 smooth)", "decode MB/s", "zstd raw decompress MB/s",
+                   "ratio vs raw (goal ≥ 10 smooth)", "ratio unwelded (2.0)", "ratio, one group", "decode MB/s",
+                   "zstd raw decompress MB/s",
                    "decode / zstd (goal ≥ 0.5)", "encode MB/s (goal ≥ 10)", "decode / zstd, 1 thread",
                    "encode MB/s, 1 thread"])
     threads = default_threads()
     if not seqs:
         main.notes.append(f"no sequences found under {Path(data_dir) / 'caches'}")
+    goals.notes += skipped
     if meshopt is None or draco is None:
         main.notes.append("meshoptimizer and/or DracoPy missing: install animkit[bench] for every anchor")
     bits_list = (16,) if quick else (11, 14, 16)
@@ -255,7 +278,9 @@ def run(*, data_dir, quick, report):
                                            level=DEFAULT_LEVEL) for t in (threads, 1)]
             ours_dec, serial_dec, zstd_dec = interleaved_decode_mb(m, goal_methods + [anchor_zstd_raw(m)])
             ours_enc, serial_enc = interleaved_mb(m, [enc for enc, _ in goal_methods], max(GOAL_ENCODE_ROUNDS, repeat))
-            goals.add(name, ours[0], best, anchors[best][0], ours[0] / anchors[best][0], ours[0],
+            unwelded = m.raw / animkit_method(m, faces, folder, bits=16, keyframe_interval=32, weld=False)[0]()
+            one_group = m.raw / animkit_method(m, faces, folder, bits=16, keyframe_interval=0)[0]()
+            goals.add(name, ours[0], best, anchors[best][0], ours[0] / anchors[best][0], ours[0], unwelded, one_group,
                       ours_dec, zstd_dec, ours_dec / zstd_dec, ours_enc, serial_dec / zstd_dec, serial_enc)
     main.notes += [
         "ratio = raw float32 bytes / compressed bytes (animkit: the whole file, connectivity included; "
@@ -267,6 +292,9 @@ def run(*, data_dir, quick, report):
         "the traversal; the anchors work in memory",
     ]
     goals.notes += ["horse-48 repeats its 24-frame cycle exactly; horse-24 is the fair horse figure",
+                    "ratio unwelded: the same encode with weld=False (a 2.0 file); on a mesh without coincident "
+                    "vertices (horse, samba) it is the same file, on cesium-48 the weld's gain; ratio, one group: "
+                    "keyframe interval 0",
                     f"decode columns: animkit's whole-file decode and the zstd anchor's decompression alternated "
                     f"{3 * DECODE_REPEAT} times, medians (the other tables time each method on its own); encode "
                     f"columns: {threads} thread(s) and 1 thread alternated {max(GOAL_ENCODE_ROUNDS, repeat)} times, medians",
