@@ -337,3 +337,20 @@ def test_info_shows_the_weld(tmp_path):
     assert "akc version 3.0" in result.output
     assert "welded: positions of 8 representatives stored, 16 duplicate vertices" in result.output
     assert "weld " in result.output.split("sizes:")[1]   # the WELD chunk's bytes
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_welded_file_reads_by_frame_slice_and_stream_like_the_whole_decode(tmp_path, threads):
+    cube, faces, _, _ = split_cube()
+    cache.encode(tmp_path / "w.akc", turning(cube, 10), faces, keyframe_interval=4)
+    whole = cache.decode(tmp_path / "w.akc", threads=threads)
+    with cache.CacheReader(tmp_path / "w.akc", threads=threads) as reader:
+        np.testing.assert_array_equal(reader[5], whole[5])
+        np.testing.assert_array_equal(reader[[9, 0, 4]], whole[[9, 0, 4]])
+        np.testing.assert_array_equal(reader[2:7], whole[2:7])
+        np.testing.assert_array_equal(np.stack(list(reader)), whole)
+        # Normals recomputed (none stored) over the caller's triangles, not the welded ones: on
+        # the split cube each face's 4 vertices get that face's normal, -x for face 0 in frame 0
+        # (unturned). Corners are off their grid points by at most half a step (~1e-5 of a unit
+        # edge), which tilts a normal by about as much: 1e-3 is a safe bound.
+        np.testing.assert_allclose(reader.normals(0)[0, :4], np.tile([-1.0, 0, 0], (4, 1)), atol=1e-3)
