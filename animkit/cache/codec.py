@@ -285,11 +285,12 @@ class ParsedGroup:
     motion_sums: np.ndarray | None = None
 
 
-def decode_group(payload, header, tables, expected_first, expected_count, *, threads=1):
+def decode_group(payload, header, tables, expected_first, expected_count, *, threads=1, normal_order=None):
     """Inverse of encode_group, validating every field before it allocates. The compiled decoder
-    splits the group's frames between ``threads`` threads (the output does not depend on it)."""
+    splits the group's frames between ``threads`` threads (the output does not depend on it);
+    ``normal_order`` as reconstruct_group's (a welded file with normals)."""
     return reconstruct_group(parse_group(payload, header, expected_first, expected_count), header, tables,
-                             threads=threads)
+                             threads=threads, normal_order=normal_order)
 
 
 def parse_group(payload, header, expected_first, expected_count):
