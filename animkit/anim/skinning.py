@@ -19,7 +19,8 @@ Shared contract of ``lbs``, ``dqs`` and ``cor``:
 How the work is organised: with the compiled kernels (``animkit/native/_skin.c``, the default
 when built) each call is one fused pass per vertex over its non-zero influences (the plan's CSR
 ``csr``), all frames at once, in the points' dtype; the joints' matrices, (dual) quaternions and
-stretches are prepared here per call. The NumPy path below is the reference and the fallback
+stretches are prepared here per call, except CoR's: its kernel takes the transforms as given
+and makes its own joint data (``_compiled_cor``). The NumPy path below is the reference and the fallback
 (``ANIMKIT_NO_NATIVE=1`` or no compiler); tests compare the two.
 
 The NumPy path: a *plan* of the influences is built once and memoized (keyed by a
@@ -238,6 +239,9 @@ class SkinPlan:
     csr: tuple                  # the compiled kernels' influences: row starts (V + 1,) int64,
                                 # compact joints (nnz,) int32, pivot (V,) int32, weights (nnz,)
                                 # float64 and float32 (a kernel computes in the points' type)
+    pairs: tuple                # (joint, pivot) pairs of the multi-influence vertices' influences:
+                                # the pair of each CSR influence (nnz,) int32 (-1 for single-
+                                # influence vertices) and the pairs (P, 2) int32
 
     @property
     def multi_vertices(self) -> np.ndarray:
@@ -369,10 +373,21 @@ def _new_plan(key, idx, given, joint_count, normalize_weights):
            np.ascontiguousarray(dense[rows, cols]), dense[rows, cols].astype(np.float32))
     plan = SkinPlan(key, v, joints, dense, perm, bounds, dense[single, pivot[single]],
                     slice(single.size, single.size + multi.size), tuple(groups), tuple(group_weights), weightless,
-                    inverse, multi_t, _alignment_tree(np.abs(dense[multi])), csr)
-    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights, *csr):
+                    inverse, multi_t, _alignment_tree(np.abs(dense[multi])), csr, _pairs(rows, cols, pivot, count))
+    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights, *csr, *plan.pairs):
         a.flags.writeable = False
     return _remember(_PLANS, key, plan, (idx, given))
+
+
+def _pairs(rows, cols, pivot, count):
+    """SkinPlan.pairs of the influences (row, joint) in CSR order: a compiled kernel aligns each
+    pair's quaternion to its pivot's hemisphere once per frame, not once per vertex and frame."""
+    blended = count[rows] >= 2
+    keys = np.stack([cols[blended], pivot[rows[blended]]], axis=1)
+    pairs, which = np.unique(keys, axis=0, return_inverse=True)
+    pair = np.full(rows.size, -1, np.int32)
+    pair[blended] = which.reshape(-1)
+    return pair, np.ascontiguousarray(pairs, dtype=np.int32).reshape(-1, 2)
 
 
 def _alignment_tree(w):
@@ -899,15 +914,24 @@ def _numpy_dqs(plan, p, m, n):
 # center-of-rotation skinning
 
 
-def _check_centers(centers, count):
-    c = np.asarray(centers, dtype=np.float64)
+def _center_array(centers, count):
+    """``centers`` (V, 3) as contiguous float64, its shape checked (its values: see below)."""
+    c = np.ascontiguousarray(centers, dtype=np.float64)
     if c.shape != (count, 3):
         raise InputError(f"centers: expected shape ({count}, 3) (one per point, NaN for none), got {c.shape}")
+    return c
+
+
+def _bad_center(c, v):
+    return InputError(f"centers: vertex {v} is {c[v].tolist()}; expected a finite point or all NaN")
+
+
+def _check_centers(c):
+    """Raises unless every row of ``c`` is finite or all NaN (the compiled kernel checks the
+    same itself, see ``_compiled_cor``)."""
     partial = np.isnan(c).any(axis=1) & ~np.isnan(c).all(axis=1)
     if partial.any() or np.isinf(c).any():
-        v = int(np.flatnonzero(partial | np.isinf(c).any(axis=1))[0])
-        raise InputError(f"centers: vertex {v} is {c[v].tolist()}; expected a finite point or all NaN")
-    return c
+        raise _bad_center(c, int(np.flatnonzero(partial | np.isinf(c).any(axis=1))[0]))
 
 
 def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normalize_weights=False):
@@ -920,25 +944,35 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
     ``points`` and ``normals`` are (V, 3), or (F, V, 3) when they differ per frame (then with
     ``skin_xforms`` (F, J, 4, 4) of the same F, or one (J, 4, 4) set for every frame)."""
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
-    c = _check_centers(centers, p.shape[-2])
+    c = _center_array(centers, p.shape[-2])
     if _native is not None:
         return frames_result(*_compiled_cor(plan, p, m, n, c), single_frame, unit_normals=True)
+    _check_centers(c)
     return frames_result(*_numpy_cor(plan, p, m, n, c), single_frame)
 
 
 def _compiled_cor(plan, p, m, n, c):
-    """CoR by the compiled kernel: (points, normals or None)."""
-    rot, _ = _joint_rotations(m)
-    quats = _joint_quaternions(plan, rot)
+    """CoR by the compiled kernel: (points, normals or None). The kernel takes the transforms
+    as they are and prepares its joint data itself (the [A t] rows, the rotation quaternions by
+    quat.from_matrix's arithmetic, aligned per pivot pair) and checks the centers (``_check_centers``'s
+    rule); only when a joint scales or shears are the quaternions made here, from its polar
+    decomposition's rotation (``_joint_rotations``), and the kernel called again."""
     normal_mats = None if n is None else _frame_minor(xform.normal_matrix(m), p.dtype)
     src, points_per_frame = _vertex_arrays(p, p.dtype)
     nsrc, normals_per_frame = _vertex_arrays(n, p.dtype)
     shape = (m.shape[0], plan.vertex_count, 3)
     out = np.empty(shape, p.dtype)
     out_n = None if n is None else np.empty(shape, p.dtype)
-    _native.center_of_rotation(*_kernel_args(plan, m, p.dtype), src, points_per_frame, nsrc, normals_per_frame,
-                               out, out_n, p.dtype == np.float64, _frame_minor(m[..., :3, :], p.dtype),
-                               _frame_minor(quats, p.dtype), normal_mats, np.ascontiguousarray(c, dtype=p.dtype))
+    m = np.ascontiguousarray(m)
+    head = (*_kernel_args(plan, m, p.dtype), src, points_per_frame, nsrc, normals_per_frame, out, out_n,
+            p.dtype == np.float64, m)
+    tail = (*plan.pairs, normal_mats, c, RIGID_TOLERANCE)
+    status = _native.center_of_rotation(*head, None, *tail)
+    if status == -2:  # a joint that is not a rotation (or a reflection: from_matrix names it)
+        rot, _ = _joint_rotations(m)
+        status = _native.center_of_rotation(*head, np.ascontiguousarray(_joint_quaternions(plan, rot)), *tail)
+    if status >= 0:
+        raise _bad_center(c, status)
     return out, out_n
 
 

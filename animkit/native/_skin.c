@@ -18,6 +18,7 @@
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 typedef struct {
@@ -243,6 +244,46 @@ static inline void rotate_##T(const T *restrict q, const T *restrict v, T *restr
     dual_quaternion_apply_##T(q, no_translation_##T, v, out, fb);                                                       \
 }                                                                                                                       \
                                                                                                                         \
+/* acc[c] += w r[c] for ``width`` components over the frames of the block. */                                       \
+static inline void add_scaled_##T(T *restrict acc, int width, const T *restrict r, Py_ssize_t F, T w, int fb)          \
+{                                                                                                                       \
+    for (int c = 0; c < width; c++)                                                                                     \
+        for (int i = 0; i < fb; i++) acc[c * FB + i] += w * r[c * F + i];                                               \
+}                                                                                                                       \
+                                                                                                                        \
+/* acc += R(q) d for a d that is the same in every frame: rotate's formula, d + s (w c + q_v × c),                      \
+ * c = q_v × d, s = 2/|q|^2 (exact for any non-zero q; a zero q leaves d as it is). */                                  \
+static inline void rotate_add_at_##T(const T *restrict q, const T d[3], T *restrict acc, int fb)                        \
+{                                                                                                                       \
+    const T d0 = d[0], d1 = d[1], d2 = d[2];                                                                            \
+    for (int i = 0; i < fb; i++) {                                                                                      \
+        const T x = q[i], y = q[FB + i], z = q[2 * FB + i], w = q[3 * FB + i];                                          \
+        const T n2 = x * x + y * y + z * z + w * w;                                                                     \
+        const T s = 2 / (n2 + (n2 == 0));                                                                               \
+        const T c0 = y * d2 - z * d1, c1 = z * d0 - x * d2, c2 = x * d1 - y * d0;                                       \
+        const T f0 = y * c2 - z * c1, f1 = z * c0 - x * c2, f2 = x * c1 - y * c0;                                       \
+        acc[i] += s * (w * c0 + f0) + d0;                                                                               \
+        acc[FB + i] += s * (w * c1 + f1) + d1;                                                                          \
+        acc[2 * FB + i] += s * (w * c2 + f2) + d2;                                                                      \
+    }                                                                                                                   \
+}                                                                                                                       \
+                                                                                                                        \
+/* acc += R(q) d for one d per frame (per-frame points). */                                                             \
+static inline void rotate_add_##T(const T *restrict q, const T *restrict d, T *restrict acc, int fb)                   \
+{                                                                                                                       \
+    for (int i = 0; i < fb; i++) {                                                                                      \
+        const T x = q[i], y = q[FB + i], z = q[2 * FB + i], w = q[3 * FB + i];                                          \
+        const T d0 = d[i], d1 = d[FB + i], d2 = d[2 * FB + i];                                                          \
+        const T n2 = x * x + y * y + z * z + w * w;                                                                     \
+        const T s = 2 / (n2 + (n2 == 0));                                                                               \
+        const T c0 = y * d2 - z * d1, c1 = z * d0 - x * d2, c2 = x * d1 - y * d0;                                       \
+        const T f0 = y * c2 - z * c1, f1 = z * c0 - x * c2, f2 = x * c1 - y * c0;                                       \
+        acc[i] += s * (w * c0 + f0) + d0;                                                                               \
+        acc[FB + i] += s * (w * c1 + f1) + d1;                                                                          \
+        acc[2 * FB + i] += s * (w * c2 + f2) + d2;                                                                      \
+    }                                                                                                                   \
+}                                                                                                                       \
+                                                                                                                        \
 /* n through the inverse transpose of the 3x3 matrices a (9, FB) (cofactors / det). Returns 0                           \
  * if one is singular by animkit.math.xform's test (|det| <= 1e-14 max|a|^3, det finite): the                           \
  * caller then reports the error through the NumPy path. */                                                             \
@@ -314,25 +355,35 @@ MATH(double)
 #define VB 32
 
 /* The body runs for every vertex v (influences [first, last)) of every block of frames
- * [f0, f0 + fb); it leaves its results in ``tile`` (and ``tile_n``), copied out per block. */
-#define FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, ...)                                       \
+ * [f0, f0 + fb); it leaves its results in ``tile`` (and ``tile_n``), copied out per block. Its
+ * frame loops run over ``lanes`` frames: fb, a constant in full blocks (the loops unroll).
+ * With ``padded`` joint data (rows rounded up to whole blocks of 8 frames, see PADDED_FRAMES)
+ * a last, partial block computes a constant 8 or FB lanes too, of which fb are stored. */
+#define VERTICES(in, ...)                                                                           \
+    (void)lanes;                                                                                    \
+    for (Py_ssize_t v = v0; v < v1; v++) {                                                          \
+        const int64_t first = (in)->start[v], last = (in)->start[v + 1];                            \
+        __VA_ARGS__                                                                                 \
+    }
+#define FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, padded, ...)                               \
     const Py_ssize_t F = (in)->frames, vo = (in)->vertices * 3;                                     \
     T tile[FB * VB * 3], tile_n[FB * VB * 3];                                                       \
     for (Py_ssize_t f0 = 0; f0 < F; f0 += FB) {                                                     \
         const int fb = F - f0 < FB ? (int)(F - f0) : FB;                                            \
         for (Py_ssize_t v0 = 0; v0 < (in)->vertices; v0 += VB) {                                    \
             const Py_ssize_t v1 = v0 + VB < (in)->vertices ? v0 + VB : (in)->vertices;              \
-            if (fb == FB) { /* a full block: every frame loop has a constant trip count */          \
-                const int fb = FB;                                                                  \
-                for (Py_ssize_t v = v0; v < v1; v++) {                                              \
-                    const int64_t first = (in)->start[v], last = (in)->start[v + 1];                \
-                    __VA_ARGS__                                                                     \
-                }                                                                                   \
+            if (fb == FB) {                                                                         \
+                const int fb = FB, lanes = FB;                                                      \
+                VERTICES(in, __VA_ARGS__)                                                           \
+            } else if ((padded) && fb <= 8) {                                                       \
+                const int lanes = 8;                                                                \
+                VERTICES(in, __VA_ARGS__)                                                           \
+            } else if (padded) {                                                                    \
+                const int lanes = FB;                                                               \
+                VERTICES(in, __VA_ARGS__)                                                           \
             } else {                                                                                \
-                for (Py_ssize_t v = v0; v < v1; v++) {                                              \
-                    const int64_t first = (in)->start[v], last = (in)->start[v + 1];                \
-                    __VA_ARGS__                                                                     \
-                }                                                                                   \
+                const int lanes = fb;                                                               \
+                VERTICES(in, __VA_ARGS__)                                                           \
             }                                                                                       \
             for (int i = 0; i < fb; i++) {                                                          \
                 memcpy((out) + (f0 + i) * vo + 3 * v0, tile + i * VB * 3, (size_t)(v1 - v0) * 3 * sizeof(T)); \
@@ -342,6 +393,9 @@ MATH(double)
             }                                                                                       \
         }                                                                                           \
     }
+
+/* Frames rounded up to a whole number of 8-frame blocks: the padded row length. */
+#define PADDED_FRAMES(F) (((F) + 7) / 8 * 8)
 
 /* A joint's entries at frame f0 (``C`` entries per joint). */
 #define JOINT(data, C, j) ((data) + (Py_ssize_t)(j) * (C) * F + f0)
@@ -354,7 +408,7 @@ MATH(double)
         T *const out_n = NULL; /* one output */                                                     \
         T x[3 * FB], y[3 * FB];                                                                \
         const T *wt = in->weight;                                                                   \
-        FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, {                                          \
+        FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, 0, {                                          \
             const T *at = x; /* the point of every frame, or NULL: one per frame in x */       \
             if (pstride == 0) {                                                                     \
                 x[0] = p[3 * v], x[1] = p[3 * v + 1], x[2] = p[3 * v + 2];                          \
@@ -392,7 +446,7 @@ MATH(double)
         T nx[3 * FB] = {0}, ns[3 * FB] = {0}, ny[3 * FB] = {0};                                \
         int regular = 1;                                                                            \
         const T *wt = in->weight;                                                                   \
-        FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, {                                                         \
+        FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, 0, {                                                         \
             LOAD(x, p, pstride);                                                                    \
             if (n != NULL) { LOAD(nx, n, nstride); }                                                \
             if (last == first) {                                                                    \
@@ -438,49 +492,213 @@ MATH(double)
         return regular;                                                                             \
     }
 
+/* ----- per-call joint data of the CoR kernel ------------------------------------------------
+ *
+ * The kernel takes the used joints' skinning transforms as given, (F, J, 4, 4) double, and
+ * prepares here, once per call, what its vertices read: the [A t] rows frame-minor in T, and
+ * per (joint, pivot) pair of the influences the joint's rotation quaternion flipped into the
+ * pivot's hemisphere (Kavan et al.'s antipodality rule: q and -q are one rotation), so that no
+ * vertex-frame tests a hemisphere. The pairs (joint of influence e, pivot of its vertex) come
+ * from the skin plan; there are few (CesiumMan: 91 for 7645 influences). */
+
+typedef struct {
+    const double *xforms;   /* (F, J, 4, 4) row-major */
+    const double *quats;    /* (F, J, 4) rotation quaternions, or NULL: computed from xforms */
+    const int32_t *pair;    /* (nnz,) pair of influence e, in [0, count) */
+    const int32_t *pairs;   /* (count, 2) joint, pivot */
+    Py_ssize_t count;
+    double tolerance;       /* skinning.RIGID_TOLERANCE */
+} Joints;
+
+/* Every pair index the kernel reads (those of vertices with two or more influences) and every
+ * pair's joints in range. */
+static int check_pairs(const Influences *in, const Joints *j)
+{
+    for (Py_ssize_t v = 0; v < in->vertices; v++) {
+        if (in->start[v + 1] - in->start[v] < 2) continue;
+        for (int64_t e = in->start[v]; e < in->start[v + 1]; e++) {
+            if (j->pair[e] < 0 || j->pair[e] >= j->count) {
+                PyErr_SetString(PyExc_ValueError, "_skin: pair index out of range");
+                return 0;
+            }
+        }
+    }
+    for (Py_ssize_t p = 0; p < 2 * j->count; p++) {
+        if (j->pairs[p] < 0 || j->pairs[p] >= in->joints) {
+            PyErr_SetString(PyExc_ValueError, "_skin: pair joint out of range");
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* The first vertex whose center is neither finite nor all NaN (a NaN row means "no center"), or -1. */
+static Py_ssize_t first_bad_center(const double *c, Py_ssize_t vertices)
+{
+    for (Py_ssize_t v = 0; v < vertices; v++) {
+        const int nans = isnan(c[3 * v]) + isnan(c[3 * v + 1]) + isnan(c[3 * v + 2]);
+        if ((nans != 0 && nans != 3) || isinf(c[3 * v]) || isinf(c[3 * v + 1]) || isinf(c[3 * v + 2])) return v;
+    }
+    return -1;
+}
+
+/* The rotation quaternion of the 3x3 part of a row-major 4x4 ``a`` that is a rotation within
+ * ``tolerance`` (max |A^T A - I|, the test of skinning._joint_rotations, and det > 0), by
+ * quat.from_matrix's arithmetic: the largest component from its square (eqs. 4.47-4.51, the
+ * "1" taken as cbrt(det)), the others from off-diagonal sums and differences, normalized.
+ * Returns 0 (q untouched) for any other matrix, NaN included. */
+static int rotation_quaternion(const double *a, double tolerance, double q[4])
+{
+    const double m00 = a[0], m01 = a[1], m02 = a[2], m10 = a[4], m11 = a[5], m12 = a[6];
+    const double m20 = a[8], m21 = a[9], m22 = a[10];
+    const double g00 = m00 * m00 + m10 * m10 + m20 * m20, g11 = m01 * m01 + m11 * m11 + m21 * m21;
+    const double g22 = m02 * m02 + m12 * m12 + m22 * m22, g01 = m00 * m01 + m10 * m11 + m20 * m21;
+    const double g02 = m00 * m02 + m10 * m12 + m20 * m22, g12 = m01 * m02 + m11 * m12 + m21 * m22;
+    if (!(fabs(g00 - 1) <= tolerance && fabs(g11 - 1) <= tolerance && fabs(g22 - 1) <= tolerance &&
+          fabs(g01) <= tolerance && fabs(g02) <= tolerance && fabs(g12) <= tolerance))
+        return 0;
+    const double det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20);
+    if (!(det > 0)) return 0; /* a reflection: quat.from_matrix names it */
+    const double one = cbrt(det), trace = m00 + m11 + m22;
+    const double wx = m21 - m12, wy = m02 - m20, wz = m10 - m01, xy = m01 + m10, xz = m02 + m20, yz = m12 + m21;
+    const int big_x = m00 > m11 && m00 > m22 && m00 > trace;
+    const int big_y = !big_x && m11 > m22 && m11 > trace;
+    const int big_z = !big_x && !big_y && m22 > trace;
+    if (big_x) {
+        q[0] = one + m00 - m11 - m22, q[1] = xy, q[2] = xz, q[3] = wx;
+    } else if (big_y) {
+        q[0] = xy, q[1] = one - m00 + m11 - m22, q[2] = yz, q[3] = wy;
+    } else if (big_z) {
+        q[0] = xz, q[1] = yz, q[2] = one - m00 - m11 + m22, q[3] = wz;
+    } else {
+        q[0] = wx, q[1] = wy, q[2] = wz, q[3] = one + trace;
+    }
+    const double norm = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    for (int c = 0; c < 4; c++) q[c] /= norm;
+    return 1;
+}
+
+/* Into ``m`` (J, 12, Fp) the [A t] rows and into ``aligned`` (count, 4, Fp) the pairs' aligned
+ * quaternions, in T, rows padded with zeros from F to Fp = PADDED_FRAMES(F); ``rot`` is work
+ * space (J, 4, F) for the quaternions in double. Returns 0 if a quaternion is to be computed
+ * here and a joint is not a rotation. */
+#define PREPARE_JOINTS(T)                                                                           \
+    static int prepare_joints_##T(const Joints *jd, Py_ssize_t J, Py_ssize_t F, T *m, T *aligned,   \
+                                  double *rot)                                                      \
+    {                                                                                               \
+        const Py_ssize_t Fp = PADDED_FRAMES(F);                                                     \
+        memset(m, 0, sizeof(T) * (size_t)(J * 12 * Fp));                                            \
+        memset(aligned, 0, sizeof(T) * (size_t)(jd->count * 4 * Fp));                               \
+        for (Py_ssize_t f = 0; f < F; f++)                                                          \
+            for (Py_ssize_t j = 0; j < J; j++) {                                                    \
+                const double *a = jd->xforms + (f * J + j) * 16;                                    \
+                for (int c = 0; c < 12; c++) m[(j * 12 + c) * Fp + f] = (T)a[c];                    \
+                double q[4] = {0, 0, 0, 0};                                                         \
+                if (jd->quats != NULL) {                                                            \
+                    for (int c = 0; c < 4; c++) q[c] = jd->quats[(f * J + j) * 4 + c];              \
+                } else if (jd->count && !rotation_quaternion(a, jd->tolerance, q)) {                \
+                    return 0;                                                                       \
+                }                                                                                   \
+                for (int c = 0; c < 4 && jd->count; c++) rot[(j * 4 + c) * F + f] = q[c];           \
+            }                                                                                       \
+        for (Py_ssize_t p = 0; p < jd->count; p++) {                                                \
+            const double *q = rot + jd->pairs[2 * p] * 4 * F, *r = rot + jd->pairs[2 * p + 1] * 4 * F; \
+            T *out = aligned + p * 4 * Fp;                                                          \
+            for (Py_ssize_t f = 0; f < F; f++) {                                                    \
+                const double side = q[f] * r[f] + q[F + f] * r[F + f] + q[2 * F + f] * r[2 * F + f] + \
+                                    q[3 * F + f] * r[3 * F + f];                                    \
+                const double s = q != r && side < 0 ? -1 : 1;                                       \
+                for (int c = 0; c < 4; c++) out[c * Fp + f] = (T)(s * q[c * F + f]);                \
+            }                                                                                       \
+        }                                                                                           \
+        return 1;                                                                                   \
+    }
+
 /* CoR (Le & Hodgins 2016): a vertex with two or more influences and a center p* (not NaN) moves
  * to LBS(p*) + R(q)(v - p*), q the pivot-aligned blend of the joints' rotation quaternions
  * (one pass over the influences blends both), and its normal rotates by q; every other vertex
- * is skinned by LBS (normals by the blended inverse transposes). Normals are renormalized. */
+ * is skinned by LBS (normals by the blended inverse transposes). Normals are renormalized.
+ * ``m`` (J, 12, Fp) [A t] and ``aligned`` (P, 4, Fp) come from prepare_joints: influence e
+ * blends the quaternion of its (joint, pivot) pair ``pair[e]``, already in the pivot's
+ * hemisphere, so the blend is 4 multiply-adds per influence and frame. Bind-pose points
+ * (pstride 0) make v - p* one constant per vertex: nothing is loaded per frame but the joints'
+ * data. The padded rows let every block compute a constant number of lanes. */
 #define CENTER_OF_ROTATION(T)                                                                       \
-    static void center_of_rotation_##T(const Influences *in, const T *m, const T *quats,  \
-                                       const T *normal_m, const T *centers, const T *p,   \
-                                       Py_ssize_t pstride, const T *n, Py_ssize_t nstride, T *out,  \
-                                       T *out_n)                                                    \
+    static void cor_vertices_##T(const Influences *in, const int32_t *pair, const T *m,             \
+                                 const T *aligned, const T *normal_m, const double *centers,        \
+                                 const T *p, Py_ssize_t pstride, const T *n, Py_ssize_t nstride,    \
+                                 T *out, T *out_n)                                                  \
     {                                                                                               \
-        T x[3 * FB], y[3 * FB], q[4 * FB], d[3 * FB], r[3 * FB];                              \
-        T nx[3 * FB] = {0}, ny[3 * FB] = {0};                                                  \
+        T x[3 * FB] = {0}, y[3 * FB], q[4 * FB], d[3 * FB];                                         \
+        T nx[3 * FB] = {0}, ny[3 * FB] = {0};                                                       \
         const T *wt = in->weight;                                                                   \
-        FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, {                                                         \
-            const T *c = centers + 3 * v;                                                      \
-            LOAD(x, p, pstride);                                                                    \
+        const Py_ssize_t Fp = PADDED_FRAMES(in->frames);                                            \
+        FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, 1, {                                       \
+            const double *cv = centers + 3 * v;                                                     \
+            const T at[3] = {p[3 * v], p[3 * v + 1], p[3 * v + 2]}; /* bind pose (pstride 0) */     \
             if (n != NULL) { LOAD(nx, n, nstride); }                                                \
-            zero_##T(y, 3);                                                                             \
-            if (last - first >= 2 && !isnan(c[0])) {                                                \
-                const T *pivot = JOINT(quats, 4, in->pivot[v]);                                \
-                for (int k = 0; k < 3; k++)                                                         \
-                    for (int i = 0; i < fb; i++) d[k * FB + i] = x[k * FB + i] - c[k];              \
-                zero_##T(q, 4);                                                                         \
+            zero_##T(y, 3);                                                                         \
+            if (last - first >= 2 && !isnan(cv[0])) {                                               \
+                const T c[3] = {(T)cv[0], (T)cv[1], (T)cv[2]};                                      \
+                zero_##T(q, 4);                                                                     \
                 for (int64_t e = first; e < last; e++) {                                            \
-                    add_affine_at_##T(y, JOINT(m, 12, in->joint[e]), F, wt[e], c, fb);          \
-                    add_aligned_##T(q, 4, JOINT(quats, 4, in->joint[e]), pivot, F, wt[e], fb);  \
+                    add_affine_at_##T(y, m + in->joint[e] * 12 * Fp + f0, Fp, wt[e], c, lanes);     \
+                    add_scaled_##T(q, 4, aligned + pair[e] * 4 * Fp + f0, Fp, wt[e], lanes);        \
                 }                                                                                   \
-                rotate_##T(q, d, r, fb);                                                                \
-                for (int i = 0; i < 3 * FB; i++) y[i] += r[i];                                                             \
-                if (n != NULL) rotate_##T(q, nx, ny, fb);                                            \
+                if (pstride == 0) {                                                                 \
+                    const T offset[3] = {at[0] - c[0], at[1] - c[1], at[2] - c[2]};                 \
+                    rotate_add_at_##T(q, offset, y, lanes);                                         \
+                } else {                                                                            \
+                    LOAD(x, p, pstride);                                                            \
+                    for (int k = 0; k < 3; k++)                                                     \
+                        for (int i = 0; i < lanes; i++) d[k * FB + i] = x[k * FB + i] - c[k];       \
+                    rotate_add_##T(q, d, y, lanes);                                                 \
+                }                                                                                   \
+                if (n != NULL) rotate_##T(q, nx, ny, lanes);                                        \
             } else {                                                                                \
-                for (int64_t e = first; e < last; e++)                                              \
-                    add_affine_##T(y, JOINT(m, 12, in->joint[e]), F, wt[e], x, fb);             \
-                if (n != NULL) {                                                                    \
-                    zero_##T(ny, 3);                                                                    \
+                if (pstride == 0) {                                                                 \
                     for (int64_t e = first; e < last; e++)                                          \
-                        add_linear_##T(ny, JOINT(normal_m, 9, in->joint[e]), F, 3, wt[e], nx, fb); \
+                        add_affine_at_##T(y, m + in->joint[e] * 12 * Fp + f0, Fp, wt[e], at, lanes); \
+                } else {                                                                            \
+                    LOAD(x, p, pstride);                                                            \
+                    for (int64_t e = first; e < last; e++)                                          \
+                        add_affine_##T(y, m + in->joint[e] * 12 * Fp + f0, Fp, wt[e], x, lanes);    \
+                }                                                                                   \
+                if (n != NULL) {                                                                    \
+                    zero_##T(ny, 3);                                                                \
+                    for (int64_t e = first; e < last; e++)                                          \
+                        add_linear_##T(ny, JOINT(normal_m, 9, in->joint[e]), F, 3, wt[e], nx, fb);  \
                 }                                                                                   \
             }                                                                                       \
             STORE_RESULTS(T, y, ny);                                                                \
         })                                                                                          \
+    }                                                                                               \
+                                                                                                    \
+    /* The whole call: joints prepared (-2 if a quaternion is to be computed and a joint is not a   \
+     * rotation), then the vertices (-1); -3 when out of memory. */                                 \
+    static Py_ssize_t center_of_rotation_##T(const Influences *in, const Joints *jd, const T *normal_m, \
+                                             const double *centers, const T *p, Py_ssize_t pstride, \
+                                             const T *n, Py_ssize_t nstride, T *out, T *out_n)      \
+    {                                                                                               \
+        const Py_ssize_t J = in->joints, F = in->frames, rows = J * 12 * PADDED_FRAMES(F);          \
+        T *m = malloc(sizeof(T) * (size_t)(rows + jd->count * 4 * PADDED_FRAMES(F)) + 1);           \
+        double *rot = malloc(sizeof(double) * (size_t)(J * 4 * F) + 1);                             \
+        Py_ssize_t status = -3;                                                                     \
+        if (m != NULL && rot != NULL) {                                                             \
+            status = -2;                                                                            \
+            if (prepare_joints_##T(jd, J, F, m, m + rows, rot)) {                                   \
+                cor_vertices_##T(in, jd->pair, m, m + rows, normal_m, centers, p, pstride, n, nstride, \
+                                 out, out_n);                                                       \
+                status = -1;                                                                        \
+            }                                                                                       \
+        }                                                                                           \
+        free(m);                                                                                    \
+        free(rot);                                                                                  \
+        return status;                                                                              \
     }
 
+PREPARE_JOINTS(float)
+PREPARE_JOINTS(double)
 LINEAR(float)
 LINEAR(double)
 DUAL_QUATERNION(float)
@@ -540,10 +758,13 @@ typedef struct {
     int is_double;
 } Blend;
 
-/* A kernel-specific buffer after the shared arguments: ``entries`` values per joint and frame
- * (0: 3 per vertex), None allowed when ``optional``. */
+/* A kernel-specific buffer after the shared arguments: ``entries`` values per unit of ``per``
+ * ('j': joint and frame, 'v': vertex, 'e': influence, 'n': any number of units, counted into
+ * ``units``), each ``item`` bytes (0: the points' type); None allowed when ``optional``. */
 typedef struct {
     Py_ssize_t entries;
+    char per;
+    Py_ssize_t item;
     const char *name;
     int optional;
 } Extra;
@@ -551,16 +772,18 @@ typedef struct {
 /* Parses the arguments the blending kernels (DQS, CoR) share, (start, joint, weight, pivot, V,
  * J, F, points, per_frame_points, normals, per_frame_normals, out, out_n, is_double), then one
  * buffer per ``extra`` into ``data``; takes every buffer (influences with their pivots, points,
- * optional normals, outputs: out_n required with normals). Returns 0 with an exception set. */
+ * optional normals, outputs: out_n required with normals). Arguments after the buffers are
+ * left to the caller. Returns 0 with an exception set. */
 #define BLEND_ARGS 14
 
-static int take_blend_inputs(PyObject *args, const Extra *extra, Py_ssize_t count, Blend *k, const void **data)
+static int take_blend_inputs(PyObject *args, const Extra *extra, Py_ssize_t count, Py_ssize_t tail, Blend *k,
+                             const void **data, Py_ssize_t *units)
 {
     PyObject *start, *joint, *weight, *pivot, *points, *normals, *out, *out_n;
     Py_ssize_t vertices, joints, frames, ostride = 0;
     int per_frame_points, per_frame_normals;
-    if (PyTuple_GET_SIZE(args) != BLEND_ARGS + count) {
-        PyErr_Format(PyExc_TypeError, "_skin: expected %zd arguments", BLEND_ARGS + count);
+    if (PyTuple_GET_SIZE(args) != BLEND_ARGS + count + tail) {
+        PyErr_Format(PyExc_TypeError, "_skin: expected %zd arguments", BLEND_ARGS + count + tail);
         return 0;
     }
     PyObject *head = PyTuple_GetSlice(args, 0, BLEND_ARGS);
@@ -584,9 +807,22 @@ static int take_blend_inputs(PyObject *args, const Extra *extra, Py_ssize_t coun
     x->on = ok ? take_vertices(&k->b, out_n, 1, in, 1, item, "out_n", x->n == NULL, &ok, &ostride) : NULL;
     if (ok && x->n == NULL) x->on = NULL;
     for (Py_ssize_t i = 0; ok && i < count; i++) {
-        const Py_ssize_t size = extra[i].entries ? frames * joints * extra[i].entries : vertices * 3;
-        data[i] = take(&k->b, PyTuple_GET_ITEM(args, BLEND_ARGS + i), 0, size * item, extra[i].name,
-                       extra[i].optional, &ok);
+        const Extra *xi = &extra[i];
+        PyObject *obj = PyTuple_GET_ITEM(args, BLEND_ARGS + i);
+        const Py_ssize_t bytes = (xi->item ? xi->item : item) * xi->entries;
+        Py_ssize_t size = xi->per == 'j' ? frames * joints : xi->per == 'v' ? vertices : in->start[vertices];
+        if (xi->per == 'n') { /* the count is the buffer's */
+            Py_buffer view;
+            if (PyObject_GetBuffer(obj, &view, PyBUF_C_CONTIGUOUS) < 0) return 0;
+            size = view.len / bytes;
+            PyBuffer_Release(&view);
+            if (size > PY_SSIZE_T_MAX / 128 / (frames + 1)) {
+                PyErr_Format(PyExc_ValueError, "_skin: %s too large", xi->name);
+                return 0;
+            }
+            units[i] = size;
+        }
+        data[i] = take(&k->b, obj, 0, size * bytes, xi->name, xi->optional, &ok);
     }
     return ok;
 }
@@ -595,10 +831,11 @@ static int take_blend_inputs(PyObject *args, const Extra *extra, Py_ssize_t coun
 static PyObject *py_dual_quaternion(PyObject *self, PyObject *args)
 {
     (void)self;
-    static const Extra extra[] = {{8, "dq", 0}, {12, "rigid", 0}, {9, "stretch", 1}};
+    static const Extra extra[] = {{8, 'j', 0, "dq", 0}, {12, 'j', 0, "rigid", 0}, {9, 'j', 0, "stretch", 1}};
     const void *d[3];
+    Py_ssize_t units[3];
     Blend k = {.b = {.count = 0}};
-    if (!take_blend_inputs(args, extra, 3, &k, d)) {
+    if (!take_blend_inputs(args, extra, 3, 0, &k, d, units)) {
         release(&k.b);
         return NULL;
     }
@@ -613,30 +850,48 @@ static PyObject *py_dual_quaternion(PyObject *self, PyObject *args)
     return PyBool_FromLong(regular);
 }
 
-/* center_of_rotation(<shared>, mats, quats, normal_mats (None without normals), centers). */
+/* center_of_rotation(<shared>, xforms, quats or None, pair, pairs, normal_mats (None without
+ * normals), centers, tolerance) -> -1 when done; -2 when quats is None and a joint is not a
+ * rotation within ``tolerance`` (the caller passes the polar rotations' quaternions); v >= 0
+ * when vertex v's center is neither finite nor all NaN (nothing is written in either case). */
 static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
 {
     (void)self;
-    static const Extra extra[] = {{12, "mats", 0}, {4, "quats", 0}, {9, "normal_mats", 1}, {0, "centers", 0}};
-    const void *d[4];
+    static const Extra extra[] = {{16, 'j', sizeof(double), "xforms", 0}, {4, 'j', sizeof(double), "quats", 1},
+                                  {1, 'e', sizeof(int32_t), "pair", 0}, {2, 'n', sizeof(int32_t), "pairs", 0},
+                                  {9, 'j', 0, "normal_mats", 1}, {3, 'v', sizeof(double), "centers", 0}};
+    const void *d[6];
+    Py_ssize_t units[6] = {0};
     Blend k = {.b = {.count = 0}};
-    int ok = take_blend_inputs(args, extra, 4, &k, d);
-    if (ok && k.x.n != NULL && d[2] == NULL) {
+    int ok = take_blend_inputs(args, extra, 6, 1, &k, d, units);
+    const double tolerance = ok ? PyFloat_AsDouble(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 1)) : 0;
+    if (ok && PyErr_Occurred()) ok = 0;
+    if (ok && k.x.n != NULL && d[4] == NULL) {
         PyErr_SetString(PyExc_ValueError, "_skin: normals need normal_mats");
         ok = 0;
     }
+    const Joints joints = {.xforms = d[0], .quats = d[1], .pair = d[2], .pairs = d[3], .count = units[3],
+                           .tolerance = tolerance};
+    if (ok && !check_pairs(&k.in, &joints)) ok = 0;
     if (!ok) {
         release(&k.b);
         return NULL;
     }
+    Py_ssize_t status;
     Py_BEGIN_ALLOW_THREADS
-    if (k.is_double)
-        center_of_rotation_double(&k.in, d[0], d[1], d[2], d[3], k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o, k.x.on);
-    else
-        center_of_rotation_float(&k.in, d[0], d[1], d[2], d[3], k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o, k.x.on);
+    status = first_bad_center(d[5], k.in.vertices);
+    if (status == -1) {
+        if (k.is_double)
+            status = center_of_rotation_double(&k.in, &joints, d[4], d[5], k.x.p, k.x.pstride, k.x.n, k.x.nstride,
+                                               k.x.o, k.x.on);
+        else
+            status = center_of_rotation_float(&k.in, &joints, d[4], d[5], k.x.p, k.x.pstride, k.x.n, k.x.nstride,
+                                              k.x.o, k.x.on);
+    }
     Py_END_ALLOW_THREADS
     release(&k.b);
-    Py_RETURN_NONE;
+    if (status == -3) return PyErr_NoMemory();
+    return PyLong_FromSsize_t(status);
 }
 
 static PyMethodDef methods[] = {

@@ -184,3 +184,54 @@ def test_kernel_rejects_influences_out_of_range():
     with pytest.raises(ValueError, match="sizes too large"):
         skinning._native.linear(start, joint, weight, pivot, plan.vertex_count, m.shape[1], 2**62, mats, True,
                                 points, False, out, False, False)
+
+
+@pytest.mark.parametrize("bad", [[np.nan, 0.0, 1.0], [0.0, np.inf, 1.0]])
+def test_compiled_cor_names_a_partial_or_infinite_center_like_the_numpy_path(bad):
+    # The kernel checks the centers itself (one pass, before skinning anything); its message is
+    # the NumPy path's, naming the vertex.
+    points, _, indices, weights, xforms, centers = _rig(5)
+    centers = np.where(np.isnan(centers), 0.0, centers)
+    centers[9] = bad
+    with _numpy_path():
+        with pytest.raises(InputError) as numpy_error:
+            skinning.cor(points, indices, weights, xforms, centers)
+    with pytest.raises(InputError) as compiled_error:
+        skinning.cor(points, indices, weights, xforms, centers)
+    assert str(compiled_error.value) == str(numpy_error.value)
+    assert "vertex 9" in str(compiled_error.value)
+
+
+def test_compiled_cor_names_a_reflecting_joint_like_quat_from_matrix():
+    # A reflection passes the rigidity test (A^T A = I) but has no rotation quaternion: the
+    # kernel hands it back and quat.from_matrix raises its error.
+    points, _, indices, weights, xforms, centers = _rig(6)
+    xforms = xforms.copy()
+    xforms[:, :, :3, 0] *= -1
+    with pytest.raises(InputError, match="determinant <= 0"):
+        skinning.cor(points, indices, weights, xforms, centers)
+
+
+def test_cor_kernel_rejects_pairs_out_of_range():
+    points, _, indices, weights, xforms, centers = _rig(3)
+    plan = skinning.skin_plan(indices, weights, xforms.shape[1])
+    m = np.ascontiguousarray(xforms[:, plan.joints])
+    out = np.empty((m.shape[0], points.shape[0], 3), np.float32)
+    pair, pairs = plan.pairs
+
+    def call(pair, pairs):
+        return skinning._native.center_of_rotation(*skinning._kernel_args(plan, m, np.float32), points, False, None,
+                                                   False, out, None, False, m, None, pair, pairs, None, centers,
+                                                   skinning.RIGID_TOLERANCE)
+
+    assert call(pair, pairs) == -1  # the right arrays pass
+    bad_pair = pair.copy()
+    bad_pair[np.flatnonzero(pair >= 0)[0]] = pairs.shape[0]
+    with pytest.raises(ValueError, match="pair index out of range"):
+        call(bad_pair, pairs)
+    bad_pairs = pairs.copy()
+    bad_pairs[0, 1] = m.shape[1]
+    with pytest.raises(ValueError, match="pair joint out of range"):
+        call(pair, bad_pairs)
+    with pytest.raises(ValueError, match="pairs holds"):
+        call(pair, pairs.reshape(-1)[:-1])
