@@ -268,22 +268,6 @@ static inline void rotate_add_at_##T(const T *restrict q, const T d[3], T *restr
     }                                                                                                                   \
 }                                                                                                                       \
                                                                                                                         \
-/* acc += R(q) d for one d per frame (per-frame points). */                                                             \
-static inline void rotate_add_##T(const T *restrict q, const T *restrict d, T *restrict acc, int fb)                   \
-{                                                                                                                       \
-    for (int i = 0; i < fb; i++) {                                                                                      \
-        const T x = q[i], y = q[FB + i], z = q[2 * FB + i], w = q[3 * FB + i];                                          \
-        const T d0 = d[i], d1 = d[FB + i], d2 = d[2 * FB + i];                                                          \
-        const T n2 = x * x + y * y + z * z + w * w;                                                                     \
-        const T s = 2 / (n2 + (n2 == 0));                                                                               \
-        const T c0 = y * d2 - z * d1, c1 = z * d0 - x * d2, c2 = x * d1 - y * d0;                                       \
-        const T f0 = y * c2 - z * c1, f1 = z * c0 - x * c2, f2 = x * c1 - y * c0;                                       \
-        acc[i] += s * (w * c0 + f0) + d0;                                                                               \
-        acc[FB + i] += s * (w * c1 + f1) + d1;                                                                          \
-        acc[2 * FB + i] += s * (w * c2 + f2) + d2;                                                                      \
-    }                                                                                                                   \
-}                                                                                                                       \
-                                                                                                                        \
 /* n through the inverse transpose of the 3x3 matrices a (9, FB) (cofactors / det). Returns 0                           \
  * if one is singular by animkit.math.xform's test (|det| <= 1e-14 max|a|^3, det finite): the                           \
  * caller then reports the error through the NumPy path. */                                                             \
@@ -652,7 +636,8 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
                     LOAD(x, p, pstride);                                                            \
                     for (int k = 0; k < 3; k++)                                                     \
                         for (int i = 0; i < lanes; i++) d[k * FB + i] = x[k * FB + i] - c[k];       \
-                    rotate_add_##T(q, d, y, lanes);                                                 \
+                    rotate_##T(q, d, x, lanes);                                                     \
+                    for (int i = 0; i < 3 * FB; i++) y[i] += x[i];                                  \
                 }                                                                                   \
                 if (n != NULL) rotate_##T(q, nx, ny, lanes);                                        \
             } else {                                                                                \
