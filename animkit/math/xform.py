@@ -28,44 +28,87 @@ def _matrices(m, name, dtype, shapes=((4, 4),)):
     return m
 
 
+#: The last row of every affine 4×4 matrix.
+_AFFINE_ROW = np.array([0.0, 0.0, 0.0, 1.0])
+
+
 def _affine(m, name, dtype):
     """``m`` as (..., 4, 4) whose last row is (0, 0, 0, 1) (exactly, up to 1e-9 of round-off)."""
     m = _matrices(m, name, dtype)
-    off = np.abs(m[..., 3, :] - np.array([0, 0, 0, 1], dtype)).max(axis=-1)
-    raise_where(off > 1e-9, name, "last row is not (0, 0, 0, 1): not an affine transform")
+    off = np.abs(m[..., 3, :] - _AFFINE_ROW.astype(dtype))
+    # One maximum over the whole batch proves every matrix passes; only a failure (or a NaN,
+    # which the maximum propagates and the per-matrix test lets pass) finds which one.
+    if not off.max(initial=0) <= 1e-9:
+        raise_where(off.max(axis=-1) > 1e-9, name, "last row is not (0, 0, 0, 1): not an affine transform")
     return m
 
 
-#: Cofactor (i, j) of a 3×3 matrix, row-major: ``a[p] a[q] − a[r] a[s]`` for the flattened
-#: indices (p, q, r, s) in row 3i + j (the 2×2 minors with their signs folded into the order).
-_COFACTOR_TERMS = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6],
-                            [2, 7, 1, 8], [0, 8, 2, 6], [1, 6, 0, 7],
-                            [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]])
+def _terms(width, transpose):
+    """Indices into a flattened (..., width, width) matrix of the factors (p, q, r, s) of each
+    entry ``a[p] a[q] − a[r] a[s]`` of the cofactor matrix of its upper 3×3 (row-major), or of
+    its adjugate (the cofactors transposed: ``a⁻¹ = adj / det``) with ``transpose``."""
+    # Cofactor (i, j) of a 3×3 in row-major flat indices: the 2×2 minors with their signs
+    # folded into the factor order.
+    cof = np.array([[4, 8, 5, 7], [5, 6, 3, 8], [3, 7, 4, 6],
+                    [2, 7, 1, 8], [0, 8, 2, 6], [1, 6, 0, 7],
+                    [1, 5, 2, 4], [2, 3, 0, 5], [0, 4, 1, 3]])
+    if transpose:
+        cof = cof.reshape(3, 3, 4).transpose(1, 0, 2).reshape(9, 4)
+    terms = width * (cof // 3) + cof % 3
+    # Grouped (..., 2, 9, 2) → the two products of every entry come from one multiply.
+    return np.ascontiguousarray(terms.reshape(9, 2, 2).transpose(1, 0, 2))
 
 
-def _cofactors(a):
-    """Cofactor matrix of (..., 3, 3) ``a`` and its determinant: ``a⁻¹ = cof(a)ᵀ / det``.
+_COFACTOR_TERMS = {(w, t): _terms(w, t) for w in (3, 4) for t in (False, True)}
+
+
+def _cofactor_entries(a, transpose=False):
+    """``(entries (..., 9), det (...))``: the cofactor matrix (or with ``transpose`` the
+    adjugate) of the upper 3×3 of ``a`` (..., 3, 3) or (..., 4, 4), flattened row-major, and
+    the determinant of that 3×3 by its Laplace expansion along the first row.
 
     Written out (rather than ``np.linalg.inv``) because for batches of 3×3 matrices it is
     several times faster and gives the inverse transpose (``cof / det``) without a transpose.
-    All nine cofactors come from one gather of their factors (a handful of array operations
-    instead of one per entry: most of the cost for the small batches of a skeleton).
+    All nine entries come from one gather of their factors straight from ``a`` (a 4×4 needs no
+    copy of its 3×3 block) and two array operations: for the small batches of a skeleton the
+    number of NumPy calls, not their arithmetic, is most of the cost.
     """
-    flat = a.reshape(a.shape[:-2] + (9,))
-    f = flat[..., _COFACTOR_TERMS]
-    c = (f[..., 0] * f[..., 1] - f[..., 2] * f[..., 3]).reshape(a.shape)
-    det = flat[..., 0] * c[..., 0, 0] + flat[..., 1] * c[..., 0, 1] + flat[..., 2] * c[..., 0, 2]
-    return c, det
+    width = a.shape[-1]
+    flat = a.reshape(a.shape[:-2] + (width * width,))
+    f = np.take(flat, _COFACTOR_TERMS[width, transpose], axis=-1)
+    products = f[..., 0] * f[..., 1]  # (..., 2, 9): a[p] a[q] and a[r] a[s] of every entry
+    c = products[..., 0, :] - products[..., 1, :]
+    # Cofactors (0, 0), (0, 1), (0, 2) are entries 0, 1, 2 of the cofactor matrix and 0, 3, 6
+    # of the adjugate; added in the expansion's order (a sum over a short axis costs more).
+    p = flat[..., :3] * (c[..., 0:7:3] if transpose else c[..., :3])
+    return c, p[..., 0] + p[..., 1] + p[..., 2]
 
 
-def _inverse_transpose(a, name):
-    cof, det = _cofactors(a)
+def _cofactors(a):
+    """Cofactor matrix of (..., 3, 3) ``a`` and its determinant: ``a⁻¹ = cof(a)ᵀ / det``."""
+    c, det = _cofactor_entries(a)
+    return c.reshape(a.shape[:-2] + (3, 3)), det
+
+
+def _invertible_cofactors(a, name, transpose):
+    """:func:`_cofactor_entries` ``(entries, det)`` of ``a``, raising InputError naming ``name``
+    and the first matrix whose upper 3×3 is singular."""
+    c, det = _cofactor_entries(a, transpose)
+    block = a[..., :3, :3]
     # A singular linear part has no inverse; compare |det| with the scale of the entries so a
-    # tiny but well-conditioned matrix (a scale of 1e-6) is still accepted.
-    scale = np.abs(a).max(axis=(-2, -1))
-    raise_where(~(np.abs(det) > 1e-14 * scale**3) & np.isfinite(det), name,
-                "linear part (upper 3x3) is singular and has no inverse")
-    return cof / det[..., None, None]
+    # tiny but well-conditioned matrix (a scale of 1e-6) is still accepted. The smallest |det|
+    # of the batch against its largest entry proves every matrix regular in four NumPy calls:
+    # with twice the threshold, no rounding of the cubes (float32, a vectorized pow) can let it
+    # pass a matrix the test rejects. A non-finite entry makes its determinant NaN or infinite,
+    # so the bound fails. Only a batch that fails it (mixed scales, a singular or a non-finite
+    # matrix) is tested matrix by matrix.
+    largest = float(np.abs(block).max(initial=0))
+    if not float(np.abs(det).min(initial=np.inf)) > 2e-14 * (largest * largest * largest):
+        scale = np.abs(block).max(axis=(-2, -1))
+        # Non-finite matrices pass through as NaN, spoiling only their own results.
+        raise_where(~(np.abs(det) > 1e-14 * scale**3) & np.isfinite(det), name,
+                    "linear part (upper 3x3) is singular and has no inverse")
+    return c, det
 
 
 def compose_trs(translation, rotation_xyzw, scale=None):
@@ -104,7 +147,7 @@ def decompose_trs(m):
     a = m[..., :3, :3]
     s = np.sqrt((a * a).sum(axis=-2))
     raise_where((s == 0).any(axis=-1), "m", "a column of the linear part is zero (zero scale)")
-    _, det = _cofactors(a)
+    _, det = _cofactor_entries(m)
     s[..., 0] = np.where(det < 0, -s[..., 0], s[..., 0])
     return m[..., :3, 3].copy(), quat.from_matrix(a / s[..., None, :]), s
 
@@ -116,12 +159,15 @@ def affine_inverse(m):
     InputError; use ``np.linalg.inv`` for general 4×4 matrices.
     """
     m = _affine(m, "m", result_dtype(m))
-    inv_a = np.swapaxes(_inverse_transpose(m[..., :3, :3], "m"), -1, -2)
-    t = m[..., :3, 3]
-    out = np.zeros(m.shape, m.dtype)
+    adj, det = _invertible_cofactors(m, "m", transpose=True)
+    inv_a = (adj / det[..., None]).reshape(m.shape[:-2] + (3, 3))
+    out = np.empty(m.shape, m.dtype)
     out[..., :3, :3] = inv_a
-    out[..., :3, 3] = -(inv_a @ t[..., None])[..., 0]
-    out[..., 3, 3] = 1
+    # A⁻¹ t by products and two sums (in order, without fused multiply-adds): a fraction of
+    # matmul's cost on a skeleton's small batch; −(A⁻¹ t) is A⁻¹ (−t) exactly.
+    p = inv_a * -m[..., None, :3, 3]
+    np.add(p[..., 0] + p[..., 1], p[..., 2], out=out[..., :3, 3])
+    out[..., 3, :] = _AFFINE_ROW
     return out
 
 
@@ -132,7 +178,8 @@ def normal_matrix(m):
     shear; renormalize after. A singular linear part raises InputError.
     """
     m = _matrices(m, "m", result_dtype(m), ((3, 3), (4, 4)))
-    return _inverse_transpose(m[..., :3, :3], "m")
+    cof, det = _invertible_cofactors(m, "m", transpose=False)
+    return (cof / det[..., None]).reshape(m.shape[:-2] + (3, 3))
 
 
 def _apply(m, x, name, translate):
