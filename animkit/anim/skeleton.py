@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import numpy as np
 
@@ -25,7 +26,9 @@ def _matrices(name, value, count):
     m = np.asarray(value, dtype=np.float64)
     if m.shape != (count, 4, 4):
         raise InputError(f"{name}: expected shape ({count}, 4, 4) (one matrix per joint), got {m.shape}")
-    if not np.isfinite(m).all():
+    # A finite sum proves every entry finite in one reduction; only a non-finite one (or an
+    # overflowing sum of finite entries) looks for the joint.
+    if not math.isfinite(m.sum()) and not np.isfinite(m).all():
         joint = int(np.argwhere(~np.isfinite(m))[0, 0])
         raise InputError(f"{name}: joint {joint} has a non-finite matrix entry")
     return m
@@ -38,6 +41,17 @@ def topological_order(parents) -> np.ndarray:
     if parents.ndim != 1 or (parents.size and parents.dtype.kind not in "iu"):
         raise InputError(f"parents: expected a 1-D integer array (-1 for a root), got {parents.dtype} {parents.shape}")
     count = parents.shape[0]
+    listed = parents.tolist()
+    # Parents already precede their children (UsdSkel requires it of every valid asset): one
+    # pass over the joints proves every index valid (-1 ≤ p < j), gives each depth, and there
+    # can be no cycle. Any other order takes the vectorized checks below.
+    depth = []
+    for j, p in enumerate(listed):
+        if not -1 <= p < j:
+            break
+        depth.append(depth[p] + 1 if p >= 0 else 0)
+    else:
+        return np.argsort(np.array(depth, dtype=np.int64), kind="stable")
     parents = parents.astype(np.int64)
     bad = np.flatnonzero((parents < -1) | (parents >= count) | (parents == np.arange(count)))
     if bad.size:
@@ -46,15 +60,6 @@ def topological_order(parents) -> np.ndarray:
             f"parents: joint {j} has parent {int(parents[j])}; expected -1 (root) or another joint "
             f"index in [0, {count})"
         )
-    listed = parents.tolist()
-    if all(p < j for j, p in enumerate(listed)):
-        # Parents already precede their children (UsdSkel requires it of every valid asset): one
-        # pass over the joints gives each depth, and there can be no cycle.
-        depth = [0] * count
-        for j, p in enumerate(listed):
-            if p >= 0:
-                depth[j] = depth[p] + 1
-        return np.argsort(np.array(depth, dtype=np.int64), kind="stable")
     # Depth by repeated parent lookup, one vectorized step per level: a joint whose ancestor
     # chain is longer than the joint count sits on a cycle.
     depth = np.zeros(count, dtype=np.int64)
@@ -111,7 +116,7 @@ class Skeleton:
     input_to_sorted: np.ndarray = dataclasses.field(init=False)
 
     def __post_init__(self):
-        names = tuple(str(n) for n in self.names)
+        names = tuple(map(str, self.names))
         count = len(names)
         if len(set(names)) != count:
             seen = set()
@@ -123,17 +128,21 @@ class Skeleton:
         order = topological_order(parents)
         bind = _matrices("bind_transforms", self.bind_transforms, count)
         rest = _matrices("rest_transforms", self.rest_transforms, count)
-        input_to_sorted = np.empty(count, dtype=np.int64)
-        input_to_sorted[order] = np.arange(count)
-        parents = parents.astype(np.int64)[order]
-        parents = np.where(parents >= 0, input_to_sorted[np.maximum(parents, 0)], -1)
+        # Joint loops in Python: a skeleton's few joints cost less than NumPy calls on them.
+        order_list = order.tolist()
+        inverse = [0] * count
+        for i, j in enumerate(order_list):
+            inverse[j] = i
+        listed = parents.tolist()
+        input_to_sorted = np.array(inverse, dtype=np.int64)
+        parents = np.array([inverse[listed[j]] if listed[j] >= 0 else -1 for j in order_list], dtype=np.int64)
         set_ = object.__setattr__
-        set_(self, "names", tuple(names[i] for i in order))
+        set_(self, "names", tuple(names[i] for i in order_list))
         set_(self, "parents", parents)
         # C order whatever the input's layout (USD's matrices arrive as transposed views).
         set_(self, "bind_transforms", np.ascontiguousarray(bind[order]))
         set_(self, "rest_transforms", np.ascontiguousarray(rest[order]))
-        set_(self, "order", order.astype(np.int64))
+        set_(self, "order", order.astype(np.int64, copy=False))
         set_(self, "input_to_sorted", input_to_sorted)
         for a in (self.parents, self.bind_transforms, self.rest_transforms, self.order, self.input_to_sorted):
             a.flags.writeable = False
@@ -291,7 +300,11 @@ class Skeleton:
         memo = self._memo
         key = ("clip", joint_names)
         if key not in memo:
-            where = np.array([self.index(n) for n in joint_names], dtype=np.int64)
+            index_of = self._index_of
+            try:
+                where = np.array([index_of[n] for n in joint_names], dtype=np.int64)
+            except (KeyError, TypeError):  # name the first unknown one, as index() does
+                where = np.array([self.index(n) for n in joint_names], dtype=np.int64)
             where.flags.writeable = False
             memo[key] = where
         return memo[key]
@@ -303,7 +316,15 @@ class Skeleton:
         key = ("modes", None if a is None else (a.dtype.str, a.shape, a.tobytes()))
         memo = self._memo
         if key not in memo:
-            mode = self.ancestors_closure(a).astype(np.uint8) + self._mask(a)
+            # ancestors_closure's walk on Python lists, marking the ancestors 1 and ``joints``
+            # themselves 2 in the same pass (its mask, then a uint8 sum, cost more NumPy calls).
+            mode = [2 if m else 0 for m in self._mask(a).tolist()]
+            parents = self.parents.tolist()
+            for j in range(self.joint_count - 1, -1, -1):  # children come after parents
+                p = parents[j]
+                if mode[j] and p >= 0 and not mode[p]:
+                    mode[p] = 1
+            mode = np.array(mode, dtype=np.uint8)
             mode.flags.writeable = False
             memo[key] = mode
         return memo[key]
