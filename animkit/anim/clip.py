@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import numpy as np
 
@@ -25,10 +26,17 @@ def _channel(name, value, keys, width, *, fill=None):
     a = np.asarray(value, dtype=np.float64)
     if a.ndim != 3 or a.shape[0] != keys or a.shape[2] != width:
         raise InputError(f"{name}: expected shape ({keys}, J, {width}) (keys, joints, components), got {a.shape}")
-    if not np.isfinite(a).all():
-        k, j = (int(i) for i in np.argwhere(~np.isfinite(a))[0, :2])
-        raise InputError(f"{name}: key {k}, joint {j} is not finite")
+    _check_finite(name, a, "key {}, joint {} is not finite")
     return a
+
+
+def _check_finite(name, a, message):
+    """InputError ``name: message`` with the first non-finite entry's leading indices. A finite
+    sum proves every entry finite in one reduction; only a non-finite one (or an overflowing
+    sum of finite entries) looks for the entry."""
+    if not math.isfinite(a.sum()) and not np.isfinite(a).all():
+        at = np.argwhere(~np.isfinite(a))[0, :message.count("{}")]
+        raise InputError(f"{name}: " + message.format(*(int(i) for i in at)))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -60,13 +68,16 @@ class Clip:
         times = np.asarray(self.times, dtype=np.float64)
         if times.ndim != 1 or times.shape[0] < 1:
             raise InputError(f"times: expected a 1-D array of at least one key time, got shape {times.shape}")
-        if not np.isfinite(times).all():
-            raise InputError(f"times: key {int(np.flatnonzero(~np.isfinite(times))[0])} is not finite")
-        if times.shape[0] > 1 and not (np.diff(times) > 0).all():
-            k = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
-            raise InputError(f"times: expected strictly increasing key times, key {k} is {times[k]} after {times[k - 1]}")
+        # Finite ends and strictly increasing keys prove every key finite (a NaN fails the
+        # comparison): two NumPy calls; only a failure runs the tests that name the key.
+        if not (math.isfinite(times[0]) and math.isfinite(times[-1]) and (times[1:] > times[:-1]).all()):
+            if not np.isfinite(times).all():
+                raise InputError(f"times: key {int(np.flatnonzero(~np.isfinite(times))[0])} is not finite")
+            if times.shape[0] > 1 and not (np.diff(times) > 0).all():
+                k = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
+                raise InputError(f"times: expected strictly increasing key times, key {k} is {times[k]} after {times[k - 1]}")
         keys = times.shape[0]
-        names = tuple(str(n) for n in self.joint_names)
+        names = tuple(map(str, self.joint_names))
         t = _channel("translations", self.translations, keys, 3)
         r = _channel("rotations", self.rotations, keys, 4)
         s = _channel("scales", self.scales, keys, 3)
@@ -75,11 +86,12 @@ class Clip:
             if a.shape[1] != len(names):
                 raise InputError(f"{field}: {a.shape[1]} joints but joint_names has {len(names)}")
         norm = np.sqrt(np.einsum("...i,...i->...", r, r))  # np.linalg.norm's generic path costs 4x
-        if (norm == 0).any():
+        # r is finite, so its norms are finite or +inf (overflow); a zero norm is the smallest.
+        if r.size and not norm.min() > 0:
             k, j = (int(i) for i in np.argwhere(norm == 0)[0])
             raise InputError(f"rotations: key {k}, joint {j} is the zero quaternion")
         r = r / norm[..., None]
-        shape_names = tuple(str(n) for n in self.blend_shape_names)
+        shape_names = tuple(map(str, self.blend_shape_names))
         if self.blend_shape_weights is None:
             w = np.zeros((keys, len(shape_names)))
         else:
@@ -88,9 +100,8 @@ class Clip:
             raise InputError(
                 f"blend_shape_weights: expected shape ({keys}, {len(shape_names)}) (keys, channels), got {w.shape}"
             )
-        if not np.isfinite(w).all():
-            k, c = (int(i) for i in np.argwhere(~np.isfinite(w))[0])
-            raise InputError(f"blend_shape_weights: key {k}, channel {c} is not finite")
+        if self.blend_shape_weights is not None:  # zeros need no test
+            _check_finite("blend_shape_weights", w, "key {}, channel {} is not finite")
         set_ = object.__setattr__
         for field, value in (("times", times), ("joint_names", names), ("translations", t), ("rotations", r),
                              ("scales", s), ("blend_shape_names", shape_names), ("blend_shape_weights", w)):
@@ -149,8 +160,10 @@ class Clip:
         keys = self.times.shape[0]
         if keys == 1:
             return np.zeros(t.shape[0], dtype=np.int64)
+        if t.shape == self.times.shape and (t == self.times).all():
+            return np.arange(keys)  # the clip's own key times (a bake's usual request)
         exact = np.minimum(np.searchsorted(self.times, t), keys - 1)
-        return exact if np.array_equal(self.times[exact], t) else None
+        return exact if (self.times[exact] == t).all() else None
 
     @functools.cached_property
     def _aligned_rotations(self):
