@@ -5,7 +5,7 @@ Two methods (data_formats/akc.md §FACE), told apart by the payload's first byte
 - *delta* (the only one of version 1.0; first byte 1..4 = its plane count): the flattened
   indices as zigzagged differences, byte planes, zstd. 14.7 bits per triangle on the horse,
   25.9 on samba.
-- *cache* (version 2.0, first byte 0x81): every corner coded against what the decoder already
+- *cache* (versions 2.0 and later, first byte 0x81): every corner coded against what the decoder already
   knows: the next never-seen vertex, the 4 most recently used vertices, the recent neighbours
   of the previous corner (or of corner 0), else an explicit difference from the last explicit
   vertex at the same corner position. Triangle order and corner order are the caller's, so the

@@ -20,6 +20,8 @@ def _conformance_generator():
 
 _GENERATOR = _conformance_generator()
 grid_mesh = _GENERATOR.grid_mesh
+split_cube = _GENERATOR.split_cube  # a cube with split faces: seams for the weld
+turning = _GENERATOR.turning
 
 
 def wave(rest, frames, dtype=np.float32):

@@ -18,7 +18,7 @@ from . import test_robustness as robustness
 from .test_robustness import rewrite_chunk
 
 # The conformance files' split cube: 24 vertices on 8 corners (glTF's per-face vertices).
-split_cube, turning = helpers._GENERATOR.split_cube, helpers._GENERATOR.turning
+split_cube, turning = helpers.split_cube, helpers.turning
 
 
 def grid_of(positions, bits=16):
