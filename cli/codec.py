@@ -26,6 +26,9 @@ USD_SUFFIXES = (".usd", ".usda", ".usdc")
 @click.option("--normals/--no-normals", default=None,
               help="Store normals (the input's, or computed from the positions); default: when the input has them.")
 @click.option("--uvs/--no-uvs", default=None, help="Store UVs; default: when the input has them.")
+@click.option("--weld/--no-weld", default=True, show_default=True,
+              help="Code once the vertices that are the same grid point in every frame (UV/normal seams; "
+                   "a version 3.0 file when there are any). --no-weld always writes 2.0, for older readers.")
 @click.option("--threads", type=click.IntRange(1, 64), default=None,
               help="Threads within the encode (groups, predictor scoring, streams); default: one per core, "
                    "at most 2. Same bytes either way.")
@@ -35,7 +38,7 @@ USD_SUFFIXES = (".usd", ".usda", ".usdc")
               help="Send the work to a running Dask cluster (needs animkit[dask]).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @reports_errors
-def encode(inputs, output, bits, max_error, keyframe_interval, level, normals, uvs, threads, workers,
+def encode(inputs, output, bits, max_error, keyframe_interval, level, normals, uvs, weld, threads, workers,
            scheduler, quiet):
     """Compress vertex sequences (.npz with positions and faces, or an OBJ/PLY glob) to .akc.
 
@@ -49,9 +52,9 @@ def encode(inputs, output, bits, max_error, keyframe_interval, level, normals, u
 
         status = run_encode_many(list(inputs), output, workers=workers, scheduler=scheduler, quiet=quiet,
                                  bits=bits, max_error=max_error, keyframe_interval=keyframe_interval,
-                                 level=level, normals=normals, uvs=uvs, threads=threads)
+                                 level=level, normals=normals, uvs=uvs, weld=weld, threads=threads)
         raise SystemExit(status)
-    _encode_one(inputs[0], output, bits, max_error, keyframe_interval, level, normals, uvs, threads, quiet)
+    _encode_one(inputs[0], output, bits, max_error, keyframe_interval, level, normals, uvs, weld, threads, quiet)
 
 
 def _npz_glob(text):
@@ -60,7 +63,7 @@ def _npz_glob(text):
     return glob.has_magic(text) and text.lower().endswith(".npz")
 
 
-def _encode_one(input_path, output, bits, max_error, keyframe_interval, level, normals, uvs, threads, quiet):
+def _encode_one(input_path, output, bits, max_error, keyframe_interval, level, normals, uvs, weld, threads, quiet):
     import numpy as np
 
     from animkit import cache
@@ -79,7 +82,7 @@ def _encode_one(input_path, output, bits, max_error, keyframe_interval, level, n
         stats = cache.encode(output, positions, faces, bits=16 if bits is None else bits,
                              max_error=max_error, keyframe_interval=keyframe_interval,
                              level=DEFAULT_LEVEL if level is None else level, normals=stored_normals,
-                             uvs=stored_uvs, threads=threads, progress=bar.update)
+                             uvs=stored_uvs, weld=weld, threads=threads, progress=bar.update)
     seconds = time.perf_counter() - start
     measured = float(np.abs(cache.decode(output).astype(np.float64) - positions).max())
     mb = positions.shape[0] * positions.shape[1] * 12 / 1e6

@@ -124,3 +124,23 @@ def test_several_inputs_go_to_a_folder_with_the_same_bytes(tmp_path, sequence_np
     cache.encode(tmp_path / "serial.akc", p, faces)
     assert (out / "seq.akc").read_bytes() == (tmp_path / "serial.akc").read_bytes()
     assert (out / "other.akc").exists()
+
+
+def test_encode_welds_seams_by_default_and_no_weld_writes_version_2(tmp_path):
+    from tests.cache.helpers import split_cube, turning
+
+    cube = split_cube()
+    points, faces = cube[0], cube[1]
+    src = tmp_path / "cube.npz"
+    np.savez(src, positions=turning(points, 6), faces=faces)
+    welded, plain = tmp_path / "welded.akc", tmp_path / "plain.akc"
+    assert run("encode", src, "-o", welded, "--quiet").exit_code == 0
+    assert run("encode", src, "-o", plain, "--no-weld", "--quiet").exit_code == 0
+    # 24 vertices on 8 corners: 8 representatives, 16 duplicates, in a 3.0 file; --no-weld is 2.0.
+    info = run("info", welded, "--json")
+    assert '"version": "3.0"' in info.output and '"duplicates": 16' in info.output, info.output
+    assert '"version": "2.0"' in run("info", plain, "--json").output
+    # Welding is exact on the grid: both files decode to the same frames.
+    from animkit.cache import decode
+
+    np.testing.assert_array_equal(decode(welded), decode(plain))
