@@ -31,10 +31,8 @@ def _channel(name, value, keys, width, *, fill=None):
 
 
 def _check_finite(name, a, message):
-    """InputError ``name: message`` with the first non-finite entry's leading indices. A finite
-    sum proves every entry finite in one reduction; only a non-finite one (or an overflowing
-    sum of finite entries) looks for the entry."""
-    if not math.isfinite(a.sum()) and not np.isfinite(a).all():
+    """InputError ``name: message`` with the first non-finite entry's leading indices."""
+    if not np.isfinite(a).all():
         at = np.argwhere(~np.isfinite(a))[0, :message.count("{}")]
         raise InputError(f"{name}: " + message.format(*(int(i) for i in at)))
 

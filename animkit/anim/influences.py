@@ -8,7 +8,6 @@ name a joint). ``normalized()`` rescales every vertex's weights to sum to 1.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 
@@ -40,14 +39,11 @@ def check_influences(indices, weights, *, joint_count=None, vertex_count=None):
         if w.size and w.dtype.kind not in "fiu":
             raise InputError(f"weights: expected float weights, got dtype {w.dtype}")
         w = w.astype(np.float32)
-    # One reduction each proves the common case (every weight finite, every index in range);
-    # only a failure builds the masks that name the vertex. A float64 sum of float32 weights
-    # cannot overflow; a float64 one that does is checked entry by entry.
-    if not math.isfinite(w.sum(dtype=np.float64)):
-        bad = ~np.isfinite(w)
-        if bad.any():
-            v = int(np.argwhere(bad)[0, 0])
-            raise InputError(f"weights: vertex {v} has a non-finite weight {w[v].tolist()}")
+    # One test each proves the common case (every weight finite, every index in range); only
+    # a failure builds the masks that name the vertex.
+    if not np.isfinite(w).all():
+        v = int(np.argwhere(~np.isfinite(w))[0, 0])
+        raise InputError(f"weights: vertex {v} has a non-finite weight {w[v].tolist()}")
     if idx.size and (idx.min() < 0 or (joint_count is not None and idx.max() >= joint_count)):
         lo = idx < 0
         hi = idx >= joint_count if joint_count is not None else np.zeros_like(lo)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 
 import numpy as np
 
@@ -26,9 +25,7 @@ def _matrices(name, value, count):
     m = np.asarray(value, dtype=np.float64)
     if m.shape != (count, 4, 4):
         raise InputError(f"{name}: expected shape ({count}, 4, 4) (one matrix per joint), got {m.shape}")
-    # A finite sum proves every entry finite in one reduction; only a non-finite one (or an
-    # overflowing sum of finite entries) looks for the joint.
-    if not math.isfinite(m.sum()) and not np.isfinite(m).all():
+    if not np.isfinite(m).all():
         joint = int(np.argwhere(~np.isfinite(m))[0, 0])
         raise InputError(f"{name}: joint {joint} has a non-finite matrix entry")
     return m
