@@ -12,6 +12,7 @@ Normal offsets, when present, are blended the same way and the normals renormali
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -99,6 +100,17 @@ class BlendShape:
         set_(self, "normal_offsets", normals)
         set_(self, "inbetweens", tuple(between))
 
+    @functools.cached_property
+    def _point_range(self):
+        """``(largest point index, whether the indices are distinct)`` of a sparse shape, found
+        once (the shape is immutable; every evaluation asks). Strictly increasing indices,
+        USD's usual order, are distinct without np.unique's sort."""
+        idx = self.point_indices
+        if not idx.size:
+            return -1, True
+        distinct = bool((idx[1:] > idx[:-1]).all()) or np.unique(idx).size == idx.size
+        return int(idx.max()), distinct
+
     def sub_shapes(self):
         """(weights (n,), offsets (n, N, 3), normal offsets (n, N, 3) or None), sorted by weight,
         including the rest shape at 0 (zero offsets) and the primary shape at 1."""
@@ -175,10 +187,11 @@ def _add(target, delta, shape, count):
         target += delta
         return
     idx = shape.point_indices
-    if idx.size and idx.max() >= count:
+    largest, distinct = shape._point_range
+    if largest >= count:
         k = int(np.argmax(idx))
         raise InputError(f"{shape.name}.point_indices: offset {k} names point {int(idx[k])}, the mesh has {count}")
-    if np.unique(idx).size == idx.size:
+    if distinct:
         target[:, idx] += delta
     else:  # repeated point indices accumulate, as UsdSkel does (np.add.at is slower: only here)
         np.add.at(target, (slice(None), idx), delta)
