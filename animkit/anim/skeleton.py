@@ -208,12 +208,18 @@ class Skeleton:
 
     def ancestors_closure(self, joints=None) -> np.ndarray:
         """Boolean mask of ``joints`` (mask or indices; None = all) plus all their ancestors."""
-        needed = self._mask(joints).tolist()  # Python lists: this loop indexes single entries
+        return np.array(self._closure_modes(joints), dtype=bool)
+
+    def _closure_modes(self, joints):
+        """Per joint, as a list: 2 in ``joints``, 1 an ancestor of them only, 0 neither."""
+        # Python lists: this walk indexes single entries.
+        mode = [2 if m else 0 for m in self._mask(joints).tolist()]
         parents = self.parents.tolist()
         for j in range(self.joint_count - 1, -1, -1):  # children come after parents
-            if needed[j] and parents[j] >= 0:
-                needed[parents[j]] = True
-        return np.array(needed, dtype=bool)
+            p = parents[j]
+            if mode[j] and p >= 0 and not mode[p]:
+                mode[p] = 1
+        return mode
 
     def _mask(self, joints):
         count = self.joint_count
@@ -313,15 +319,9 @@ class Skeleton:
         key = ("modes", None if a is None else (a.dtype.str, a.shape, a.tobytes()))
         memo = self._memo
         if key not in memo:
-            # ancestors_closure's walk on Python lists, marking the ancestors 1 and ``joints``
-            # themselves 2 in the same pass (its mask, then a uint8 sum, cost more NumPy calls).
-            mode = [2 if m else 0 for m in self._mask(a).tolist()]
-            parents = self.parents.tolist()
-            for j in range(self.joint_count - 1, -1, -1):  # children come after parents
-                p = parents[j]
-                if mode[j] and p >= 0 and not mode[p]:
-                    mode[p] = 1
-            mode = np.array(mode, dtype=np.uint8)
+            # One walk marks ancestors and joints (a closure mask, then a second mask and a
+            # uint8 sum, cost more NumPy calls).
+            mode = np.array(self._closure_modes(a), dtype=np.uint8)
             mode.flags.writeable = False
             memo[key] = mode
         return memo[key]
