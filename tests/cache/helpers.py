@@ -45,3 +45,17 @@ def submesh(positions, faces, triangle_count):
     remap = np.full(positions.shape[1], -1)
     remap[used] = np.arange(used.size)
     return positions[:, used], remap[f]
+
+
+def bit_flip_editors(seed, count, span):
+    """``count`` chunk-payload editors (for rewrite_chunk-style forgeries), each XOR-ing one or
+    two random bytes among the payload's first ``span`` (wrapped to its length)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        flips = [(int(rng.integers(0, span)), int(rng.integers(1, 256))) for _ in range(rng.integers(1, 3))]
+
+        def edit(payload, flips=flips):
+            for at, bit in flips:
+                payload[at % len(payload)] ^= bit
+
+        yield edit

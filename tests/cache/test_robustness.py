@@ -9,7 +9,7 @@ import pytest
 import animkit.cache as cache
 from animkit.errors import FormatError, InputError
 
-from .helpers import grid_mesh, wave
+from .helpers import bit_flip_editors, grid_mesh, wave
 
 
 @pytest.fixture(scope="module")
@@ -78,14 +78,7 @@ def rewrite_chunk(data, tag, edit):
 def test_forged_face_payload_mutations_raise_format_error_or_decode_valid_faces(tmp_path, small_file):
     # With the FACE CRC recomputed (a forger), a mutated payload must still end in FormatError,
     # or decode to some triangle list within 0..V-1 (the file stays self-consistent).
-    rng = np.random.default_rng(77)
-    for _ in range(300):
-        flips = [(int(rng.integers(0, 64)), int(rng.integers(1, 256))) for _ in range(rng.integers(1, 3))]
-
-        def mutate(payload):
-            for at, bit in flips:
-                payload[at % len(payload)] ^= bit
-
+    for mutate in bit_flip_editors(77, 300, 64):
         try:
             reader = decode_bytes(tmp_path, rewrite_chunk(small_file, b"FACE", mutate))
         except FormatError:

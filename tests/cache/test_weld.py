@@ -14,6 +14,7 @@ from animkit.math.mesh import bounding_box
 from tests.conftest import shared_file
 
 from . import helpers
+from .helpers import bit_flip_editors
 from . import test_robustness as robustness
 from .test_robustness import rewrite_chunk
 
@@ -290,14 +291,7 @@ def test_unknown_major_version_is_rejected(tmp_path, welded_file):
 def test_forged_weld_payload_mutations_raise_format_error_or_decode_a_consistent_file(tmp_path, welded_file):
     # With the WELD CRC recomputed (a forger), a mutated map must end in FormatError or be some
     # valid map: then every vertex decodes to a point of the header's grid (indices 0..2^B - 1).
-    rng = np.random.default_rng(99)
-    for _ in range(300):
-        flips = [(int(rng.integers(0, 40)), int(rng.integers(1, 256))) for _ in range(rng.integers(1, 3))]
-
-        def mutate(payload):
-            for at, bit in flips:
-                payload[at % len(payload)] ^= bit
-
+    for mutate in bit_flip_editors(99, 300, 40):
         try:
             positions, _, faces, header = decode_bytes(tmp_path, rewrite_chunk(welded_file, b"WELD", mutate))
         except FormatError:
