@@ -15,6 +15,9 @@ Shared contract of ``lbs``, ``dqs`` and ``cor``:
   ``normalize_weights=True`` rescales each vertex's weights to sum to 1 first.
 - Bad input raises InputError naming the offending vertex (indices out of range, NaN weights,
   shape mismatches) or argument (frame counts of points, normals and transforms that differ).
+- ``threads=1``: the compiled kernels may split one call's vertex tiles between that many
+  threads (each writes its own vertices' rows of the result: bit-identical results for any
+  count); calls too small to pay for starting a thread stay on one. The NumPy path ignores it.
 
 How the work is organised: with the compiled kernels (``animkit/native/_skin.c``, the default
 when built) each call is one fused pass per vertex over its non-zero influences (the plan's CSR
@@ -599,16 +602,25 @@ def _linear_per_frame(plan, p, mats, *, plan_order=False, out=None):
     return out
 
 
-def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False):
+def _thread_count(threads):
+    """``threads`` as an int >= 1; InputError otherwise."""
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise InputError(f"threads: expected an integer >= 1, got {threads!r}")
+    return int(threads)
+
+
+def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False, threads=1):
     """Linear blend skinning, eq. 4.59: u = Σ wᵢ Bᵢ(t) Mᵢ⁻¹ p (see the module docstring for the
     shared contract). Normals are blended with each joint's inverse-transpose 3×3 (equal to the
     rotation for rigid joints, correct for scaled or sheared ones, §4.1.7) and renormalized.
     ``points`` and ``normals`` are (V, 3), or (F, V, 3) when they differ per frame (then with
     ``skin_xforms`` (F, J, 4, 4) of the same F, or one (J, 4, 4) set for every frame)."""
+    threads = _thread_count(threads)
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     if _native is not None:
-        out = _compiled_linear(plan, p, m, translate=True)
-        out_n = None if n is None else _compiled_linear(plan, n, xform.normal_matrix(m), translate=False)
+        out = _compiled_linear(plan, p, m, translate=True, threads=threads)
+        out_n = None if n is None else _compiled_linear(plan, n, xform.normal_matrix(m), translate=False,
+                                                        threads=threads)
         return frames_result(out, out_n, single_frame, unit_normals=True)
     with serial_blas():
         out = _linear(plan, p, m[..., :3, :])
@@ -642,13 +654,13 @@ def _frame_minor(a, dtype):
     return np.ascontiguousarray(a.transpose(tuple(range(1, a.ndim)) + (0,)), dtype=dtype)  # moveaxis costs more
 
 
-def _compiled_linear(plan, v, mats, *, translate):
+def _compiled_linear(plan, v, mats, *, translate, threads):
     """Σ_j w_vj (A_j v [+ t_j]) (F, V, 3) in v's dtype, by the compiled kernel: ``mats``
     (F, Ju, 4, 4) for points (``translate``) or (F, Ju, 3, 3) for normals (then renormalized)."""
     src, per_frame = _vertex_arrays(v, v.dtype)
     out = np.empty((mats.shape[0], plan.vertex_count, 3), v.dtype)
     _native.linear(*_kernel_args(plan, mats, v.dtype), _frame_minor(mats[..., :3, :], v.dtype), translate, src,
-                   per_frame, out, v.dtype == np.float64, not translate)
+                   per_frame, out, v.dtype == np.float64, not translate, threads)
     return out
 
 
@@ -825,7 +837,7 @@ def _rigid_singles(plan, mats, src):
 # dual quaternion skinning
 
 
-def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False):
+def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False, threads=1):
     """Dual quaternion skinning (Kavan et al. 2008, DLB) the way UsdSkel does it: each joint's
     3×3 is factored A = R S; the stretches S are blended linearly and applied first, then the
     normalized blend of the joints' rigid dual quaternions (R, t), each flipped into the
@@ -834,9 +846,10 @@ def dqs(points, indices, weights, skin_xforms, *, normals=None, normalize_weight
     docstring for the shared contract.
     ``points`` and ``normals`` are (V, 3), or (F, V, 3) when they differ per frame (then with
     ``skin_xforms`` (F, J, 4, 4) of the same F, or one (J, 4, 4) set for every frame)."""
+    threads = _thread_count(threads)
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     if _native is not None:
-        result = _compiled_dqs(plan, p, m, n)
+        result = _compiled_dqs(plan, p, m, n, threads)
         if result is not None:
             return frames_result(*result, single_frame, unit_normals=True)
         # a blended stretch without inverse for the normals: the NumPy path names it
@@ -853,7 +866,7 @@ def _joint_quaternions(plan, rot, translation=None):
     return q if translation is None else dualquat.from_rigid(q, translation)
 
 
-def _compiled_dqs(plan, p, m, n):
+def _compiled_dqs(plan, p, m, n, threads):
     """DQS by the compiled kernel: (points, normals or None), or None when a vertex's blended
     stretch is singular (its normal has no inverse transpose)."""
     rot, stretch = _joint_rotations(m)
@@ -870,7 +883,8 @@ def _compiled_dqs(plan, p, m, n):
     out_n = None if n is None else np.empty(shape, p.dtype)
     regular = _native.dual_quaternion(*_kernel_args(plan, m, p.dtype), src, points_per_frame, nsrc, normals_per_frame,
                                       out, out_n, p.dtype == np.float64,
-                                      _frame_minor(dq, p.dtype), _frame_minor(rigid[..., :3, :], p.dtype), stretch)
+                                      _frame_minor(dq, p.dtype), _frame_minor(rigid[..., :3, :], p.dtype), stretch,
+                                      threads)
     return (out, out_n) if regular else None
 
 
@@ -934,7 +948,7 @@ def _check_centers(c):
         raise _bad_center(c, int(np.flatnonzero(partial | np.isinf(c).any(axis=1))[0]))
 
 
-def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normalize_weights=False):
+def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normalize_weights=False, threads=1):
     """Center-of-rotation skinning (Le & Hodgins 2016): v' = R(q)(v − p*) + LBS(p*), q the blend
     of the joints' rotation quaternions, each flipped into the hemisphere of the vertex's
     largest-weight joint (its norm does not matter: the rotation is exact for any non-zero q).
@@ -943,15 +957,16 @@ def cor(points, indices, weights, skin_xforms, centers, *, normals=None, normali
     R(q) (LBS normals where LBS is used). See the module docstring for the shared contract.
     ``points`` and ``normals`` are (V, 3), or (F, V, 3) when they differ per frame (then with
     ``skin_xforms`` (F, J, 4, 4) of the same F, or one (J, 4, 4) set for every frame)."""
+    threads = _thread_count(threads)
     p, m, plan, n, single_frame = _prepare(points, indices, weights, skin_xforms, normals, normalize_weights)
     c = _center_array(centers, p.shape[-2])
     if _native is not None:
-        return frames_result(*_compiled_cor(plan, p, m, n, c), single_frame, unit_normals=True)
+        return frames_result(*_compiled_cor(plan, p, m, n, c, threads), single_frame, unit_normals=True)
     _check_centers(c)
     return frames_result(*_numpy_cor(plan, p, m, n, c), single_frame)
 
 
-def _compiled_cor(plan, p, m, n, c):
+def _compiled_cor(plan, p, m, n, c, threads):
     """CoR by the compiled kernel: (points, normals or None). The kernel takes the transforms
     as they are and prepares its joint data itself (the [A t] rows, the rotation quaternions by
     quat.from_matrix's arithmetic, aligned per pivot pair) and checks the centers (``_check_centers``'s
@@ -966,7 +981,7 @@ def _compiled_cor(plan, p, m, n, c):
     m = np.ascontiguousarray(m)
     head = (*_kernel_args(plan, m, p.dtype), src, points_per_frame, nsrc, normals_per_frame, out, out_n,
             p.dtype == np.float64, m)
-    tail = (*plan.pairs, normal_mats, c, RIGID_TOLERANCE)
+    tail = (*plan.pairs, normal_mats, c, RIGID_TOLERANCE, threads)
     status = _native.center_of_rotation(*head, None, *tail)
     if status == -2:  # a joint that is not a rotation (or a reflection: from_matrix names it)
         rot, _ = _joint_rotations(m)

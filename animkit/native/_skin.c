@@ -17,6 +17,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
@@ -338,7 +339,8 @@ MATH(double)
  * one contiguous run per frame, instead of 3 values a frame apart per vertex. */
 #define VB 32
 
-/* The body runs for every vertex v (influences [first, last)) of every block of frames
+/* The body runs for every vertex v in [vlo, vhi) (a thread's share, see parallel_tiles;
+ * influences [first, last)) of every block of frames
  * [f0, f0 + fb); it leaves its results in ``tile`` (and ``tile_n``), copied out per block. Its
  * frame loops run over ``lanes`` frames: fb, a constant in full blocks (the loops unroll).
  * With ``padded`` joint data (rows rounded up to whole blocks of 8 frames, see PADDED_FRAMES)
@@ -354,8 +356,8 @@ MATH(double)
     T tile[FB * VB * 3], tile_n[FB * VB * 3];                                                       \
     for (Py_ssize_t f0 = 0; f0 < F; f0 += FB) {                                                     \
         const int fb = F - f0 < FB ? (int)(F - f0) : FB;                                            \
-        for (Py_ssize_t v0 = 0; v0 < (in)->vertices; v0 += VB) {                                    \
-            const Py_ssize_t v1 = v0 + VB < (in)->vertices ? v0 + VB : (in)->vertices;              \
+        for (Py_ssize_t v0 = vlo; v0 < vhi; v0 += VB) {                                             \
+            const Py_ssize_t v1 = v0 + VB < vhi ? v0 + VB : vhi;                                    \
             if (fb == FB) {                                                                         \
                 const int fb = FB, lanes = FB;                                                      \
                 VERTICES(in, __VA_ARGS__)                                                           \
@@ -378,6 +380,78 @@ MATH(double)
         }                                                                                           \
     }
 
+/* ----- threads ------------------------------------------------------------------------------
+ *
+ * One call may split its vertex tiles (VB vertices) between threads: thread k skins the
+ * contiguous tiles [k N / threads, (k + 1) N / threads) over every frame block and writes only
+ * their rows of the outputs, so every output element is computed by the same arithmetic for any
+ * thread count (bit-identical results). Share 0 runs on the calling thread: one thread is the
+ * serial code path. A thread that cannot be started has its share run by the caller. Calls with
+ * fewer than MIN_SHARE vertex-frames per thread stay serial: measured on 2 cores, LBS with 2
+ * threads lost 5-8% on CesiumMan at 20-26k vertex-frames (6-8 frames) and won 1.4x from ~33k
+ * (10 frames; 1.7x at 48 frames), random 4-influence rigs from 16k (1.16x). */
+#define MAX_THREADS 16
+#define MIN_SHARE 16384
+
+typedef void (*ShareFn)(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker);
+
+typedef struct {
+    ShareFn fn;
+    void *job;
+    Py_ssize_t vlo, vhi;
+    int worker;
+} Share;
+
+static void *run_share(void *arg)
+{
+    const Share *sh = arg;
+    sh->fn(sh->job, sh->vlo, sh->vhi, sh->worker);
+    return NULL;
+}
+
+/* The threads a call over ``in`` uses: at most ``threads`` (clamped to 1..MAX_THREADS), one
+ * vertex tile per thread, MIN_SHARE vertex-frames per thread. */
+static int threads_for(int threads, const Influences *in)
+{
+    const Py_ssize_t tiles = (in->vertices + VB - 1) / VB;
+    const Py_ssize_t work = in->vertices * (in->frames > 0 ? in->frames : 1);
+    if (threads > MAX_THREADS) threads = MAX_THREADS;
+    if (threads > tiles) threads = (int)tiles;
+    if (threads > work / MIN_SHARE) threads = (int)(work / MIN_SHARE);
+    return threads < 1 ? 1 : threads;
+}
+
+static void parallel_tiles(ShareFn fn, void *job, const Influences *in, int threads)
+{
+    threads = threads_for(threads, in);
+    const Py_ssize_t tiles = (in->vertices + VB - 1) / VB;
+    Share shares[MAX_THREADS];
+    pthread_t ids[MAX_THREADS];
+    int started[MAX_THREADS];
+    for (int k = 0; k < threads; k++) {
+        Py_ssize_t lo = tiles * k / threads * VB, hi = tiles * (k + 1) / threads * VB;
+        shares[k] = (Share){fn, job, lo, hi < in->vertices ? hi : in->vertices, k};
+        started[k] = k > 0 && pthread_create(&ids[k], NULL, run_share, &shares[k]) == 0;
+    }
+    for (int k = 0; k < threads; k++)
+        if (!started[k]) run_share(&shares[k]);
+    for (int k = 1; k < threads; k++)
+        if (started[k]) pthread_join(ids[k], NULL);
+}
+
+/* The arguments of one kernel call, shared by its threads (typed pointers: see each kernel). */
+typedef struct {
+    const Influences *in;
+    const void *m, *dq, *stretch, *aligned, *normal_m;
+    const int32_t *pair;
+    const double *centers;
+    const void *p, *n;
+    Py_ssize_t pstride, nstride;
+    void *out, *out_n;
+    int translate, normalize;
+    int regular[MAX_THREADS]; /* DQS: per share, 0 if a blended stretch is singular */
+} Job;
+
 /* Frames rounded up to a whole number of 8-frame blocks: the padded row length. */
 #define PADDED_FRAMES(F) (((F) + 7) / 8 * 8)
 
@@ -387,7 +461,7 @@ MATH(double)
 /* LBS of points (3x4 [A t]) or normals (3x3 inverse transposes, then renormalized). */
 #define LINEAR(T)                                                                                   \
     static void linear_##T(const Influences *in, const T *m, int translate, const T *p,        \
-                           Py_ssize_t pstride, T *out, int normalize)                               \
+                           Py_ssize_t pstride, T *out, int normalize, Py_ssize_t vlo, Py_ssize_t vhi) \
     {                                                                                               \
         T *const out_n = NULL; /* one output */                                                     \
         T x[3 * FB], y[3 * FB];                                                                \
@@ -414,6 +488,12 @@ MATH(double)
             if (normalize) unit_##T(y, fb);                                                             \
             STORE(tile, y);                                                                         \
         })                                                                                          \
+    }                                                                                               \
+    static void linear_share_##T(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker)             \
+    {                                                                                               \
+        const Job *j = job;                                                                         \
+        (void)worker;                                                                               \
+        linear_##T(j->in, j->m, j->translate, j->p, j->pstride, j->out, j->normalize, vlo, vhi);    \
     }
 
 /* DQS the way UsdSkel does it: stretch (scale/shear, 3x3 per joint, or NULL) blended linearly
@@ -424,7 +504,8 @@ MATH(double)
 #define DUAL_QUATERNION(T)                                                                          \
     static int dual_quaternion_##T(const Influences *in, const T *dq, const T *rigid,     \
                                    const T *stretch, const T *p, Py_ssize_t pstride,           \
-                                   const T *n, Py_ssize_t nstride, T *out, T *out_n)                \
+                                   const T *n, Py_ssize_t nstride, T *out, T *out_n,                \
+                                   Py_ssize_t vlo, Py_ssize_t vhi)                                  \
     {                                                                                               \
         T x[3 * FB], s[3 * FB], y[3 * FB], b[8 * FB], a[9 * FB];                               \
         T nx[3 * FB] = {0}, ns[3 * FB] = {0}, ny[3 * FB] = {0};                                \
@@ -474,6 +555,12 @@ MATH(double)
             STORE_RESULTS(T, y, ny);                                                                \
         })                                                                                          \
         return regular;                                                                             \
+    }                                                                                               \
+    static void dual_quaternion_share_##T(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker)    \
+    {                                                                                               \
+        Job *j = job;                                                                               \
+        j->regular[worker] = dual_quaternion_##T(j->in, j->dq, j->m, j->stretch, j->p, j->pstride,  \
+                                                 j->n, j->nstride, j->out, j->out_n, vlo, vhi);     \
     }
 
 /* ----- per-call joint data of the CoR kernel ------------------------------------------------
@@ -611,7 +698,7 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
     static void cor_vertices_##T(const Influences *in, const int32_t *pair, const T *m,             \
                                  const T *aligned, const T *normal_m, const double *centers,        \
                                  const T *p, Py_ssize_t pstride, const T *n, Py_ssize_t nstride,    \
-                                 T *out, T *out_n)                                                  \
+                                 T *out, T *out_n, Py_ssize_t vlo, Py_ssize_t vhi)                  \
     {                                                                                               \
         T x[3 * FB] = {0}, y[3 * FB], q[4 * FB], d[3 * FB];                                         \
         T nx[3 * FB] = {0}, ny[3 * FB] = {0};                                                       \
@@ -658,12 +745,20 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
             STORE_RESULTS(T, y, ny);                                                                \
         })                                                                                          \
     }                                                                                               \
+    static void cor_share_##T(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker)                \
+    {                                                                                               \
+        const Job *j = job;                                                                         \
+        (void)worker;                                                                               \
+        cor_vertices_##T(j->in, j->pair, j->m, j->aligned, j->normal_m, j->centers, j->p, j->pstride, \
+                         j->n, j->nstride, j->out, j->out_n, vlo, vhi);                             \
+    }                                                                                               \
                                                                                                     \
     /* The whole call: joints prepared (-2 if a quaternion is to be computed and a joint is not a   \
      * rotation), then the vertices (-1); -3 when out of memory. */                                 \
     static Py_ssize_t center_of_rotation_##T(const Influences *in, const Joints *jd, const T *normal_m, \
                                              const double *centers, const T *p, Py_ssize_t pstride, \
-                                             const T *n, Py_ssize_t nstride, T *out, T *out_n)      \
+                                             const T *n, Py_ssize_t nstride, T *out, T *out_n,      \
+                                             int threads)                                           \
     {                                                                                               \
         const Py_ssize_t J = in->joints, F = in->frames, rows = J * 12 * PADDED_FRAMES(F);          \
         T *m = malloc(sizeof(T) * (size_t)(rows + jd->count * 4 * PADDED_FRAMES(F)) + 1);           \
@@ -672,8 +767,10 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
         if (m != NULL && rot != NULL) {                                                             \
             status = -2;                                                                            \
             if (prepare_joints_##T(jd, J, F, m, m + rows, rot)) {                                   \
-                cor_vertices_##T(in, jd->pair, m, m + rows, normal_m, centers, p, pstride, n, nstride, \
-                                 out, out_n);                                                       \
+                Job job = {.in = in, .pair = jd->pair, .m = m, .aligned = m + rows, .normal_m = normal_m, \
+                           .centers = centers, .p = p, .pstride = pstride, .n = n, .nstride = nstride, \
+                           .out = out, .out_n = out_n};                                             \
+                parallel_tiles(cor_share_##T, &job, in, threads);                                   \
                 status = -1;                                                                        \
             }                                                                                       \
         }                                                                                           \
@@ -700,9 +797,9 @@ static PyObject *py_linear(PyObject *self, PyObject *args)
     (void)self;
     PyObject *start, *joint, *weight, *pivot, *mats, *points, *out;
     Py_ssize_t vertices, joints, frames;
-    int translate, per_frame, is_double, normalize;
-    if (!PyArg_ParseTuple(args, INFLUENCE_ARGS "OpOpOpp", &start, &joint, &weight, &pivot, &vertices, &joints,
-                          &frames, &mats, &translate, &points, &per_frame, &out, &is_double, &normalize))
+    int translate, per_frame, is_double, normalize, threads = 1;
+    if (!PyArg_ParseTuple(args, INFLUENCE_ARGS "OpOpOpp|i", &start, &joint, &weight, &pivot, &vertices, &joints,
+                          &frames, &mats, &translate, &points, &per_frame, &out, &is_double, &normalize, &threads))
         return NULL;
     Buffers b = {.count = 0};
     Influences in;
@@ -717,11 +814,10 @@ static PyObject *py_linear(PyObject *self, PyObject *args)
         release(&b);
         return NULL;
     }
+    Job job = {.in = &in, .m = m, .translate = translate, .p = p, .pstride = pstride, .out = o,
+               .normalize = normalize};
     Py_BEGIN_ALLOW_THREADS
-    if (is_double)
-        linear_double(&in, m, translate, p, pstride, o, normalize);
-    else
-        linear_float(&in, m, translate, p, pstride, o, normalize);
+    parallel_tiles(is_double ? linear_share_double : linear_share_float, &job, &in, threads);
     Py_END_ALLOW_THREADS
     release(&b);
     Py_RETURN_NONE;
@@ -820,16 +916,19 @@ static PyObject *py_dual_quaternion(PyObject *self, PyObject *args)
     const void *d[3];
     Py_ssize_t units[3];
     Blend k = {.b = {.count = 0}};
-    if (!take_blend_inputs(args, extra, 3, 0, &k, d, units)) {
+    int threads = 1;
+    if (!take_blend_inputs(args, extra, 3, 1, &k, d, units) ||
+        (threads = (int)PyLong_AsLong(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 1)), PyErr_Occurred())) {
         release(&k.b);
         return NULL;
     }
-    int regular;
+    Job job = {.in = &k.in, .dq = d[0], .m = d[1], .stretch = d[2], .p = k.x.p, .pstride = k.x.pstride, .n = k.x.n,
+               .nstride = k.x.nstride, .out = k.x.o, .out_n = k.x.on};
+    for (int i = 0; i < MAX_THREADS; i++) job.regular[i] = 1;
+    int regular = 1;
     Py_BEGIN_ALLOW_THREADS
-    if (k.is_double)
-        regular = dual_quaternion_double(&k.in, d[0], d[1], d[2], k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o, k.x.on);
-    else
-        regular = dual_quaternion_float(&k.in, d[0], d[1], d[2], k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o, k.x.on);
+    parallel_tiles(k.is_double ? dual_quaternion_share_double : dual_quaternion_share_float, &job, &k.in, threads);
+    for (int i = 0; i < MAX_THREADS; i++) regular &= job.regular[i];
     Py_END_ALLOW_THREADS
     release(&k.b);
     return PyBool_FromLong(regular);
@@ -848,8 +947,9 @@ static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
     const void *d[6];
     Py_ssize_t units[6] = {0};
     Blend k = {.b = {.count = 0}};
-    int ok = take_blend_inputs(args, extra, 6, 1, &k, d, units);
-    const double tolerance = ok ? PyFloat_AsDouble(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 1)) : 0;
+    int ok = take_blend_inputs(args, extra, 6, 2, &k, d, units);
+    const double tolerance = ok ? PyFloat_AsDouble(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 2)) : 0;
+    const int threads = ok ? (int)PyLong_AsLong(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 1)) : 1;
     if (ok && PyErr_Occurred()) ok = 0;
     if (ok && k.x.n != NULL && d[4] == NULL) {
         PyErr_SetString(PyExc_ValueError, "_skin: normals need normal_mats");
@@ -868,10 +968,10 @@ static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
     if (status == -1) {
         if (k.is_double)
             status = center_of_rotation_double(&k.in, &joints, d[4], d[5], k.x.p, k.x.pstride, k.x.n, k.x.nstride,
-                                               k.x.o, k.x.on);
+                                               k.x.o, k.x.on, threads);
         else
             status = center_of_rotation_float(&k.in, &joints, d[4], d[5], k.x.p, k.x.pstride, k.x.n, k.x.nstride,
-                                              k.x.o, k.x.on);
+                                              k.x.o, k.x.on, threads);
     }
     Py_END_ALLOW_THREADS
     release(&k.b);
@@ -882,13 +982,13 @@ static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
 static PyMethodDef methods[] = {
     {"linear", py_linear, METH_VARARGS,
      "linear(start, joint, weight, pivot, V, J, F, mats, translate, points, per_frame, out, is_double, "
-     "normalize): LBS of points (4x4 mats) or normals (3x3)"},
+     "normalize[, threads]): LBS of points (4x4 mats) or normals (3x3)"},
     {"dual_quaternion", py_dual_quaternion, METH_VARARGS,
      "dual_quaternion(start, joint, weight, pivot, V, J, F, points, per_frame, normals, per_frame_normals, out, "
-     "out_n, is_double, dq, rigid, stretch) -> False if a blended stretch is singular"},
+     "out_n, is_double, dq, rigid, stretch, threads) -> False if a blended stretch is singular"},
     {"center_of_rotation", py_center_of_rotation, METH_VARARGS,
      "center_of_rotation(start, joint, weight, pivot, V, J, F, points, per_frame, normals, per_frame_normals, "
-     "out, out_n, is_double, mats, quats, normal_mats, centers)"},
+     "out, out_n, is_double, mats, quats, pair, pairs, normal_mats, centers, tolerance, threads)"},
     {NULL, NULL, 0, NULL},
 };
 

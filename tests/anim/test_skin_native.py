@@ -222,7 +222,7 @@ def test_cor_kernel_rejects_pairs_out_of_range():
     def call(pair, pairs):
         return skinning._native.center_of_rotation(*skinning._kernel_args(plan, m, np.float32), points, False, None,
                                                    False, out, None, False, m, None, pair, pairs, None, centers,
-                                                   skinning.RIGID_TOLERANCE)
+                                                   skinning.RIGID_TOLERANCE, 1)
 
     assert call(pair, pairs) == -1  # the right arrays pass
     bad_pair = pair.copy()
