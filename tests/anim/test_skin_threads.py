@@ -48,7 +48,7 @@ def _cesium():
 
 def _assert_same_for_every_thread_count(method, points, influences, xforms, centers, normals=None):
     one = _skin(method, points, influences, xforms, centers, normals, 1)
-    for threads in (2, 3):
+    for threads in (2, 3, 64):  # 64: as many as the work allows (7 on CesiumMan), at most 16
         many = _skin(method, points, influences, xforms, centers, normals, threads)
         for a, b in zip(one if normals is not None else (one,), many if normals is not None else (many,)):
             assert a.dtype == b.dtype and np.array_equal(a, b), f"{method}: {threads} threads differ from 1"
@@ -85,8 +85,9 @@ def test_threads_give_bit_identical_results_with_every_special_vertex(method, dt
 
 def test_threads_on_a_call_too_small_to_split_match_one_thread():
     points, _, indices, weights, xforms, _ = _rig(2, v=40, frames=3)
-    assert np.array_equal(skinning.lbs(points, indices, weights, xforms, threads=8),
-                          skinning.lbs(points, indices, weights, xforms))
+    for threads in (8, 10**12):  # more threads than vertex tiles, or than a C int holds
+        assert np.array_equal(skinning.lbs(points, indices, weights, xforms, threads=threads),
+                              skinning.lbs(points, indices, weights, xforms))
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2", None])
