@@ -27,7 +27,10 @@ class BuildNative(build_ext):
 
 def native_extensions():
     sources = sorted(glob.glob(os.path.join("animkit", "native", "_*.c")))
-    return [Extension("animkit.native." + os.path.basename(s)[:-2], [s], optional=True) for s in sources]
+    # Shared headers (e.g. parallel.h): a change rebuilds every kernel, and sdists carry them.
+    headers = sorted(glob.glob(os.path.join("animkit", "native", "*.h")))
+    return [Extension("animkit.native." + os.path.basename(s)[:-2], [s], depends=headers, optional=True)
+            for s in sources]
 
 
 setup(ext_modules=native_extensions(), cmdclass={"build_ext": BuildNative})

@@ -28,6 +28,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "parallel.h"
+
 typedef int64_t i64;
 typedef uint64_t u64;
 typedef int32_t i32;
@@ -439,27 +441,9 @@ static void rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const R
 }
 
 /* ---------------------------------------------------------------------------------------------
- * Threads: fn(ctx, lo, hi, worker) on `threads` contiguous slices of lo..hi, slice 0 on the
- * calling thread. A thread that cannot be started has its slice run by the caller instead (the
- * results are the same; only the time differs).
+ * Threads (parallel.h): contiguous slices of lo..hi, at least one item per thread.
  */
-#define MAX_THREADS 64
-
-typedef void (*SliceFn)(void *ctx, Py_ssize_t lo, Py_ssize_t hi, int worker);
-
-typedef struct {
-    SliceFn fn;
-    void *ctx;
-    Py_ssize_t lo, hi;
-    int worker;
-} Slice;
-
-static void *run_slice(void *arg)
-{
-    const Slice *sl = arg;
-    sl->fn(sl->ctx, sl->lo, sl->hi, sl->worker);
-    return NULL;
-}
+#define MAX_THREADS PARALLEL_MAX_THREADS
 
 /* The thread count used for `count` items: at least 1, at most one item per thread. */
 static int threads_for(int threads, Py_ssize_t count)
@@ -471,18 +455,7 @@ static int threads_for(int threads, Py_ssize_t count)
 
 static void parallel_for(SliceFn fn, void *ctx, Py_ssize_t lo, Py_ssize_t hi, int threads)
 {
-    threads = threads_for(threads, hi - lo);
-    Slice slices[MAX_THREADS];
-    pthread_t ids[MAX_THREADS];
-    int started[MAX_THREADS];
-    for (int k = 0; k < threads; k++) {
-        slices[k] = (Slice){fn, ctx, lo + (hi - lo) * k / threads, lo + (hi - lo) * (k + 1) / threads, k};
-        started[k] = k > 0 && pthread_create(&ids[k], NULL, run_slice, &slices[k]) == 0;
-    }
-    for (int k = 0; k < threads; k++)
-        if (!started[k]) run_slice(&slices[k]);
-    for (int k = 1; k < threads; k++)
-        if (started[k]) pthread_join(ids[k], NULL);
+    parallel_slices(fn, ctx, lo, hi, threads_for(threads, hi - lo));
 }
 
 /* ---------------------------------------------------------------------------------------------

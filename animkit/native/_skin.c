@@ -22,6 +22,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "parallel.h"
+
 typedef struct {
     Py_ssize_t vertices, joints, frames;
     const int64_t *start;   /* (V + 1,) CSR: vertex v's influences are [start[v], start[v + 1]) */
@@ -395,20 +397,6 @@ MATH(double)
 
 typedef void (*ShareFn)(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker);
 
-typedef struct {
-    ShareFn fn;
-    void *job;
-    Py_ssize_t vlo, vhi;
-    int worker;
-} Share;
-
-static void *run_share(void *arg)
-{
-    const Share *sh = arg;
-    sh->fn(sh->job, sh->vlo, sh->vhi, sh->worker);
-    return NULL;
-}
-
 /* The threads a call over ``in`` uses: at most ``threads`` (clamped to 1..MAX_THREADS), one
  * vertex tile per thread, MIN_SHARE vertex-frames per thread. */
 static int threads_for(int threads, const Influences *in)
@@ -421,22 +409,24 @@ static int threads_for(int threads, const Influences *in)
     return threads < 1 ? 1 : threads;
 }
 
+/* A share of tiles [lo, hi) (parallel.h slices tiles) as the vertices [lo VB, min(hi VB, V)). */
+typedef struct {
+    ShareFn fn;
+    void *job;
+    Py_ssize_t vertices;
+} TileJob;
+
+static void run_tiles(void *ctx, Py_ssize_t lo, Py_ssize_t hi, int worker)
+{
+    const TileJob *t = ctx;
+    hi *= VB;
+    t->fn(t->job, lo * VB, hi < t->vertices ? hi : t->vertices, worker);
+}
+
 static void parallel_tiles(ShareFn fn, void *job, const Influences *in, int threads)
 {
-    threads = threads_for(threads, in);
-    const Py_ssize_t tiles = (in->vertices + VB - 1) / VB;
-    Share shares[MAX_THREADS];
-    pthread_t ids[MAX_THREADS];
-    int started[MAX_THREADS];
-    for (int k = 0; k < threads; k++) {
-        Py_ssize_t lo = tiles * k / threads * VB, hi = tiles * (k + 1) / threads * VB;
-        shares[k] = (Share){fn, job, lo, hi < in->vertices ? hi : in->vertices, k};
-        started[k] = k > 0 && pthread_create(&ids[k], NULL, run_share, &shares[k]) == 0;
-    }
-    for (int k = 0; k < threads; k++)
-        if (!started[k]) run_share(&shares[k]);
-    for (int k = 1; k < threads; k++)
-        if (started[k]) pthread_join(ids[k], NULL);
+    TileJob t = {fn, job, in->vertices};
+    parallel_slices(run_tiles, &t, 0, (in->vertices + VB - 1) / VB, threads_for(threads, in));
 }
 
 /* The arguments of one kernel call, shared by its threads (typed pointers: see each kernel). */
