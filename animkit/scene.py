@@ -24,6 +24,7 @@ import weakref
 
 import numpy as np
 
+from animkit import native
 from animkit.errors import InputError
 
 #: Skinning methods ``evaluate`` accepts; None means the asset's own.
@@ -385,9 +386,7 @@ def _skin_frames(fn, pts, nrm, idx, w, xf, centers):
     one ``(N, 3)`` set (the skinning functions' static fast path), per-frame ones as they are."""
     p0, n0 = _static(pts), _static(nrm)
     kw = {} if nrm is None else {"normals": nrm if n0 is None else n0}
-    from animkit.cache.codec import default_threads  # the bake's skinning threads: as many as a decode's
-
-    result = fn(pts if p0 is None else p0, idx, w, xf, centers=centers, threads=default_threads(), **kw)
+    result = fn(pts if p0 is None else p0, idx, w, xf, centers=centers, threads=native.default_threads(), **kw)
     return result if nrm is not None else (result, None)
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from animkit.bench import Table, interleaved_medians
-from animkit.cache.codec import default_threads
+from animkit.native import default_threads
 
 #: The goal of issue 5: load + bake at least this many times faster than BakeSkinning for
 #: assets with more than GOAL_MIN_POINTS points.
@@ -102,7 +102,7 @@ def run(*, data_dir, quick, report):
         "both sides open the file cold in every run (no stage or layer outlives a run); one warm-up "
         f"run each, then {'15 (3' if quick else '31 (7'} for > 1e6 point-frames) interleaved rounds, medians; "
         f"USD ran its skinning on {usd.usd_worker_threads()} worker threads (Work's limit), animkit on "
-        f"{default_threads()} (codec.default_threads(): its skinning kernels split vertex tiles between them "
+        f"{default_threads()} (animkit.native.default_threads(): its skinning kernels split vertex tiles between them "
         "for calls of >= 16k vertex-frames a thread; reading the file is single-threaded)"
     )
     table.notes.append(

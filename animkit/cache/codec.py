@@ -10,7 +10,6 @@ computes the box from the whole array it is given.
 
 import contextlib
 import dataclasses
-import os
 import struct
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -42,10 +41,8 @@ UV_HEAD = struct.Struct("<B2d2ddB")      # uv bits, lo[2], hi[2], step, planes
 _native = native.load("_codec")
 
 
-def default_threads():
-    """Threads a decode (or encode) uses unless told: one per core, at most 2 (a group's frames
-    are split between them; on the shared 2-core machine more only adds contention)."""
-    return min(2, os.cpu_count() or 1)
+#: Threads a decode (or encode) uses unless told (animkit.native.default_threads).
+default_threads = native.default_threads
 
 
 def check_level(level):

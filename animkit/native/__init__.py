@@ -29,3 +29,10 @@ def status():
     names = sorted({f.split(".")[0] for f in os.listdir(here) if f.startswith("_") and f != "__init__.py"
                     and (f.endswith(".c") or f.endswith(".so") or f.endswith(".pyd"))})
     return {n: load(n) is not None for n in names}
+
+
+def default_threads():
+    """Threads a kernel call (a decode, an encode, a bake's skinning) uses unless told: one per
+    core, at most 2 (the work is split between them; on the shared 2-core machine more only adds
+    contention)."""
+    return min(2, os.cpu_count() or 1)
