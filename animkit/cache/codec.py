@@ -343,13 +343,8 @@ def reconstruct_group(parsed, header, tables, *, threads=1, out=None, normal_ord
     welded triangles' (V' vertices), the frames are expanded to all V, and ``normal_order`` is the
     rank order of the caller's triangles, which the normals stream follows (akc.md §WELD)."""
     what = f"GRUP at frame {parsed.first_frame}"
-    weld = header.weld
-    if weld is not None and out is not None:
-        _check_out(out, parsed.frame_count, header.vertex_count)
     frames = _decode_positions(parsed.raw, parsed.planes, parsed.frame_count, header, tables, parsed.choice, what,
-                               threads, out if weld is None else None, parsed.motion_sums)
-    if weld is not None:
-        frames = weld.expand(frames, out)
+                               threads, out, parsed.motion_sums)
     return DecodedGroup(parsed.first_frame, frames, parsed.normals,
                         tables.t.order if normal_order is None else normal_order, parsed.choice, parsed.stream_bytes)
 
@@ -360,22 +355,32 @@ def _check_out(out, n, v):
 
 
 def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1, out=None, motion_sums=None):
-    """Positions (n, V, 3) float32 in vertex order from a positions stream's bytes ``raw``."""
-    v, top = header.coded_vertex_count, (1 << header.bits) - 1
+    """Positions (n, V, 3) float32 in vertex order from a positions stream's bytes ``raw`` (all V
+    vertices: a welded file's coded ones expanded, akc.md §WELD)."""
+    v, top, weld = header.coded_vertex_count, (1 << header.bits) - 1, header.weld
     if out is None:
-        out = np.empty((n, v, 3), dtype=np.float32)
+        out = np.empty((n, header.vertex_count, 3), dtype=np.float32)
     else:
-        _check_out(out, n, v)
+        _check_out(out, n, header.vertex_count)
     if _native is None:
         x = _reconstruct_group(raw, planes, n, v, top, tables, choice, what)
         grid = quantize.Grid(np.array(header.lo), np.array(header.hi), header.step, header.bits)
-        out[:, tables.t.order] = quantize.dequantize(x, grid).transpose(1, 0, 2)
+        frames = quantize.dequantize(x, grid).transpose(1, 0, 2)
+        if weld is None:
+            out[:, tables.t.order] = frames
+        else:
+            coded = np.empty((n, v, 3), dtype=np.float32)
+            coded[:, tables.t.order] = frames
+            weld.expand(coded, out)
         return out
-    # Byte planes, prediction (spatial, temporal or rigid), range check and dequantization in one
-    # compiled pass, rank by rank.
+    # Byte planes, prediction (spatial, temporal or rigid), range check, dequantization and (in
+    # a welded file) the copies of the duplicates in one compiled pass, rank by rank: each coded
+    # vertex is written straight to its representative's row of ``out``.
+    rows = (tables.order, None, None) if weld is None else weld.rows(tables.order)
     status = _native.decode_group(raw, planes, n, choice.key, choice.orders, choice.spatial, header.bits,
-                                  tables.lists, tables.order, np.array(header.lo, dtype=np.float64),
-                                  float(header.step), out, predict.kernel_threads(threads, n * v), motion_sums)
+                                  tables.lists, rows[0], np.array(header.lo, dtype=np.float64),
+                                  float(header.step), out, predict.kernel_threads(threads, n * v), motion_sums,
+                                  *rows[1:])
     if status == 1:
         raise FormatError(f"{what}: decoded keyframe leaves 0..{top} (corrupt residuals)")
     if status:

@@ -59,6 +59,18 @@ class Weld:
         """(F, V, D) per-vertex values → (F, V', D) of the coded vertices."""
         return np.asarray(frames)[:, self.coded]
 
+    def rows(self, order):
+        """(the vertex of each coded index in ``order``, duplicates, their representatives), int64
+        C-contiguous: where a compiled decoder writes coded vertices in order and which rows it
+        then copies (the last computed is kept: a file's groups share one order)."""
+        cached = self.__dict__.get("_rows")
+        if cached is None or cached[0] is not order:
+            cached = (order, np.ascontiguousarray(self.coded[order], dtype=np.int64),
+                      np.ascontiguousarray(self.duplicates, dtype=np.int64),
+                      np.ascontiguousarray(self.representatives, dtype=np.int64))
+            object.__setattr__(self, "_rows", cached)
+        return cached[1:]
+
     def expand(self, frames, out=None):
         """(n, V', 3) decoded frames → (n, V, 3), into ``out`` when given."""
         # Indices are in range by construction; "clip" spares numpy a buffered copy into out.

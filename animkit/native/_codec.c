@@ -321,6 +321,7 @@ static inline void rigid_point(const double *const xa[3], const double *const xb
 #define RIGID_SIMD 1
 typedef double v2d __attribute__((vector_size(16)));
 typedef long long v2i __attribute__((vector_size(16)));
+typedef float v4f __attribute__((vector_size(16)));
 
 static inline v2d v2_load(const double *p)
 {
@@ -348,6 +349,37 @@ static inline v2d v2_to_grid(v2d p)
 }
 #endif
 
+#ifdef RIGID_SIMD
+/* Two frames (lanes) of one triangle: the rounded, clamped predictions p[0..2] (x, y, z) from the
+ * corners' coordinates a, b, c (per axis, both frames), the spec's operations in its order. */
+static ALWAYS_INLINE void rigid_lanes(const v2d a[3], const v2d b[3], const v2d c[3], const double *coef, v2d p[3])
+{
+    const v2d alpha = {coef[0], coef[0]}, beta = {coef[1], coef[1]}, gamma = {coef[2], coef[2]}, one = {1.0, 1.0};
+    const v2d e1x = b[0] - a[0], e1y = b[1] - a[1], e1z = b[2] - a[2];
+    const v2d e2x = c[0] - a[0], e2y = c[1] - a[1], e2z = c[2] - a[2];
+    const v2d m0 = e1y * e2z - e1z * e2y;
+    const v2d m1 = e1z * e2x - e1x * e2z;
+    const v2d m2 = e1x * e2y - e1y * e2x;
+    v2d l = m0 * m0;
+    l += m1 * m1;
+    l += m2 * m2;
+    l = __builtin_ia32_sqrtpd(__builtin_ia32_sqrtpd(l));
+    l = __builtin_ia32_maxpd(l, one);  /* l < 1 ? 1 : l, l never NaN */
+    v2d q = alpha * e1x + a[0];
+    q += beta * e2x;
+    q += gamma * (m0 / l);
+    p[0] = v2_to_grid(q);
+    q = alpha * e1y + a[1];
+    q += beta * e2y;
+    q += gamma * (m1 / l);
+    p[1] = v2_to_grid(q);
+    q = alpha * e1z + a[2];
+    q += beta * e2z;
+    q += gamma * (m2 / l);
+    p[2] = v2_to_grid(q);
+}
+#endif
+
 /* Frames 0..w-1 of the triangle whose corner coordinates start at xa[i], xb[i], xc[i] (axis i),
  * accumulated into total (3, w): exact, as long as fewer than 2^29 values of |q| <= 2^24 are
  * summed (rigid_predict flushes long before). */
@@ -356,31 +388,25 @@ static void rigid_triangle(const double *const xa[3], const double *const xb[3],
 {
     Py_ssize_t t = 0;
 #ifdef RIGID_SIMD
-    const v2d alpha = {c[0], c[0]}, beta = {c[1], c[1]}, gamma = {c[2], c[2]}, one = {1.0, 1.0};
+    v2d a[3], b[3], cc[3], p[3];
     for (; t + 2 <= w; t += 2) {
-        const v2d pax = v2_load(xa[0] + t), pay = v2_load(xa[1] + t), paz = v2_load(xa[2] + t);
-        const v2d e1x = v2_load(xb[0] + t) - pax, e1y = v2_load(xb[1] + t) - pay, e1z = v2_load(xb[2] + t) - paz;
-        const v2d e2x = v2_load(xc[0] + t) - pax, e2y = v2_load(xc[1] + t) - pay, e2z = v2_load(xc[2] + t) - paz;
-        const v2d m0 = e1y * e2z - e1z * e2y;
-        const v2d m1 = e1z * e2x - e1x * e2z;
-        const v2d m2 = e1x * e2y - e1y * e2x;
-        v2d l = m0 * m0;
-        l += m1 * m1;
-        l += m2 * m2;
-        l = __builtin_ia32_sqrtpd(__builtin_ia32_sqrtpd(l));
-        l = __builtin_ia32_maxpd(l, one);  /* l < 1 ? 1 : l, l never NaN */
-        v2d p = alpha * e1x + pax;
-        p += beta * e2x;
-        p += gamma * (m0 / l);
-        v2_add_store(total + t, v2_to_grid(p));
-        p = alpha * e1y + pay;
-        p += beta * e2y;
-        p += gamma * (m1 / l);
-        v2_add_store(total + w + t, v2_to_grid(p));
-        p = alpha * e1z + paz;
-        p += beta * e2z;
-        p += gamma * (m2 / l);
-        v2_add_store(total + 2 * w + t, v2_to_grid(p));
+        for (int i = 0; i < 3; i++) {
+            a[i] = v2_load(xa[i] + t);
+            b[i] = v2_load(xb[i] + t);
+            cc[i] = v2_load(xc[i] + t);
+        }
+        rigid_lanes(a, b, cc, c, p);
+        for (int i = 0; i < 3; i++) v2_add_store(total + i * w + t, p[i]);
+    }
+    if (t < w) {  /* an odd last frame in both lanes: the same operations, one lane kept */
+        for (int i = 0; i < 3; i++) {
+            a[i] = (v2d){xa[i][t], xa[i][t]};
+            b[i] = (v2d){xb[i][t], xb[i][t]};
+            cc[i] = (v2d){xc[i][t], xc[i][t]};
+        }
+        rigid_lanes(a, b, cc, c, p);
+        for (int i = 0; i < 3; i++) total[i * w + t] += p[i][0];
+        t++;
     }
 #endif
     for (; t < w; t++) rigid_point(xa, xb, xc, c, t, w, total + t);
@@ -389,18 +415,27 @@ static void rigid_triangle(const double *const xa[3], const double *const xb[3],
 /* Triangles summed in doubles before a flush into the integer sums: 2^28 values of |q| <= 2^24
  * stay below 2^53, where binary64 sums of integers are exact. */
 #define RIGID_FLUSH ((i64)1 << 28)
+/* Up to this many usable triangles the sums stay in binary64 (exact: below 2^35) and only the
+ * mean is taken in integers; more go through the flushed integer sums. */
+#define RIGID_SMALL ((i64)1 << 10)
+/* 1.5 * 2^52: v + MAGIC - MAGIC rounds v to an integer (ties to even) for |v| < 2^51, and an
+ * int64 i with |i| < 2^51 is the binary64 whose bits are bits(MAGIC) + i, minus MAGIC. */
+#define MAGIC 6755399441055744.0
+#define MAGIC_BITS ((i64)0x4338000000000000)
 
-/* pred (3, w), w = t1 - t0: predictions of rank r in frames t0..t1-1, axis by axis
- * (pred[a w + t - t0]), reading those frames of earlier ranks and r's keyframe; scratch holds
- * 3 w doubles. */
-static void rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const Rigid *R, Py_ssize_t r, Py_ssize_t t0,
-                          Py_ssize_t t1, double *scratch, i64 *pred)
+/* Predictions (3, w) of rank r in frames t0..t1-1, axis by axis ([a w + t - t0]), reading
+ * those frames of earlier ranks and r's keyframe. With usable triangles they are binary64
+ * integers, |p| <= 2^24, in scratch or pred (3 w doubles each), whichever is returned (ipred,
+ * 3 w int64, holds the sums of ranks of more than RIGID_SMALL triangles). Without, NULL: they
+ * are in ipred, as int64 (wrapping like NumPy on any input; grid indices in the decoder). */
+static const double *rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const Rigid *R, Py_ssize_t r,
+                                   Py_ssize_t t0, Py_ssize_t t1, double *scratch, double *pred, i64 *ipred)
 {
     const Py_ssize_t w = t1 - t0, width = 3 * w;
     const i64 u = R->count[r];
     if (u > 0) {
-        memset(pred, 0, width * sizeof(i64));
         memset(scratch, 0, width * sizeof(double));
+        if (u > RIGID_SMALL) memset(ipred, 0, width * sizeof(i64));
         i64 summed = 0;
         for (i64 e = L->pptr[r]; e < L->pptr[r + 1]; e++) {
             if (!R->usable[e]) continue;
@@ -412,18 +447,25 @@ static void rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const R
             }
             rigid_triangle(xa, xb, xc, R->coef + 3 * e, w, scratch);
             if (++summed % RIGID_FLUSH == 0 && summed != u) {
-                for (Py_ssize_t j = 0; j < width; j++) pred[j] += (i64)scratch[j];
+                for (Py_ssize_t j = 0; j < width; j++) ipred[j] += (i64)scratch[j];
                 memset(scratch, 0, width * sizeof(double));
             }
         }
-        /* The last partial sums and the mean: |pred| <= u 2^24, no overflow; by 2 a shift. */
-        if (u == 1)
-            for (Py_ssize_t j = 0; j < width; j++) pred[j] += (i64)scratch[j];
-        else if (u == 2)
-            for (Py_ssize_t j = 0; j < width; j++) pred[j] = (pred[j] + (i64)scratch[j] + 1) >> 1;
-        else
-            for (Py_ssize_t j = 0; j < width; j++) pred[j] = rounded_mean(pred[j] + (i64)scratch[j], u);
-        return;
+        /* The mean (predict.rounded_mean); |sums| <= u 2^24, no overflow. */
+        if (u == 1) return scratch;
+        if (u == 2) {
+            /* floor((s + 1) / 2) of the integer s: (s + 1) / 2 is exact, and rounding it minus
+             * 1/4 to an integer (never a tie) is its floor. */
+            for (Py_ssize_t j = 0; j < width; j++) {
+                double h = (scratch[j] + 1.0) * 0.5 - 0.25;
+                pred[j] = (h + MAGIC) - MAGIC;
+            }
+        } else if (u <= RIGID_SMALL) {
+            for (Py_ssize_t j = 0; j < width; j++) pred[j] = (double)rounded_mean((i64)scratch[j], u);
+        } else {
+            for (Py_ssize_t j = 0; j < width; j++) pred[j] = (double)rounded_mean(ipred[j] + (i64)scratch[j], u);
+        }
+        return pred;
     }
     /* No usable triangle: keyframe plus the earlier neighbours' mean motion since the keyframe. */
     const i64 nn = L->nptr[r + 1] - L->nptr[r];
@@ -435,9 +477,10 @@ static void rigid_predict(const double *x, Py_ssize_t n, const Lists *L, const R
                 const double *xw = XAT(x, n, L->nother[e], i);
                 total = wadd(total, wsub((i64)xw[t], (i64)xw[0]));
             }
-            pred[i * w + t - t0] = nn > 0 ? wadd(key, rounded_mean(total, nn)) : key;
+            ipred[i * w + t - t0] = nn > 0 ? wadd(key, rounded_mean(total, nn)) : key;
         }
     }
+    return NULL;
 }
 
 /* ---------------------------------------------------------------------------------------------
@@ -647,7 +690,7 @@ typedef struct {
     const Lists *L;
     const Rigid *R;
     i64 *out;         /* (V, n, 3) */
-    double *scratch;  /* 3 n per worker */
+    double *scratch;  /* 6 n per worker: rigid_predict's scratch and pred */
     i64 *pred;        /* 3 n per worker */
 } PredictJob;
 
@@ -655,12 +698,13 @@ static void predict_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
     const PredictJob *j = ctx;
     const Py_ssize_t n = j->n, w = t1 - t0;
-    i64 *pred = j->pred + 3 * n * worker;
+    i64 *ipred = j->pred + 3 * n * worker;
+    double *scratch = j->scratch + 6 * n * worker;
     for (Py_ssize_t r = 0; r < j->L->V; r++) {
-        rigid_predict(j->x, n, j->L, j->R, r, t0, t1, j->scratch + 3 * n * worker, pred);
+        const double *pred = rigid_predict(j->x, n, j->L, j->R, r, t0, t1, scratch, scratch + 3 * n, ipred);
         i64 *dst = j->out + (r * n + t0) * 3;
         for (Py_ssize_t t = 0; t < w; t++)
-            for (int a = 0; a < 3; a++) dst[3 * t + a] = pred[a * w + t];
+            for (int a = 0; a < 3; a++) dst[3 * t + a] = pred ? (i64)pred[a * w + t] : ipred[a * w + t];
     }
 }
 
@@ -688,7 +732,7 @@ static PyObject *py_rigid_predict_all(PyObject *Py_UNUSED(self), PyObject *args)
     if (!get_lists(lists, V, &lb, &L)) goto done;
     threads = threads_for(threads, n);
     xd = malloc((size_t)V * n * 3 * sizeof(double));
-    scratch = malloc((size_t)threads * 3 * n * sizeof(double));
+    scratch = malloc((size_t)threads * 6 * n * sizeof(double));
     pred = malloc((size_t)threads * 3 * n * sizeof(i64));
     if (!rigid_alloc(&R, V, L.pptr[V]) || !xd || !scratch || !pred) {
         PyErr_NoMemory();
@@ -727,21 +771,24 @@ done:
  * (or rigid) → float32 positions in vertex order, one pass per rank.
  */
 typedef struct {
-    const i64 *order;  /* vertex of each rank */
+    const i64 *order;  /* the output row (vertex) of each rank */
     const double *lo;
     double step;
     i64 top;           /* 2^bits - 1 */
-    float *out;        /* (n, V, 3) */
+    float *out;        /* (n, rows, 3) */
+    Py_ssize_t rows;   /* vertices per output frame: V, or all of a welded file's */
+    const i64 *dup, *rep;  /* a welded file's duplicates and their representatives (rows) */
+    Py_ssize_t dups;
 } Output;
 
 /* Check frames t0..t1-1 of row r's grid indices (q holds those frames, (t1 - t0, 3)) and write
  * them as positions: lo + q*step in binary64, then rounded once to float32 (§Quantization;
  * quantize.dequantize). 0, or 1 if one leaves the grid. */
-static int emit_row(const Output *o, const i64 *q, Py_ssize_t r, Py_ssize_t t0, Py_ssize_t t1, Py_ssize_t V)
+static int emit_row(const Output *o, const i64 *q, Py_ssize_t r, Py_ssize_t t0, Py_ssize_t t1)
 {
     const i64 v = o->order[r];
     for (Py_ssize_t t = t0; t < t1; t++) {
-        float *dst = o->out + (t * V + v) * 3;
+        float *dst = o->out + (t * o->rows + v) * 3;
         for (int a = 0; a < 3; a++) {
             const i64 value = q[3 * (t - t0) + a];
             if (value < 0 || value > o->top) return 1;
@@ -773,7 +820,7 @@ static void temporal_inverse_row(const i64 *y, i64 *x, Py_ssize_t n, const int *
 
 /* One group's decoding, shared by its threads. Work memory: the linear modes use y (V, n, 3)
  * int64; the rigid mode x (V, 3, n) binary64 (XAT), the keyframe (V, 3) and E_0 (V, 3) int64.
- * Each worker has its own tmp (3 n 3 int64) and scratch (3 n binary64). */
+ * Each worker has its own tmp (3 n 3 int64) and scratch (6 n binary64). */
 typedef struct {
     const Planes *s;
     const int *key, *orders, *spatial;
@@ -805,7 +852,7 @@ static void temporal_ranks(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
     i64 *q = j->tmp + 3 * row * worker;
     for (Py_ssize_t r = r0; r < r1; r++) {
         temporal_inverse_row(j->y + r * row, q, n, j->orders);
-        if (emit_row(j->o, q, r, 0, n, j->s->V)) {
+        if (emit_row(j->o, q, r, 0, n)) {
             j->status[worker] = 2;
             return;
         }
@@ -862,13 +909,14 @@ static void rigid_anchor(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
 {
     GroupJob *j = ctx;
     const Py_ssize_t n = j->s->n;
-    i64 *pred = j->tmp + 9 * n * worker;
+    double *scratch = j->scratch + 6 * n * worker;
+    i64 *ipred = j->tmp + 9 * n * worker;
     if (j->compute_sums) motion_sum_ranks(j->s, j->orders, r0, r1, j->sums);
     rigid_coefficients(j->x, n, j->L, (Rigid *)j->R, r0, r1);
     for (Py_ssize_t r = r0; r < r1; r++) {
-        rigid_predict(j->x, n, j->L, j->R, r, 0, 1, j->scratch + 3 * n * worker, pred);
-        for (int a = 0; a < 3; a++) j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], pred[a]);
-        emit_row(j->o, j->keyframe + 3 * r, r, 0, 1, j->s->V);  /* checked with the keyframe */
+        const double *pred = rigid_predict(j->x, n, j->L, j->R, r, 0, 1, scratch, scratch + 3 * n, ipred);
+        for (int a = 0; a < 3; a++)
+            j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], pred ? (i64)pred[a] : ipred[a]);
     }
 }
 
@@ -894,6 +942,49 @@ static void keyframe_pass(const Planes *s, const Lists *L, const int *key, i64 *
     }
 }
 
+/* X_t = pred_t + E_t, t = t0..t1-1 (w frames) of one rank and axis: pred from rigid_predict
+ * (binary64 integers, |pred| <= 2^24), E_t - [order > 0] E_0 = sum[t - t0] (wrapping int64, as
+ * NumPy), e0 = E_0 or 0; stored in xr[t - t0] as binary64 and dst[(t - t0) stride] as positions
+ * (lo + X step, rounded to float32). Returns nonzero when a value leaves 0..top. A sum outside
+ * [-2^25, 2^25) puts X outside the grid whatever pred is (the int64 sum wraps no further), so
+ * it is flagged; inside, the sum and X are exact binary64 integers, and the rest is their
+ * arithmetic: the same values and verdicts as int64 arithmetic, two frames per SSE2 step. */
+#define SUM_BIAS ((i64)1 << 25)
+static u64 place_frames(const double *pred, const i64 *sum, i64 e0, double *xr, float *dst, Py_ssize_t w,
+                        Py_ssize_t stride, double lo, double step, i64 top)
+{
+    u64 bad = 0;
+    Py_ssize_t k = 0;
+#ifdef RIGID_SIMD
+    const v2i e0v = {e0, e0}, bias = {SUM_BIAS, SUM_BIAS}, narrow = {~(2 * SUM_BIAS - 1), ~(2 * SUM_BIAS - 1)};
+    const v2i magic_bits = {MAGIC_BITS, MAGIC_BITS};
+    const v2d magic = {MAGIC, MAGIC}, zero = {0.0, 0.0}, topd = {(double)top, (double)top};
+    const v2d lov = {lo, lo}, stepv = {step, step};
+    v2i badv = {0, 0};
+    for (; k + 2 <= w; k += 2) {
+        v2i es;
+        memcpy(&es, sum + k, sizeof(es));
+        es += e0v;
+        badv |= (es + bias) & narrow;
+        const v2d value = v2_load(pred + k) + ((v2d)(es + magic_bits) - magic);
+        badv |= (v2i)(value < zero) | (v2i)(value > topd);
+        memcpy(xr + k, &value, sizeof(value));
+        const v2d f = lov + value * stepv;
+        const v4f g = __builtin_ia32_cvtpd2ps(f);
+        dst[k * stride] = g[0];
+        dst[(k + 1) * stride] = g[1];
+    }
+    bad = (u64)(badv[0] | badv[1]);
+#endif
+    for (; k < w; k++) {
+        const i64 value = wadd((i64)pred[k], wadd(e0, sum[k]));
+        bad |= (u64)value > (u64)top;  /* also value < 0 */
+        xr[k] = (double)value;
+        dst[k * stride] = (float)(lo + (double)value * step);
+    }
+    return bad;
+}
+
 /* Rigid mode, frames t0..t1-1 (t0 >= 1) of every rank, level order: the predictions read those
  * frames of earlier ranks; X = pred + E_t with E_t = E_0 + the motion sum (orders 1, 2) or the
  * sum itself (order 0), checked, kept for later ranks and written out. */
@@ -901,24 +992,22 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
     GroupJob *j = ctx;
     const Output *o = j->o;
-    const Py_ssize_t n = j->s->n, V = j->s->V, w = t1 - t0;
-    i64 *pred = j->tmp + 9 * n * worker;
+    const Py_ssize_t n = j->s->n, V = j->s->V, w = t1 - t0, stride = o->rows * 3;
+    double *scratch = j->scratch + 6 * n * worker;
+    i64 *ipred = j->tmp + 9 * n * worker;
     for (Py_ssize_t r = 0; r < V; r++) {
-        rigid_predict(j->x, n, j->L, j->R, r, t0, t1, j->scratch + 3 * n * worker, pred);
-        float *dst = o->out + o->order[r] * 3;
-        u64 bad = 0;
-        for (int a = 0; a < 3; a++) {
-            const i64 *pa = pred + a * w, *sum = j->sums + (a * V + r) * (n - 1) - 1;  /* sum[t]: frame t */
-            const i64 e0 = j->orders[a] ? j->e0[3 * r + a] : 0;
-            double *xr = XAT(j->x, n, r, a);
-            const double lo = o->lo[a], step = o->step;
-            for (Py_ssize_t t = t0; t < t1; t++) {
-                const i64 value = wadd(pa[t - t0], wadd(e0, sum[t]));
-                bad |= (u64)value > (u64)o->top;  /* also value < 0 */
-                xr[t] = (double)value;
-                dst[t * V * 3 + a] = (float)(lo + (double)value * step);
-            }
+        const double *pred = rigid_predict(j->x, n, j->L, j->R, r, t0, t1, scratch, scratch + 3 * n, ipred);
+        if (!pred) {  /* no usable triangle (rare): the int64 predictions as binary64 (grid-sized) */
+            double *converted = scratch + 3 * n;
+            for (Py_ssize_t i = 0; i < 3 * w; i++) converted[i] = (double)ipred[i];
+            pred = converted;
         }
+        float *dst = o->out + o->order[r] * 3 + t0 * stride;
+        u64 bad = 0;
+        for (int a = 0; a < 3; a++)
+            bad |= place_frames(pred + a * w, j->sums + (a * V + r) * (n - 1) + t0 - 1,
+                                j->orders[a] ? j->e0[3 * r + a] : 0, XAT(j->x, n, r, a) + t0, dst + a, w, stride,
+                                o->lo[a], o->step, o->top);
         if (bad) {
             j->status[worker] = 2;
             return;
@@ -926,21 +1015,36 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
     }
 }
 
+/* A welded file's duplicates in frames t0..t1-1: each a copy of its representative's row. */
+static void copy_duplicates(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int Py_UNUSED(worker))
+{
+    const Output *o = ((GroupJob *)ctx)->o;
+    for (Py_ssize_t t = t0; t < t1; t++) {
+        float *frame = o->out + t * o->rows * 3;
+        for (Py_ssize_t i = 0; i < o->dups; i++) memcpy(frame + 3 * o->dup[i], frame + 3 * o->rep[i], 3 * sizeof(float));
+    }
+}
+
 /* Returns 0, or 1 if the keyframe of a rigid group leaves the grid, 2 if any decoded index does. */
 static int decode_group(GroupJob *j, int threads)
 {
     const Planes *s = j->s;
+    const Output *o = j->o;
     const Py_ssize_t n = s->n, V = s->V;
     memset(j->status, 0, sizeof(j->status));
     if (n > 1 && j->spatial[0] == 3) {
-        /* The keyframe by its spatial modes, checked, then each rank's frames carried along:
-         * every value a later rank reads has been checked to lie on the grid. */
+        /* The keyframe by its spatial modes, checked and written out, then each rank's frames
+         * carried along: every value a later rank reads has been checked to lie on the grid. */
         keyframe_pass(s, j->L, j->key, j->keyframe);
-        for (Py_ssize_t r = 0; r < V; r++)
+        for (Py_ssize_t r = 0; r < V; r++) {
+            float *dst = o->out + o->order[r] * 3;
             for (int a = 0; a < 3; a++) {
-                if (j->keyframe[3 * r + a] < 0 || j->keyframe[3 * r + a] > j->o->top) return 1;
-                XAT(j->x, n, r, a)[0] = (double)j->keyframe[3 * r + a];
+                const i64 value = j->keyframe[3 * r + a];
+                if (value < 0 || value > o->top) return 1;
+                XAT(j->x, n, r, a)[0] = (double)value;
+                dst[a] = (float)(o->lo[a] + (double)value * o->step);
             }
+        }
         parallel_for(rigid_anchor, j, 0, V, threads);
         parallel_for(rigid_frames, j, 1, n, threads);
     } else {
@@ -951,21 +1055,25 @@ static int decode_group(GroupJob *j, int threads)
     }
     for (int k = 0; k < MAX_THREADS; k++)
         if (j->status[k]) return j->status[k];
+    if (o->dups) parallel_for(copy_duplicates, j, 0, n, threads);
     return 0;
 }
 
 /* decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out[, threads[,
- * sums]]) -> status: out (n, V, 3) float32 in vertex order; 0, or 1 / 2 as decode_group above.
- * sums: a rigid group's motion sums from motion_sums (None: computed here). */
+ * sums[, duplicates, representatives]]]) -> status: out (n, rows, 3) float32, rank r in row
+ * order[r] (V ranks); 0, or 1 / 2 as decode_group above. sums: a rigid group's motion sums from
+ * motion_sums (None: computed here). duplicates, representatives: int64 rows of a welded file
+ * (None: none), each duplicate's row a copy of its representative's; without them rows = V. */
 static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
 {
-    Py_buffer raw, order, lo, out, given = {.buf = NULL, .obj = NULL};
+    Py_buffer raw, order, lo, out, given = {.buf = NULL, .obj = NULL}, dup = {.buf = NULL, .obj = NULL},
+                                  rep = {.buf = NULL, .obj = NULL};
     int P, bits, threads = 1;
     Py_ssize_t n;
     double step;
-    PyObject *key_obj, *orders_obj, *spatial_obj, *lists, *sums_obj = Py_None;
-    if (!PyArg_ParseTuple(args, "y*inOOOiOy*y*dw*|iO", &raw, &P, &n, &key_obj, &orders_obj, &spatial_obj, &bits,
-                          &lists, &order, &lo, &step, &out, &threads, &sums_obj))
+    PyObject *key_obj, *orders_obj, *spatial_obj, *lists, *sums_obj = Py_None, *dup_obj = Py_None, *rep_obj = Py_None;
+    if (!PyArg_ParseTuple(args, "y*inOOOiOy*y*dw*|iOOO", &raw, &P, &n, &key_obj, &orders_obj, &spatial_obj, &bits,
+                          &lists, &order, &lo, &step, &out, &threads, &sums_obj, &dup_obj, &rep_obj))
         return NULL;
     PyObject *result = NULL;
     ListBuffers lb = {.held = 0};
@@ -975,11 +1083,26 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
     i64 *tmp = NULL;
     double *scratch = NULL;
     int key[3], orders[3], spatial[3];
-    const Py_ssize_t V = order.len / 8;
+    const Py_ssize_t V = order.len / 8, rows = n >= 1 ? out.len / (n * 3 * (Py_ssize_t)sizeof(float)) : 0;
+    const int welded = dup_obj != Py_None || rep_obj != Py_None;
     if (P < 1 || P > 4 || n < 1 || V < 1 || bits < 1 || bits > 16 || order.len % 8 || lo.len != 24 ||
-        out.len != n * V * 3 * (Py_ssize_t)sizeof(float) || raw.len / 3 / P / n != V || raw.len != 3 * P * n * V) {
-        PyErr_SetString(PyExc_ValueError, "decode_group: raw must hold 3*planes*n*V bytes, out (n, V, 3) float32");
+        out.len != n * rows * 3 * (Py_ssize_t)sizeof(float) || (welded ? rows < V : rows != V) ||
+        raw.len / 3 / P / n != V || raw.len != 3 * P * n * V) {
+        PyErr_SetString(PyExc_ValueError, "decode_group: raw must hold 3*planes*n*V bytes, out (n, V, 3) float32 "
+                                          "(n, rows >= V, 3) with duplicates");
         goto done;
+    }
+    if (welded) {
+        if (PyObject_GetBuffer(dup_obj, &dup, PyBUF_SIMPLE) < 0 || PyObject_GetBuffer(rep_obj, &rep, PyBUF_SIMPLE) < 0)
+            goto done;
+        const i64 *d = dup.buf, *e = rep.buf;
+        int ok = dup.len == rep.len && dup.len % 8 == 0;
+        for (Py_ssize_t i = 0; ok && i < dup.len / 8; i++) ok = d[i] >= 0 && d[i] < rows && e[i] >= 0 && e[i] < rows;
+        if (!ok) {
+            PyErr_SetString(PyExc_ValueError, "decode_group: duplicates and representatives must be int64 rows "
+                                              "of out, as many of each");
+            goto done;
+        }
     }
     if (!get_modes(key_obj, 3, key, 2, "keyframe modes") || !get_modes(orders_obj, 3, orders, 2, "temporal orders") ||
         !get_modes(spatial_obj, 3, spatial, 3, "motion modes"))
@@ -992,8 +1115,8 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
     if (!get_lists(lists, V, &lb, &L)) goto done;
     const i64 *ov = order.buf;
     for (Py_ssize_t r = 0; r < V; r++)
-        if (ov[r] < 0 || ov[r] >= V) {
-            PyErr_SetString(PyExc_ValueError, "decode_group: order holds a vertex outside 0..V-1");
+        if (ov[r] < 0 || ov[r] >= rows) {
+            PyErr_SetString(PyExc_ValueError, "decode_group: order holds a row outside out");
             goto done;
         }
     const int rigid = n > 1 && spatial[0] == 3;
@@ -1010,13 +1133,13 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
     const size_t sums_size = rigid && !given.buf ? (size_t)V * (n - 1) * 3 : 0;
     work = work_take(((size_t)V * (n + 2) * 3 + sums_size) * sizeof(i64));
     tmp = malloc((size_t)threads * 3 * n * 3 * sizeof(i64));
-    scratch = malloc((size_t)threads * 3 * n * sizeof(double));
+    scratch = malloc((size_t)threads * 6 * n * sizeof(double));
     if (!work || !tmp || !scratch || (rigid && !rigid_alloc(&R, V, L.pptr[V]))) {
         PyErr_NoMemory();
         goto done;
     }
     const Planes s = {raw.buf, P, n * V, V, n};
-    const Output o = {ov, lo.buf, step, ((i64)1 << bits) - 1, out.buf};
+    const Output o = {ov, lo.buf, step, ((i64)1 << bits) - 1, out.buf, rows, dup.buf, rep.buf, dup.len / 8};
     GroupJob job = {.s = &s, .key = key, .orders = orders, .spatial = spatial, .L = &L, .o = &o, .R = &R,
                     .x = work, .y = work, .keyframe = (i64 *)work + V * n * 3, .e0 = (i64 *)work + V * (n + 1) * 3,
                     .tmp = tmp, .scratch = scratch,
@@ -1033,6 +1156,8 @@ done:
     rigid_free(&R);
     release_lists(&lb);
     if (given.obj) PyBuffer_Release(&given);
+    if (dup.obj) PyBuffer_Release(&dup);
+    if (rep.obj) PyBuffer_Release(&rep);
     PyBuffer_Release(&raw);
     PyBuffer_Release(&order);
     PyBuffer_Release(&lo);
