@@ -7,10 +7,13 @@ mesh. Matrices follow ``data_formats/README.md``: column vectors, float64; the c
 product is formed as float32(P @ V @ M) in float64, as the reference images were made.
 """
 
+import concurrent.futures
 import dataclasses
+import threading
 
 import numpy as np
 
+from animkit import native
 from animkit.errors import InputError
 from animkit.math import mesh, xform
 
@@ -110,9 +113,14 @@ def _normalize_rows(n):
     return n / np.where(length > 0, length, 1)
 
 
+#: Below this much work (triangles plus pixels / 4) one frame is drawn on one thread: handing
+#: bands to a second thread costs more than it saves.
+_MIN_PARALLEL_WORK = 40_000
+
+
 def render(vertices, faces, *, view, projection, lights, material, width, height, shading="pixel",
            model=None, normals=None, background=(0, 0, 0), cull_backfaces=False, depth="standard",
-           zero_to_one=None):
+           zero_to_one=None, threads=None):
     """Render a triangle mesh as OpenGL would: a :class:`RenderResult` of ``height`` × ``width``.
 
     Row 0 is the top of the image, pixel centres sit at +0.5, coverage follows GL's fill rule
@@ -124,7 +132,10 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
     translation. ``shading``: "pixel" (normals interpolated, renormalized per pixel), "vertex"
     (Gouraud) or "flat" (the triangle's normal, lit at each pixel's position). ``depth``:
     "standard", "reversed" or "log". ``zero_to_one`` overrides the projection's depth range
-    when it cannot be told from the matrix (see :func:`_projection_kind`).
+    when it cannot be told from the matrix (see :func:`_projection_kind`). ``threads`` (default
+    :func:`animkit.native.default_threads`): the image is split into bands of rows drawn and
+    shaded in parallel, as llvmpipe does with tiles; every pixel is computed from its own
+    triangle alone, so the result is bit-identical for any number of threads.
     """
     if shading not in SHADING_MODES:
         raise InputError(f"shading: expected one of {SHADING_MODES}, got {shading!r}")
@@ -138,6 +149,7 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
         raise InputError(f"width, height: expected positive integers, got {width!r} x {height!r}") from None
     if width <= 0 or height <= 0:
         raise InputError(f"width, height: expected positive integers, got {width} x {height}")
+    threads = _check_threads(threads)
     bg = np.asarray(background, dtype=np.float32)
     if bg.shape != (3,):
         raise InputError(f"background: expected (r, g, b), got {background!r}")
@@ -150,59 +162,127 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
     v64 = v.astype(np.float64)
     mvp = (projection @ view @ model).astype(np.float32).astype(np.float64)
     clip = v64 @ mvp[:, :3].T + mvp[:, 3]
-    cov = raster.rasterize(clip, f, width, height, zero_to_one=zero_to_one, depth=depth, far=far,
-                           cull_backfaces=cull_backfaces)
+    tris = raster.prepare(clip, f, width, height, zero_to_one=zero_to_one, depth=depth, far=far,
+                          cull_backfaces=cull_backfaces)
 
     color = np.empty((height * width, 3), dtype=np.float32)
-    color[:] = bg
-    tri_img = np.full(height * width, -1, dtype=np.int32)
-    tri_img[cov.pixels] = cov.triangle
-    if cov.pixels.size:
-        shaded = _shade_visible(v64, f, normals, model, view, lights, material, shading, cov)
-        flat, at = color.reshape(-1), cov.pixels * 3
+    depth_img = np.empty(height * width, dtype=np.float32)
+    tri_img = np.empty(height * width, dtype=np.int32)
+    mask = np.empty(height * width, dtype=bool)
+    surface = _Surface(v64, f, normals, model, view, lights, material, shading) if tris.count else None
+
+    def draw(band):
+        # Each band owns its rows of the images: no two threads write the same element.
+        rows = slice((height - 1 - band.hi) * width, (height - band.lo) * width)
+        for c in range(3):  # per channel: far faster than broadcasting a 3-vector over rows
+            color[rows, c] = bg[c]
+        depth_img[rows] = 0.0 if depth == "reversed" else 1.0
+        tri_img[rows] = -1
+        mask[rows] = False
+        if surface is None:
+            return
+        frags = raster.rasterize_band(tris, band)
+        if frags.pixels.size == 0:
+            return
+        depth_img[frags.pixels] = frags.depth
+        tri_img[frags.pixels] = frags.triangle
+        mask[frags.pixels] = True
+        shaded = surface.shade(frags)
+        flat, at = color.reshape(-1), frags.pixels * 3
         for c in range(3):  # three 1-D scatters: faster than one (n, 3) row scatter
             flat[at + c] = shaded[c]
-    return RenderResult(color.reshape(height, width, 3), cov.depth, cov.mask, tri_img.reshape(height, width))
+
+    work = tris.count + width * height // 4
+    bands = raster.split_rows(tris, threads if work >= _MIN_PARALLEL_WORK else 1)
+    _run(draw, bands)
+    return RenderResult(color.reshape(height, width, 3), depth_img.reshape(height, width),
+                        mask.reshape(height, width), tri_img.reshape(height, width))
 
 
-def _shade_visible(v64, f, normals, model, view, lights, material, shading, cov):
-    """Colours (3, n) of the visible pixels: each pixel shaded once (deferred)."""
-    # Structure of arrays, (3, V): world positions and normals as the vertex shader makes them.
-    world = (model[:3, :3] @ v64.T + model[:3, 3:4]).astype(np.float32)
-    nmat = xform.normal_matrix(model)
-    eye = np.linalg.inv(view)[:3, 3]
-    # Light culling against the mesh's world bounding sphere: lights that cannot reach it cost
-    # nothing more than this test.
-    with np.errstate(invalid="ignore"):  # NaN vertices (of skipped triangles) must not void the bounds
-        lo, hi = np.nanmin(world, axis=1).astype(np.float64), np.nanmax(world, axis=1).astype(np.float64)
-    center, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2
-    lights = [light for light in lights if light.reaches(center, radius)]
+def _check_threads(threads):
+    if threads is None:
+        return native.default_threads()
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+        raise InputError(f"threads: expected a positive integer, got {threads!r}")
+    return int(threads)
 
-    corners = [f[:, k][cov.triangle] for k in range(3)]
-    w = cov.weights.T.astype(np.float32)  # (3, n): one contiguous row per corner
-    if shading == "vertex":
-        # Gouraud: shade only the vertices of visible triangles, interpolate the colours.
-        used = np.zeros(v64.shape[0], dtype=bool)
-        for c in corners:
-            used[c] = True
-        used = np.flatnonzero(used)
-        n_world = _normalize_rows((nmat @ _vertex_normals(v64, f, normals)[used].T).astype(np.float32))
-        per_vertex = np.zeros((3, v64.shape[0]), dtype=np.float32)
-        per_vertex[:, used] = shade(world[:, used], n_world, eye, lights, material)
-        return _gather(per_vertex, corners, w)
-    p = _gather(world, corners, w)
-    if shading == "flat":
-        # The triangle's geometric normal (object space, float64 as the reference), lit at
-        # every pixel's own position.
-        a, b, c = (v64.T[:, k] for k in corners)
-        e1, e2 = b - a, c - a
-        fn = np.stack([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2], e1[0] * e2[1] - e1[1] * e2[0]])
-        n_pix = (nmat @ fn).astype(np.float32)
-    else:
-        # As the vertex shader: N · n per vertex, interpolated, normalized per pixel.
-        n_world = (nmat @ _vertex_normals(v64, f, normals).T).astype(np.float32)
-        n_pix = _gather(n_world, corners, w)
-    return shade(p, _normalize_rows(n_pix), eye, lights, material)
+
+_POOL = (0, None)  # (workers, executor) shared by every render call
+_POOL_LOCK = threading.Lock()
+
+
+def _run(fn, items):
+    """fn(item) for every item: the first on the calling thread, the others on a shared pool
+    (NumPy releases the GIL inside its loops, so the bands run in parallel)."""
+    global _POOL
+    if len(items) == 1:
+        fn(items[0])
+        return
+    with _POOL_LOCK:
+        if _POOL[0] < len(items) - 1:
+            _POOL = (len(items) - 1, concurrent.futures.ThreadPoolExecutor(len(items) - 1,
+                                                                            thread_name_prefix="render"))
+        pool = _POOL[1]
+    futures = [pool.submit(fn, item) for item in items[1:]]
+    try:
+        fn(items[0])
+    finally:
+        for future in futures:
+            future.result()
+
+
+class _Surface:
+    """What shading reads, prepared once per frame for all bands: world-space positions and
+    normals (structure of arrays, (3, V), as the vertex shader makes them), the eye, and the
+    lights that can reach the mesh."""
+
+    def __init__(self, v64, f, normals, model, view, lights, material, shading):
+        self.v64, self.f, self.material, self.shading = v64, f, material, shading
+        self.world = (model[:3, :3] @ v64.T + model[:3, 3:4]).astype(np.float32)
+        self.nmat = xform.normal_matrix(model)
+        self.eye = np.linalg.inv(view)[:3, 3]
+        # Light culling against the mesh's world bounding sphere: lights that cannot reach it
+        # cost nothing more than this test.
+        with np.errstate(invalid="ignore"):  # NaN vertices (of skipped triangles) must not void the bounds
+            lo = np.nanmin(self.world, axis=1).astype(np.float64)
+            hi = np.nanmax(self.world, axis=1).astype(np.float64)
+        center, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo)) / 2
+        self.lights = [light for light in lights if light.reaches(center, radius)]
+        self.n_world = None
+        if shading != "flat":
+            self.n_world = (self.nmat @ _vertex_normals(v64, f, normals).T).astype(np.float32)
+
+    def shade(self, frags):
+        """Colours (3, n) of the visible pixels: each pixel shaded once (deferred)."""
+        corners = [self.f[:, k][frags.triangle] for k in range(3)]
+        w = frags.weights.T.astype(np.float32)  # (3, n): one contiguous row per corner
+        if self.shading == "vertex":
+            # Gouraud: shade only the vertices of visible triangles, interpolate the colours.
+            used = np.zeros(self.v64.shape[0], dtype=bool)
+            for c in corners:
+                used[c] = True
+            used = np.flatnonzero(used)
+            per_vertex = np.zeros((3, self.v64.shape[0]), dtype=np.float32)
+            per_vertex[:, used] = shade(self.world[:, used], _normalize_rows(self.n_world[:, used]), self.eye,
+                                        self.lights, self.material)
+            return _gather(per_vertex, corners, w)
+        p = _gather(self.world, corners, w)
+        if self.shading == "flat":
+            # The triangle's geometric normal (object space, float64 as the reference), lit at
+            # every pixel's own position.
+            a, b, c = (self.v64.T[:, k] for k in corners)
+            e1, e2 = b - a, c - a
+            fn = np.stack([e1[1] * e2[2] - e1[2] * e2[1], e1[2] * e2[0] - e1[0] * e2[2],
+                           e1[0] * e2[1] - e1[1] * e2[0]])
+            # Row by row, not a BLAS product: each pixel's normal must not depend on which
+            # other pixels share the call (a band's).
+            m = self.nmat
+            n_pix = np.stack([m[i, 0] * fn[0] + m[i, 1] * fn[1] + m[i, 2] * fn[2] for i in range(3)])
+            n_pix = n_pix.astype(np.float32)
+        else:
+            # As the vertex shader: N · n per vertex, interpolated, normalized per pixel.
+            n_pix = _gather(self.n_world, corners, w)
+        return shade(p, _normalize_rows(n_pix), self.eye, self.lights, self.material)
 
 
 def _vertex_normals(v64, f, normals):

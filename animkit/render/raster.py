@@ -213,28 +213,45 @@ def _covered_centres(counts, needs_box, nx, ny, edges64, edges32):
     return frag_tri, frag_x, frag_y
 
 
-def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard", far=None,
-              cull_backfaces=False):
-    """Rasterize triangles given by clip-space corners.
+@dataclasses.dataclass(frozen=True)
+class Triangles:
+    """Triangles ready for the per-pixel pass, shared read-only by every band of one frame.
 
-    ``clip`` ``(V, 4)`` float64 clip coordinates, ``faces`` ``(T, 3)``. ``zero_to_one`` says
-    whether the projection's NDC depth range is [0, 1] (else [−1, 1]). ``depth``: "standard"
-    (LESS, cleared to 1), "reversed" (GREATER, cleared to 0) or "log" (Kemen's eq. 4.79 per
-    pixel with the given ``far``; LESS, cleared to 1). Returns a :class:`Coverage`.
-
-    Per-triangle data is kept as one 1-D array per corner (structure of arrays): NumPy gathers
-    and arithmetic on 1-D arrays are several times faster than on (T, 3) rows.
+    Per "vertex" (the mesh's vertices, then three corners per clipped triangle): fixed-point
+    window ``X``, ``Y`` (int64), the interpolated depth ``value`` (window z, or 1/w for log
+    depth) and ``inv_w``. Per triangle, in draw order (the unclipped ones in face order, then
+    the clipped pieces): its corners' vertex ``ids`` and the ``parent`` face; ``clip_weights``
+    (pieces, 3, 3) express a clipped piece's corners in its parent's.
     """
+
+    X: np.ndarray
+    Y: np.ndarray
+    value: np.ndarray
+    inv_w: np.ndarray
+    ids: tuple
+    parent: np.ndarray
+    n_direct: int
+    clip_weights: np.ndarray | None
+    width: int
+    height: int
+    depth: str
+    far: float | None
+    cull_backfaces: bool
+
+    @property
+    def count(self):
+        return self.parent.size
+
+
+def prepare(clip, faces, width, height, *, zero_to_one=False, depth="standard", far=None,
+            cull_backfaces=False):
+    """The per-frame, per-vertex part of rasterization: outcodes, culling of triangles outside
+    the view volume or with a non-finite corner, clipping of those crossing a clip plane, and
+    the window transform. A :class:`Triangles` (arguments as :func:`rasterize`)."""
     width, height = int(width), int(height)
     clip = np.asarray(clip, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     z_low = 0.0 if zero_to_one else -1.0
-    clear = 0.0 if depth == "reversed" else 1.0
-    depth_img = np.full((height, width), clear, dtype=np.float32)
-    empty = Coverage(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)),
-                     depth_img, width, height)
-    if faces.shape[0] == 0:
-        return empty
     corner_ids = [np.ascontiguousarray(faces[:, k]) for k in range(3)]
 
     # Guard band: |window coordinate| ≤ 2^20 pixels keeps edge functions (2^28)² below 2^63.
@@ -250,52 +267,229 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
     crossing = live & ((either & ((1 << _N_CLIP) - 1)) != 0)
     direct = np.flatnonzero(live & ~crossing)
 
-    per_vertex = _to_window(clip, width, height, zero_to_one)  # X, Y, z_w, 1/w
-    direct_ids = [ids[direct] for ids in corner_ids]
-    fields = [[a[ids] for ids in direct_ids] for a in per_vertex]
-    parent = direct
-    weights = None
+    X, Y, zw, inv_w = _to_window(clip, width, height, zero_to_one)
+    ids = tuple(c[direct] for c in corner_ids)
+    parent, clip_weights = direct, None
     if crossing.any():
         idx = np.flatnonzero(crossing)
         c, wts, p = clip[faces[idx]], np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy(), idx
         for k in range(_N_CLIP):
             if (c @ planes[k] < 0).any():
                 c, wts, p = _clip_against(c, wts, p, planes[k])
-        clipped = _to_window(c, width, height, zero_to_one)
-        fields = [[np.concatenate([f[k], a[:, k]]) for k in range(3)] for f, a in zip(fields, clipped)]
-        parent = np.concatenate([parent, p])
-        weights = np.concatenate([np.broadcast_to(np.eye(3), (direct.size, 3, 3)), wts])
-    (X0, X1, X2), (Y0, Y1, Y2) = fields[0], fields[1]
-    if X0.size == 0:
-        return empty
+        # The pieces' corners become vertices of their own, after the mesh's.
+        piece = X.size + 3 * np.arange(p.size)
+        ids = tuple(np.concatenate([ids[k], piece + k]) for k in range(3))
+        X, Y, zw, inv_w = (np.concatenate([a, b.reshape(-1)])
+                           for a, b in zip((X, Y, zw, inv_w), _to_window(c, width, height, zero_to_one)))
+        parent, clip_weights = np.concatenate([parent, p]), wts
+    return Triangles(X, Y, inv_w if depth == "log" else zw, inv_w, ids, parent, direct.size, clip_weights,
+                     width, height, depth, far, cull_backfaces)
 
-    area = (X1 - X0) * (Y2 - Y0) - (X2 - X0) * (Y1 - Y0)
+
+@dataclasses.dataclass(frozen=True)
+class Band:
+    """Rows ``lo``..``hi`` (GL rows, counted from the bottom) and the triangles that may reach
+    them (indices into :class:`Triangles`, or None for all)."""
+
+    lo: int
+    hi: int
+    triangles: np.ndarray | None = None
+
+
+def split_rows(tris, n):
+    """``n`` bands of rows with about as many triangles each (a triangle spanning two bands is
+    drawn in both, clamped to each). Bands come top of the image first."""
+    height = tris.height
+    n = max(1, min(int(n), height))
+    if n == 1 or tris.count == 0:
+        return [Band(0, height - 1)]
+    # The row of the centre at or below each vertex: a triangle's rows lie between its
+    # corners' smallest and largest (its box rounds inwards).
+    row = (tris.Y - HALF) >> SUBPIXEL_BITS
+    first = np.clip(row[tris.ids[0]], 0, height - 1)
+    cum = np.cumsum(np.bincount(first, minlength=height))
+    cuts = np.searchsorted(cum, cum[-1] * np.arange(1, n) / n, side="right") + 1
+    cuts = np.unique(np.clip(cuts, 1, height - 1))
+    band_of = np.searchsorted(cuts, row, side="right").astype(np.int16)
+    b = [band_of[ids] for ids in tris.ids]
+    low = np.minimum(np.minimum(b[0], b[1]), b[2])
+    high = np.maximum(np.maximum(b[0], b[1]), b[2])
+    edges = [0, *cuts.tolist(), height]
+    bands = [Band(edges[k], edges[k + 1] - 1, np.flatnonzero((low <= k) & (high >= k)))
+             for k in range(len(edges) - 1)]
+    return bands[::-1]
+
+
+@dataclasses.dataclass(frozen=True)
+class Fragments:
+    """The visible pixels of one band: image indices ``pixels`` (ascending), the visible
+    ``triangle`` (face index), perspective-correct corner ``weights`` (n, 3) float64 and the
+    window ``depth`` (n,) float32 there."""
+
+    pixels: np.ndarray
+    triangle: np.ndarray
+    weights: np.ndarray
+    depth: np.ndarray
+
+
+_NO_FRAGMENTS = Fragments(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)),
+                          np.zeros(0, np.float32))
+
+
+def rasterize_band(tris, band):
+    """Coverage, visibility and corner weights of the triangles in one band of rows.
+
+    Every value at a pixel is computed from that pixel and its triangle alone, with planes
+    anchored where the whole-image box would put them, so a pixel comes out bit-identical
+    whichever band (and thread) draws it. Per-triangle data is kept as one 1-D array per
+    corner (structure of arrays): NumPy gathers and arithmetic on 1-D arrays are several times
+    faster than on (T, 3) rows.
+
+    Front faces are drawn first; then back faces whose nearest possible depth is behind
+    everything already drawn over their box (a hierarchical z test, as GPUs do) are dropped
+    before any per-pixel work: on a closed mesh that is nearly all of them. They could not
+    have won a pixel, so the result is the same as drawing them.
+    """
+    width, lo, hi = tris.width, band.lo, band.hi
+    ids = tris.ids if band.triangles is None else tuple(c[band.triangles] for c in tris.ids)
+    if ids[0].size == 0:
+        return _NO_FRAGMENTS
+    box = _boxes(tris, band, ids)
+    zbuf = np.full((hi - lo + 1) * width, _NO_KEY, dtype=np.int64)
+    back = None
+    if _hierarchical_z(tris, band, box):
+        front, back = np.flatnonzero(box.keep & (box.area > 0)), np.flatnonzero(box.keep & (box.area < 0))
+        passes = [front]
+    else:
+        passes = [np.flatnonzero(box.keep)]
+    drawn = []
+    while passes:
+        setup = _setup(tris, band, box, ids, passes.pop())
+        if setup is not None:
+            np.minimum.at(zbuf, *_fragment_keys(tris, band, setup))
+            drawn.append(setup)
+        if back is not None:
+            passes.append(back[~_occluded(tris, band, box, ids, zbuf, back)])
+            back = None
+    if not drawn:
+        return _NO_FRAGMENTS
+    return _resolve(tris, band, zbuf, drawn)
+
+
+#: The hierarchical z test's window (pixels per axis); smaller boxes are tested.
+_HIZ = 4
+#: Fewer back faces than this are drawn without the test (it would cost more than it saves).
+_HIZ_MIN_BACK = 2000
+
+
+class _Boxes:
+    """Per-triangle window data of one band, in the band's triangle order."""
+
+
+def _boxes(tris, band, ids):
+    width, lo, hi = tris.width, band.lo, band.hi
+    b = _Boxes()
+    X0, X1, X2 = b.X = [tris.X[c] for c in ids]
+    Y0, Y1, Y2 = b.Y = [tris.Y[c] for c in ids]
+    b.area = (X1 - X0) * (Y2 - Y0) - (X2 - X0) * (Y1 - Y0)
     # Counter-clockwise in window coordinates (y up) is front-facing (GL_CCW).
-    keep = area > 0 if cull_backfaces else area != 0
-    # Bounding box of the pixel centres (256 i + 128) the triangle can cover.
-    i0 = np.maximum((np.minimum(np.minimum(X0, X1), X2) - HALF + ONE - 1) // ONE, 0)
-    i1 = np.minimum((np.maximum(np.maximum(X0, X1), X2) - HALF) // ONE, width - 1)
-    j0 = np.maximum((np.minimum(np.minimum(Y0, Y1), Y2) - HALF + ONE - 1) // ONE, 0)
-    j1 = np.minimum((np.maximum(np.maximum(Y0, Y1), Y2) - HALF) // ONE, height - 1)
-    keep &= (i1 >= i0) & (j1 >= j0)
-    nx, ny = i1 - i0 + 1, j1 - j0 + 1
-    # Sort the surviving triangles by window shape, so each shape is one contiguous slice.
+    keep = b.area > 0 if tris.cull_backfaces else b.area != 0
+    # Bounding box of the pixel centres (256 i + 128) the triangle can cover, then clamped to
+    # the screen (i0, j0s: where the planes are anchored) and to the band.
+    ib0 = (np.minimum(np.minimum(X0, X1), X2) - HALF + ONE - 1) // ONE
+    ib1 = (np.maximum(np.maximum(X0, X1), X2) - HALF) // ONE
+    jb0 = (np.minimum(np.minimum(Y0, Y1), Y2) - HALF + ONE - 1) // ONE
+    jb1 = (np.maximum(np.maximum(Y0, Y1), Y2) - HALF) // ONE
+    # Boxes under TILE pixels before any clamping keep every edge function within int32
+    # (|E| ≤ 2 ((TILE + 1)·256)² < 2³¹); a box the screen or band clamped small can still
+    # belong to a large triangle, whose edge functions need int64 (the tiled path).
+    b.span = np.maximum(ib1 - ib0, jb1 - jb0)  # pixels per axis − 1 of the unclamped box
+    b.small = b.span < TILE
+    b.i0, i1 = np.maximum(ib0, 0), np.minimum(ib1, width - 1)
+    b.j0s = np.maximum(jb0, 0)
+    b.j0, j1 = np.maximum(jb0, lo), np.minimum(jb1, hi)
+    keep &= (i1 >= b.i0) & (j1 >= b.j0)
+    b.keep = keep
+    b.nx, b.ny = i1 - b.i0 + 1, j1 - b.j0 + 1
     n_bins = len(_WINDOWS)
-    shape_key = np.where(keep, _window_bins(nx) * n_bins + _window_bins(ny), n_bins * n_bins)
-    shape_key = shape_key.astype(np.int16)  # small keys: a stable sort is an O(n) radix sort
-    counts = np.bincount(shape_key, minlength=n_bins * n_bins + 1)[:-1]
-    # Windows larger than the box need the box test only where the screen border clamped it
-    # (elsewhere a centre outside the vertices' box is outside the triangle anyway).
-    clamped = keep & ((i1 == width - 1) | (j1 == height - 1) | (i0 == 0) | (j0 == 0))
-    needs_box = np.bincount(shape_key, weights=clamped, minlength=n_bins * n_bins + 1)[:-1] > 0
-    sel = np.argsort(shape_key, kind="stable")[: counts.sum()]
-    if sel.size == 0:
-        return empty
-    X = [a[sel] for a in fields[0]]
-    Y = [a[sel] for a in fields[1]]
-    value = [a[sel] for a in (fields[3] if depth == "log" else fields[2])]
-    inv_w = [a[sel] for a in fields[3]]
-    area, i0, j0, nx, ny = area[sel], i0[sel], j0[sel], nx[sel], ny[sel]
+    b.shape_key = (np.where(b.small, _window_bins(b.nx), n_bins - 1) * n_bins
+                   + _window_bins(b.ny)).astype(np.int16)  # small keys: an O(n) radix sort
+    # Windows larger than the box need the box test only where the screen or band border
+    # clamped it (elsewhere a centre outside the vertices' box is outside the triangle anyway).
+    b.clamped = (i1 == width - 1) | (j1 == hi) | (b.i0 == 0) | (b.j0 == lo)
+    return b
+
+
+def _hierarchical_z(tris, band, box):
+    """Whether to draw front faces first and test back faces against them (see
+    :func:`rasterize_band`): not for log depth (not a plane in window space), and only with
+    enough back faces and a band at least one test window tall."""
+    return (not tris.cull_backfaces and tris.depth != "log" and band.hi - band.lo + 1 >= _HIZ
+            and tris.width >= _HIZ and np.count_nonzero(box.area < 0) >= _HIZ_MIN_BACK)
+
+
+def _occluded(tris, band, box, ids, zbuf, cand):
+    """Which triangles ``cand`` (indices into the band's) cannot win any pixel against the
+    keys in ``zbuf``: box within one _HIZ² window, and a key at every pixel of it smaller than
+    the smallest key the triangle's fragments can have."""
+    width, rows, s = tris.width, band.hi - band.lo + 1, _HIZ
+    fits = box.span[cand] < s
+    cand = cand[fits]
+    z = [tris.value[c[cand]] for c in ids]
+    # Fragment depths are the plane at pixel centres inside the triangle: between its corners'
+    # depths, up to the plane's float64 round-off. A box of at most 4 centres per axis has its
+    # corners < 6 pixels (6·256 units) apart, so |E_k| ≤ 2 (6·256)² and the x, y steps to a
+    # centre ≤ 3·256·6·256: ~10 roundings of 2⁻⁵³ on sums below 2.1e7 err by < 2.4e-8 / area;
+    # the margin is 40 times that. The float32 rounding after it is monotone. Depths must stay
+    # > 0: a fragment at −0.0 would get an out-of-order key.
+    margin = 1e-6 / np.abs(box.area[cand]) + 1e-12
+    far_end = np.minimum(np.minimum(z[0], z[1]), z[2]) - margin
+    if tris.depth == "reversed":
+        near_end = np.minimum(np.maximum(np.maximum(z[0], z[1]), z[2]) + margin, 1.0)
+        bound = 0x7FFFFFFF - near_end.astype(np.float32).view(np.int32)
+    else:
+        bound = np.maximum(far_end, 0.0).astype(np.float32).view(np.int32)
+    # Largest key depth over each _HIZ² window (band rows top down, as zbuf), by two doublings
+    # per axis; windows are anchored so they stay inside the band.
+    top = (zbuf >> 32).astype(np.int32).reshape(rows, width)
+    for step in (1, 2):
+        top = np.maximum(top[:-step], top[step:])
+    for step in (1, 2):
+        top = np.maximum(top[:, :-step], top[:, step:])
+    row0 = np.minimum(band.hi - (box.j0[cand] + box.ny[cand] - 1), rows - s)
+    col0 = np.minimum(box.i0[cand], width - s)
+    hidden = (far_end > 0.0) & (bound > top[row0, col0])
+    out = np.zeros(fits.size, dtype=bool)
+    out[np.flatnonzero(fits)[hidden]] = True
+    return out
+
+
+class _Setup:
+    """Sorted per-triangle raster data of one pass (see :func:`_setup`)."""
+
+
+def _setup(tris, band, box, ids, subset):
+    """Edge functions and depth planes of the band's triangles ``subset``, sorted by window
+    shape so each shape is one contiguous slice; None when there are none."""
+    if subset.size == 0:
+        return None
+    width, lo, hi = tris.width, band.lo, band.hi
+    n_bins = len(_WINDOWS)
+    key = box.shape_key[subset]
+    order = np.argsort(key, kind="stable")
+    sel = subset[order]
+    s = _Setup()
+    s.counts = np.bincount(key, minlength=n_bins * n_bins)
+    s.needs_box = np.bincount(key, weights=box.clamped[subset], minlength=n_bins * n_bins) > 0
+    s.draw = sel if band.triangles is None else band.triangles[sel]  # index in draw order
+    ids = [c[sel] for c in ids]
+    X = [a[sel] for a in box.X]
+    Y = [a[sel] for a in box.Y]
+    value = [tris.value[c] for c in ids]
+    s.inv_w = [tris.inv_w[c] for c in ids]
+    area, s.i0, j0, s.j0s, s.nx, s.ny = (a[sel] for a in (box.area, box.i0, box.j0, box.j0s, box.nx, box.ny))
+    # Rows the band cut off the bottom of the box (all zero when the band is the screen).
+    s.below = j0 - s.j0s if lo > 0 else None
     # A clockwise (back-facing) triangle has all edge functions negative inside: reversing its
     # edge vectors makes them positive with the same corner weights, and the fill rule then
     # judges each edge in the direction a counter-clockwise triangle would run it.
@@ -304,7 +498,7 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
 
     # Edge k runs from corner k+1 to corner k+2 (opposite corner k):
     # E_k(p) = dx (py − ya) − dy (px − xa) > 0 inside; E_k / area is corner k's weight.
-    # The three edges are stacked as (3, R) arrays so each step below is one NumPy call.
+    # All three edges stacked as (3, R) arrays so each step below is one NumPy call.
     Xs, Ys = np.stack(X), np.stack(Y)
     a_idx, b_idx = [1, 2, 0], [2, 0, 1]
     dx = (Xs[b_idx] - Xs[a_idx]) * orient
@@ -312,74 +506,114 @@ def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard"
     # Top-left rule in this frame: an edge going down (dy < 0), or horizontal going right, owns
     # the pixel centres on it; the others need E > 0, i.e. E − 1 ≥ 0 in integers.
     bias = ((dy < 0) | ((dy == 0) & (dx > 0))).astype(np.int64) - 1
-    px0 = i0 * ONE + HALF
-    py0 = j0 * ONE + HALF
-    e_exact = dx * (py0 - Ys[a_idx]) - dy * (px0 - Xs[a_idx])  # at the window's first centre
-    e_start = e_exact + bias
-    step_x = -dy * ONE
-    step_y = dx * ONE
-    # Boxes under TILE pixels keep every edge function within int32 (|E| ≤ 2 (TILE·256)² < 2³¹):
-    # half the memory traffic in the per-pixel pass.
-    small32 = [a.astype(np.int32) for a in (e_start, step_x, step_y)]
+    px0 = s.i0 * ONE + HALF
+    py0 = s.j0s * ONE + HALF
+    s.e_exact = dx * (py0 - Ys[a_idx]) - dy * (px0 - Xs[a_idx])  # at the screen box's first centre
+    s.step_x = -dy * ONE
+    s.step_y = dx * ONE
+    # At the band's first centre.
+    s.e_start = (s.e_exact if s.below is None else s.e_exact + s.step_y * s.below) + bias
+    # Untiled windows hold small triangles only: int32 edge functions, half the memory traffic
+    # in the per-pixel pass.
+    s.small32 = [a.astype(np.int32) for a in (s.e_start, s.step_x, s.step_y)]
 
     # Depth (or 1/w for log depth) as a plane over window pixels, from the same edge functions.
     inv_area = 1.0 / area.astype(np.float64)
     vals = np.stack(value)
-    e_exact_f, step_x_f, step_y_f = (a.astype(np.float64) for a in (e_exact, step_x, step_y))
-    v0 = (e_exact_f * vals).sum(0) * inv_area
-    vx = (step_x_f * vals).sum(0) * inv_area
-    vy = (step_y_f * vals).sum(0) * inv_area
-    base = (height - 1 - j0) * width + i0  # image index of the window's first pixel
+    e_exact_f, step_x_f, step_y_f = (a.astype(np.float64) for a in (s.e_exact, s.step_x, s.step_y))
+    s.v0 = (e_exact_f * vals).sum(0) * inv_area
+    s.vx = (step_x_f * vals).sum(0) * inv_area
+    s.vy = (step_y_f * vals).sum(0) * inv_area
+    s.base = (hi - s.j0s) * width + s.i0  # band index of the plane's first pixel
+    return s
 
-    frag_tri, frag_x, frag_y = _covered_centres(counts, needs_box, nx, ny, (e_start, step_x, step_y), small32)
+
+def _fragment_keys(tris, band, s):
+    """(band pixel index, z-buffer key) of every pixel centre the pass's triangles cover."""
+    width = tris.width
+    frag_tri, frag_x, frag_y = _covered_centres(s.counts, s.needs_box, s.nx, s.ny,
+                                                (s.e_start, s.step_x, s.step_y), s.small32)
     tri = np.concatenate(frag_tri)
-    if tri.size == 0:
-        return empty
     fx = np.concatenate(frag_x)
     fy = np.concatenate(frag_y)
-    pix = base[tri] + fx - fy * width
-    val = v0[tri] + fx * vx[tri] + fy * vy[tri]
+    if s.below is not None:
+        fy += s.below[tri]  # rows from the plane's anchor
+    pix = s.base[tri] + fx - fy * width
+    val = s.v0[tri] + fx * s.vx[tri] + fy * s.vy[tri]
 
-    if depth == "log":
-        fc = 2.0 / np.log2(far + 1.0)
+    if tris.depth == "log":
+        fc = 2.0 / np.log2(tris.far + 1.0)
         # Kemen per fragment: depth = log2(e) f_c / 2 with e = 1 + w, w = 1 / (1/w interpolated).
         z = np.log2(np.maximum(1e-6, 1.0 + 1.0 / val)) * (fc / 2.0)
     else:
         z = val
     z32 = np.clip(z, 0.0, 1.0).astype(np.float32)
     bits = z32.view(np.int32).astype(np.int64)
-    if depth == "reversed":
+    if tris.depth == "reversed":
         bits = 0x7FFFFFFF - bits  # GREATER: the largest depth gets the smallest key
     # Low bits: the triangle's draw order, so equal depths keep the first drawn (GL's LESS).
-    key = (bits << 32) | sel[tri]
-    zbuf = np.full(width * height, _NO_KEY, dtype=np.int64)
-    np.minimum.at(zbuf, pix, key)
+    return pix, (bits << 32) | s.draw[tri]
+
+
+def _resolve(tris, band, zbuf, drawn):
+    """Fragments of the keys that won the z-buffer: pixel, triangle, weights, depth."""
+    width, height, hi = tris.width, tris.height, band.hi
     pixels = np.flatnonzero(zbuf != _NO_KEY)
     winner = zbuf[pixels]
     wbits = winner >> 32
-    if depth == "reversed":
+    if tris.depth == "reversed":
         wbits = 0x7FFFFFFF - wbits
-    depth_img.reshape(-1)[pixels] = wbits.astype(np.int32).view(np.float32)
+    depth = wbits.astype(np.int32).view(np.float32)
 
     # Perspective-correct weights at the visible pixel centres: E_k / w_k from the exact integer
     # edge functions, normalized (the area cancels).
-    orig = winner & 0xFFFFFFFF  # raster index before sorting
-    rank = np.empty(int(sel.max()) + 1, dtype=np.int64)
-    rank[sel] = np.arange(sel.size)
+    if len(drawn) == 1:
+        s = drawn[0]
+        draw, i0, j0s, e_exact, step_x, step_y = s.draw, s.i0, s.j0s, s.e_exact, s.step_x, s.step_y
+        inv_w = s.inv_w
+    else:
+        cat = lambda name: np.concatenate([getattr(s, name) for s in drawn], axis=-1)  # noqa: E731
+        draw, i0, j0s, e_exact, step_x, step_y = (cat(n) for n in ("draw", "i0", "j0s", "e_exact", "step_x", "step_y"))
+        inv_w = [np.concatenate([s.inv_w[k] for s in drawn]) for k in range(3)]
+    orig = winner & 0xFFFFFFFF  # draw order index
+    rank = np.empty(int(draw.max()) + 1, dtype=np.int64)
+    rank[draw] = np.arange(draw.size)
     r = rank[orig]
     col = pixels % width - i0[r]
-    row = (height - 1 - pixels // width) - j0[r]
+    row = (hi - pixels // width) - j0s[r]
     persp = np.empty((3, pixels.size))
     for k in range(3):
-        # float64 is exact while |E| < 2⁵³ (all but guard-band-sized triangles, which round
-        # at 1e-16 relative: far below what the weights need).
-        e = e_exact_f[k][r] + col * step_x_f[k][r] + row * step_y_f[k][r]
-        persp[k] = e * inv_w[k][r]
+        # int64 is exact; float64 is exact while |E| < 2⁵³ (all but guard-band-sized
+        # triangles, which round at 1e-16 relative: far below what the weights need).
+        e = e_exact[k][r] + col * step_x[k][r] + row * step_y[k][r]
+        persp[k] = e.astype(np.float64) * inv_w[k][r]
     persp /= persp.sum(0)
     persp = persp.T
-    if weights is not None:
-        persp = np.einsum("ni,nij->nj", persp, weights[orig])
-    return Coverage(pixels, parent[orig], persp, depth_img, width, height)
+    if tris.clip_weights is not None:
+        pieces = np.flatnonzero(orig >= tris.n_direct)
+        if pieces.size:
+            persp = persp.copy()
+            persp[pieces] = np.einsum("ni,nij->nj", persp[pieces],
+                                      tris.clip_weights[orig[pieces] - tris.n_direct])
+    return Fragments(pixels + (height - 1 - hi) * width, tris.parent[orig], persp, depth)
+
+
+def rasterize(clip, faces, width, height, *, zero_to_one=False, depth="standard", far=None,
+              cull_backfaces=False):
+    """Rasterize triangles given by clip-space corners.
+
+    ``clip`` ``(V, 4)`` float64 clip coordinates, ``faces`` ``(T, 3)``. ``zero_to_one`` says
+    whether the projection's NDC depth range is [0, 1] (else [−1, 1]). ``depth``: "standard"
+    (LESS, cleared to 1), "reversed" (GREATER, cleared to 0) or "log" (Kemen's eq. 4.79 per
+    pixel with the given ``far``; LESS, cleared to 1). Returns a :class:`Coverage`.
+    """
+    width, height = int(width), int(height)
+    tris = prepare(clip, faces, width, height, zero_to_one=zero_to_one, depth=depth, far=far,
+                   cull_backfaces=cull_backfaces)
+    frags = rasterize_band(tris, Band(0, height - 1))
+    depth_img = np.full((height, width), 0.0 if depth == "reversed" else 1.0, dtype=np.float32)
+    depth_img.reshape(-1)[frags.pixels] = frags.depth
+    return Coverage(frags.pixels, frags.triangle, frags.weights, depth_img, width, height)
 
 
 def check_depth_mode(depth):
