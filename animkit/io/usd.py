@@ -193,6 +193,25 @@ def _single_target(owner, rel, name, schema, kind):
     return target
 
 
+def _spec_samples(spec):
+    """``(codes, values)`` of an attribute spec's time samples (layer time, ascending), read in
+    one call; None when it has none or they are not all values of one pxr type (a blocked
+    sample, mixed types), which only USD's value resolution then answers."""
+    samples = spec.GetInfo("timeSamples")
+    codes = list(samples)
+    # pxr builds the dictionary in time order: its values are then the keys' in order.
+    values = list(samples.values())
+    if codes != sorted(codes):
+        codes.sort()
+        values = [samples[c] for c in codes]
+    if not values or len(set(map(type, values))) != 1:
+        return None
+    kind = type(values[0])
+    if not kind.__module__.startswith("pxr") or kind is Sdf.ValueBlock:
+        return None
+    return codes, values
+
+
 def _one_spec_samples(attr, root_layer=None):
     """``(codes, values)``: ``attr``'s time samples (stage time codes, ascending) and their values,
     read from its one spec's sample dictionary in one call (~7x faster than a Get per code);
@@ -209,18 +228,10 @@ def _one_spec_samples(attr, root_layer=None):
     if len(stack) != 1:
         return None
     spec = stack[0]
-    samples = spec.GetInfo("timeSamples")
-    codes = list(samples)
-    # pxr builds the dictionary in time order: its values are then the keys' in order.
-    values = list(samples.values())
-    if codes != sorted(codes):
-        codes.sort()
-        values = [samples[c] for c in codes]
-    if not values or len(set(map(type, values))) != 1:
+    read = _spec_samples(spec)
+    if read is None:
         return None
-    kind = type(values[0])
-    if not kind.__module__.startswith("pxr") or kind is Sdf.ValueBlock:
-        return None
+    codes, values = read
     root_layer = attr.GetStage().GetRootLayer() if root_layer is None else root_layer
     direct = spec.layer == root_layer and spec.path == attr.GetPath()
     if not direct and codes != list(attr.GetTimeSamples()):
@@ -324,8 +335,13 @@ def _read_skeleton(skel_prim):
     """``(Skeleton, joints)`` of a Skeleton prim; ``joints`` is its ``joints`` attribute as read
     (a VtTokenArray, or None), which an animation naming the same joints shares."""
     skel = UsdSkel.Skeleton(skel_prim)
-    name = _Name(skel_prim)
-    tokens = skel.GetJointsAttr().Get(_FIRST)
+    return _skeleton_from(_Name(skel_prim), skel.GetJointsAttr().Get(_FIRST),
+                          skel.GetBindTransformsAttr().Get(_FIRST), skel.GetRestTransformsAttr().Get(_FIRST))
+
+
+def _skeleton_from(name, tokens, bind_value, rest_value):
+    """``_read_skeleton``'s result from the values read: ``joints``, ``bindTransforms`` and
+    ``restTransforms`` as USD holds them (None when not authored); ``name`` names the prim."""
     joints = list(tokens or [])
     if not joints:
         # Valid: a skeleton that only carries blend-shape animation.
@@ -336,12 +352,10 @@ def _read_skeleton(skel_prim):
     if not ok:
         raise FormatError(f"skeleton {name}: 'joints' is not a valid hierarchy ({reason})")
     parents = np.asarray(topology.GetParentIndices(), dtype=np.int64)
-    bind_value = skel.GetBindTransformsAttr().Get(_FIRST)
     if bind_value is None or len(bind_value) != len(joints):
         got = 0 if bind_value is None else len(bind_value)
         raise FormatError(f"skeleton {name}: 'bindTransforms' has {got} matrices, expected {len(joints)} (one per joint)")
     bind = _column_matrices(bind_value)
-    rest_value = skel.GetRestTransformsAttr().Get(_FIRST)
     if rest_value is None or len(rest_value) == 0:
         # No rest pose authored: the bind pose expressed parent-relative stands in for it.
         parent_bind = np.where(parents[:, None, None] >= 0, bind[np.maximum(parents, 0)], np.eye(4))
@@ -385,20 +399,33 @@ def _read_clip(anim_prim, skeleton, tcps, skeleton_joints=None):
     """The ``Clip`` of a SkelAnimation driving ``skeleton`` (None when it drives nothing);
     ``skeleton_joints``: the skeleton's ``joints`` as read, to share its names when the
     animation's are the same (the usual case)."""
-    name = _Name(anim_prim)
     anim = UsdSkel.Animation(anim_prim)
     tokens = anim.GetJointsAttr().Get(_FIRST)
+    shapes = anim.GetBlendShapesAttr().Get(_FIRST)
+    attrs = {}
+    root_layer = anim_prim.GetStage().GetRootLayer()
+
+    def channel(field):
+        attrs[field] = anim_prim.GetAttribute(field)
+        return _channel_samples(attrs[field], root_layer)
+
+    return _clip_from(_Name(anim_prim), tokens, shapes, channel, lambda field, codes: _resolved_values(attrs[field], codes),
+                      skeleton, tcps, skeleton_joints)
+
+
+def _clip_from(name, tokens, shapes, channel, resolve, skeleton, tcps, skeleton_joints=None):
+    """``_read_clip``'s result from what was read: the animation's ``joints`` and
+    ``blendShapes`` (as USD holds them, or None), ``channel(field)`` → how a channel varies
+    (``_channel_samples``), ``resolve(field, codes)`` → its values resolved at ``codes``."""
     same = tokens is not None and skeleton_joints is not None and len(tokens) and tokens == skeleton_joints
     # The same joints in the same order: the skeleton's names in its input order, no new list.
     joints = [skeleton.names[i] for i in skeleton.input_to_sorted.tolist()] if same else list(tokens or [])
-    shapes = list(anim.GetBlendShapesAttr().Get(_FIRST) or [])
+    shapes = list(shapes or [])
     needed = (["translations", "rotations"] if joints else []) + (["blendShapeWeights"] if shapes else [])
     if not needed:
         return None  # an animation that drives nothing: the rest pose
     fields = needed + (["scales"] if joints else [])
-    attrs = {f: anim_prim.GetAttribute(f) for f in fields}
-    root_layer = anim_prim.GetStage().GetRootLayer()
-    channels = {f: _channel_samples(attrs[f], root_layer) for f in fields}
+    channels = {f: channel(f) for f in fields}
     for field in needed:
         if channels[field] is None:
             raise FormatError(f"animation {name}: '{field}' has no samples (neither a default value nor time samples)")
@@ -422,7 +449,7 @@ def _read_clip(anim_prim, skeleton, tcps, skeleton_joints=None):
         own, values = channels[field]
         constant = not own and values is not None
         if values is None or (own != codes and not constant):
-            values = _resolved_values(attrs[field], samples)
+            values = resolve(field, samples)
         width, expected = _CHANNELS[field], count if field != "blendShapeWeights" else len(shapes)
         a = _stacked(values, expected, width)
         if a is None:
@@ -728,11 +755,27 @@ def _read_skin(prim, count, inherited, skeleton):
         if attr is None:
             raise FormatError(f"mesh {name}: '{field}' is missing (both jointIndices and jointWeights are needed)")
     idx_pv, w_pv = UsdGeom.Primvar(indices_attr), UsdGeom.Primvar(weights_attr)
-    k = idx_pv.GetElementSize()
-    if w_pv.GetElementSize() != k:
-        raise FormatError(f"mesh {name}: elementSize of jointIndices ({k}) and jointWeights ({w_pv.GetElementSize()}) differ")
-    idx = _array(idx_pv.ComputeFlattened(_FIRST), np.int32)  # Vt int[] is int32: no copy
-    w = _array(w_pv.ComputeFlattened(_FIRST), np.float32)
+    joints_attr = inherited.get("skel:joints")
+    geom_attr = inherited.get("primvars:skel:geomBindTransform")
+    method_attr = inherited.get("primvars:skel:skinningMethod")
+    return _skin_from(
+        name, count, skeleton, (idx_pv.GetElementSize(), w_pv.GetElementSize()),
+        idx_pv.ComputeFlattened(_FIRST), w_pv.ComputeFlattened(_FIRST), idx_pv.GetInterpolation(),
+        None if joints_attr is None else joints_attr.Get(_FIRST),
+        None if geom_attr is None else geom_attr.Get(_FIRST),
+        None if method_attr is None else method_attr.Get(_FIRST))
+
+
+def _skin_from(name, count, skeleton, element_sizes, indices, weights, interp, own_joints, geom_value, method_token):
+    """``_read_skin``'s result from the values read for a mesh of ``count`` points: the
+    elementSizes of jointIndices and jointWeights, their flattened values, the interpolation
+    of jointIndices, and the inherited ``skel:joints``, geomBindTransform and skinning method
+    (None when not authored); ``name`` names the prim."""
+    k, w_k = element_sizes
+    if w_k != k:
+        raise FormatError(f"mesh {name}: elementSize of jointIndices ({k}) and jointWeights ({w_k}) differ")
+    idx = _array(indices, np.int32)  # Vt int[] is int32: no copy
+    w = _array(weights, np.float32)
     if idx is None or w is None:
         raise FormatError(f"mesh {name}: jointIndices/jointWeights have no value")
     for field, a in (("primvars:skel:jointIndices", idx), ("primvars:skel:jointWeights", w)):
@@ -740,7 +783,6 @@ def _read_skin(prim, count, inherited, skeleton):
             raise FormatError(f"mesh {name}: '{field}' has {a.size} values, not a multiple of its elementSize {k}")
     if idx.size != w.size:
         raise FormatError(f"mesh {name}: jointIndices has {idx.size} values but jointWeights has {w.size}")
-    interp = idx_pv.GetInterpolation()
     if interp == UsdGeom.Tokens.constant:
         if idx.size != k:
             raise FormatError(f"mesh {name}: constant jointIndices has {idx.size} values, expected elementSize {k}")
@@ -754,9 +796,8 @@ def _read_skin(prim, count, inherited, skeleton):
     else:
         raise FormatError(f"mesh {name}: jointIndices interpolation {interp!r}, expected 'vertex' or 'constant'")
 
-    joints_attr = inherited.get("skel:joints")
-    if joints_attr is not None:
-        own = list(joints_attr.Get(_FIRST) or [])
+    if own_joints is not None:
+        own = list(own_joints)
         missing = [j for j in own if j not in skeleton.names]
         if missing:
             raise FormatError(f"mesh {name}: 'skel:joints' names {missing[0]!r}, which is not a joint of the bound skeleton")
@@ -773,15 +814,259 @@ def _read_skin(prim, count, inherited, skeleton):
     if not np.isfinite(w.sum(dtype=np.float64)):  # any inf or NaN makes the sum so; finite float32 never overflow it
         v = int(np.argwhere(~np.isfinite(w))[0, 0])
         raise FormatError(f"mesh {name}: 'primvars:skel:jointWeights' of point {v} is not finite")
-    geom_attr = inherited.get("primvars:skel:geomBindTransform")
-    geom = np.eye(4) if geom_attr is None else np.asarray(geom_attr.Get(_FIRST), dtype=np.float64).T
-    method_attr = inherited.get("primvars:skel:skinningMethod")
-    method_token = "classicLinear" if method_attr is None else str(method_attr.Get(_FIRST))
+    geom = np.eye(4) if geom_value is None else np.asarray(geom_value, dtype=np.float64).T
+    method_token = "classicLinear" if method_token is None else str(method_token)
     if method_token not in _METHODS:
         raise FormatError(f"mesh {name}: 'primvars:skel:skinningMethod' is {method_token!r}, expected classicLinear or dualQuaternion")
     # Joints stored in file order (the usual case) need no remapping of the indices.
     identity = np.array_equal(mapping, np.arange(mapping.shape[0]))
     return Skin(Influences(idx if identity else mapping[idx], w), geom, _METHODS[method_token])
+
+
+# ---------------------------------------------------------------------------------------------
+# Flat files: the points of a file that composes to itself, read without a stage
+
+
+class _NotFlat(Exception):
+    """The file is not one ``_Flat`` reads as its stage would (the stage is composed instead)."""
+
+
+#: Layer metadata that changes nothing a stage composes from the layer's prims (sublayers are
+#: checked apart; anything else, e.g. relocates or expression variables, sends the file to USD).
+_FLAT_LAYER_FIELDS = frozenset({"customLayerData", "comment", "documentation", "defaultPrim", "startTimeCode",
+                                "endTimeCode", "timeCodesPerSecond", "framesPerSecond", "metersPerUnit", "upAxis"})
+
+#: Prim metadata likewise: no composition arc (references, payloads, inherits, specializes,
+#: variants), value clips, instancing, activation or child reordering can be among them.
+_FLAT_PRIM_FIELDS = frozenset({"specifier", "typeName", "apiSchemas", "kind", "assetInfo", "customData",
+                               "comment", "documentation", "hidden", "displayName"})
+
+#: Value types that are no value of their own (a spec holding one is left to USD's resolution).
+_BLOCKS = (Sdf.ValueBlock,) + ((Sdf.AnimationBlock,) if hasattr(Sdf, "AnimationBlock") else ())
+
+_SCHEMAS = (UsdGeom.Mesh, UsdSkel.Root, UsdSkel.Skeleton, UsdSkel.Animation, UsdGeom.Xformable)
+_KINDS = {}
+
+
+def _kinds(type_name):
+    """``(Mesh, SkelRoot, Skeleton, SkelAnimation, Xformable)``: what ``prim.IsA`` answers for a
+    prim of ``type_name``, from the schema registry (once per name)."""
+    kinds = _KINDS.get(type_name)
+    if kinds is None:
+        t = Usd.SchemaRegistry.GetTypeFromName(type_name) if type_name else Tf.Type.Unknown
+        kinds = _KINDS[type_name] = tuple(t.IsA(Tf.Type.Find(schema)) for schema in _SCHEMAS)
+    return kinds
+
+
+class _Flat:
+    """A layer whose stage is provably the layer itself: no sublayers and, on every prim, no
+    composition arc, value clip, instancing, deactivation, reordering or non-``def`` specifier
+    (``_FLAT_*_FIELDS``). Each prim of the stage is then one spec of the layer at its own path,
+    and an attribute's value its spec's default or time samples, keyed in stage time (the root
+    layer's own). Reading the specs skips composing and tearing down a stage (about a third of
+    a small asset's load). ``nodes``: prim path → ``(spec, parent path, _kinds)``; ``meshes``:
+    Mesh prim paths in the stage's traversal order (depth first, children in authored order).
+
+    Only the common case is read here; whatever else a file holds (blend shapes, point caches,
+    indexed or animated binding primvars, transform ops other than one constant matrix,
+    relationship forwarding, anything USD would resolve differently or report as an error)
+    raises ``_NotFlat`` and the stage is composed instead, so errors are always USD's path's."""
+
+    def __init__(self, layer):
+        if layer.subLayerPaths or not _FLAT_LAYER_FIELDS.issuperset(layer.pseudoRoot.ListInfoKeys()):
+            raise _NotFlat
+        self.layer = layer
+        self.nodes, self.meshes = {}, []
+        stack = [("/" + n, c, None) for n, c in reversed(list(layer.pseudoRoot.nameChildren.items()))]
+        while stack:
+            path, spec, parent = stack.pop()
+            if not _FLAT_PRIM_FIELDS.issuperset(spec.ListInfoKeys()) or spec.specifier != Sdf.SpecifierDef:
+                raise _NotFlat
+            kinds = _kinds(spec.typeName)
+            self.nodes[path] = (spec, parent, kinds)
+            if kinds[0]:
+                self.meshes.append(path)
+            children = spec.nameChildren
+            if len(children):
+                stack.extend((path + "/" + n, c, path) for n, c in reversed(list(children.items())))
+
+    def spec(self, path, name):
+        """The attribute spec ``name`` of prim ``path``, or None; one with a spline (a value
+        source the reader does not evaluate) is refused."""
+        spec = self.layer.GetAttributeAtPath(path + "." + name)
+        if spec is not None and spec.HasSpline():
+            raise _NotFlat
+        return spec
+
+    def value(self, path, name, spec=None):
+        """The value of an unanimated attribute (None when it has none); time-sampled or
+        blocked ones are refused."""
+        spec = self.spec(path, name) if spec is None else spec
+        if spec is None:
+            return None
+        if self.layer.GetNumTimeSamplesForPath(spec.path):
+            raise _NotFlat
+        value = spec.default
+        if isinstance(value, _BLOCKS):
+            raise _NotFlat
+        return value
+
+    def channel(self, path, name):
+        """``_channel_samples`` of an animation channel: its samples read in one call, its
+        default, or None when unauthored (no SkelAnimation channel has a fallback)."""
+        spec = self.spec(path, name)
+        if spec is None:
+            return None
+        if self.layer.GetNumTimeSamplesForPath(spec.path):
+            read = _spec_samples(spec)
+            if read is None:
+                raise _NotFlat
+            return read
+        value = self.value(path, name, spec)
+        return None if value is None else ([], [value])
+
+    def target(self, path, name, kind):
+        """``(authored, target)`` of relationship ``name`` of ``path``: whether it has authored
+        targets (as ``HasAuthoredTargets``) and then its one target prim of ``_kinds`` index
+        ``kind``; anything else (no or several targets, a property, a missing or other prim)
+        is refused, as USD's path reports it."""
+        rel = self.layer.GetRelationshipAtPath(path + "." + name)
+        if rel is None or not rel.HasInfo("targetPaths"):
+            return False, None
+        targets = rel.targetPathList.GetAppliedItems()
+        if len(targets) != 1 or not targets[0].IsAbsolutePath() or not targets[0].IsPrimPath():
+            raise _NotFlat
+        target = str(targets[0])
+        node = self.nodes.get(target)
+        if node is None or not node[2][kind]:
+            raise _NotFlat
+        return True, target
+
+    def world(self, path):
+        """``XformCache.GetLocalToWorldTransform`` of prim ``path`` at the default time (row
+        vectors, Gf): the product of each Xformable ancestor's one constant ``xformOp:transform``
+        (an ancestor without ``xformOpOrder`` adds nothing); other ops are refused."""
+        chain = []
+        while path is not None:
+            chain.append(path)
+            path = self.nodes[path][1]
+        world = None
+        for p in reversed(chain):
+            spec, _, kinds = self.nodes[p]
+            order = self.value(p, "xformOpOrder")
+            if order is None or not len(order):
+                continue
+            if not kinds[4] or list(order) != ["xformOp:transform"]:
+                raise _NotFlat
+            local = self.value(p, "xformOp:transform")
+            if not isinstance(local, Gf.Matrix4d):
+                raise _NotFlat
+            world = local if world is None else local * world
+        return Gf.Matrix4d(1) if world is None else world
+
+    def track(self, path, up):
+        return TransformTrack(np.zeros(1), up @ np.asarray(self.world(path)).T)
+
+    def binding(self, path):
+        """``_binding_walk`` over the specs: ``(attrs, skeleton path)`` of a mesh, ``attrs``
+        name → ``(prim path, spec)`` of the nearest authored ``_INHERITED`` attribute within
+        its outermost SkelRoot; None when it is under no SkelRoot."""
+        chain, outermost, p = [], -1, path
+        while p is not None:
+            spec, parent, kinds = self.nodes[p]
+            if kinds[1]:
+                outermost = len(chain)
+            chain.append((p, spec))
+            p = parent
+        if outermost < 0:
+            return None
+        attrs, skeleton = {}, None
+        for level, (p, spec) in enumerate(chain[:outermost + 1]):
+            names = set(spec.properties.keys())
+            if not level and "skel:blendShapes" in names:
+                raise _NotFlat  # blend shapes: read by USD's path
+            for n in _INHERITED:
+                if n not in attrs and n in names:
+                    attr = self.spec(p, n)
+                    if attr is not None and (attr.default is not None or self.layer.GetNumTimeSamplesForPath(attr.path)):
+                        if n + ":indices" in names:
+                            raise _NotFlat  # an indexed primvar
+                        attrs[n] = (p, attr)
+            if skeleton is None and "skel:skeleton" in names:
+                skeleton = self.target(p, "skel:skeleton", 2)[1]
+        return attrs, skeleton
+
+    def animation(self, skeleton):
+        """``_Rigs._animation``: the SkelAnimation bound on the skeleton or an ancestor."""
+        p = skeleton
+        while p is not None:
+            authored, target = self.target(p, "skel:animationSource", 3)
+            if authored:
+                return target
+            p = self.nodes[p][1]
+        return None
+
+
+def _flat_scene(layer, path):
+    """``_read_scene(path, geometry=False)`` of a flat layer (``_Flat``), without a stage;
+    raises ``_NotFlat`` when the layer is not one or holds what only the stage reads."""
+    flat = _Flat(layer)
+    root = layer.pseudoRoot
+    tcps = float(layer.timeCodesPerSecond if layer.HasTimeCodesPerSecond()
+                 else layer.framesPerSecond if layer.HasFramesPerSecond() else 24.0) or 24.0
+    up_axis = str(root.GetInfo("upAxis")) if root.HasInfo("upAxis") else str(UsdGeom.GetFallbackUpAxis())
+    up = Z_UP_TO_Y_UP if up_axis == UsdGeom.Tokens.z else np.eye(4)
+    rigs, index, meshes = [], {}, []
+    for mesh_path in flat.meshes:
+        points = _array(flat.value(mesh_path, "points"), np.float32, 3)
+        if points is None:
+            raise _NotFlat
+        count = points.shape[0]
+        binding = flat.binding(mesh_path)
+        rig = skin = None
+        if binding is not None:
+            attrs, skel_path = binding
+            values = {n: flat.value(p, n, spec) for n, (p, spec) in attrs.items()}
+            if "primvars:skel:jointIndices" in values or "primvars:skel:jointWeights" in values:
+                if skel_path is None or values.get("primvars:skel:jointIndices") is None \
+                        or values.get("primvars:skel:jointWeights") is None:
+                    raise _NotFlat
+                anim_path = flat.animation(skel_path)
+                key = (skel_path, anim_path)
+                if key not in index:
+                    skeleton, joints = _skeleton_from(
+                        skel_path, flat.value(skel_path, "joints"), flat.value(skel_path, "bindTransforms"),
+                        flat.value(skel_path, "restTransforms"))
+                    clip = None if anim_path is None else _clip_from(
+                        anim_path, flat.value(anim_path, "joints"), flat.value(anim_path, "blendShapes"),
+                        lambda field, p=anim_path: flat.channel(p, field), _refuse, skeleton, tcps, joints)
+                    index[key] = len(rigs)
+                    rigs.append(Rig(skel_path, skeleton, clip, flat.track(skel_path, up)))
+                rig = index[key]
+                indices_spec, weights_spec = attrs["primvars:skel:jointIndices"][1], attrs["primvars:skel:jointWeights"][1]
+                skin = _skin_from(
+                    mesh_path, count, rigs[rig].skeleton,
+                    (indices_spec.GetInfo("elementSize"), weights_spec.GetInfo("elementSize")),
+                    values["primvars:skel:jointIndices"], values["primvars:skel:jointWeights"],
+                    indices_spec.GetInfo("interpolation"), values.get("skel:joints"),
+                    values.get("primvars:skel:geomBindTransform"), values.get("primvars:skel:skinningMethod"))
+        meshes.append(Mesh(
+            path=mesh_path, points=points, local_to_world=flat.track(mesh_path, up) if skin is None else _UNPLACED,
+            rig=rig, skin=skin, blend_shapes=(), **_NO_SURFACE,
+        ))
+    start = end = None
+    if layer.HasStartTimeCode() and layer.HasEndTimeCode():
+        start, end = layer.startTimeCode / tcps, layer.endTimeCode / tcps
+    meters = float(root.GetInfo("metersPerUnit")) if root.HasInfo("metersPerUnit") else UsdGeom.LinearUnits.centimeters
+    return Scene(
+        meshes=tuple(meshes), rigs=tuple(rigs), start_time=start, end_time=end, frames_per_second=tcps,
+        meters_per_unit=meters, source_up_axis=up_axis, path=str(path),
+    )
+
+
+def _refuse(*_):
+    """A value only USD's resolution gives (between a channel's own samples): not flat."""
+    raise _NotFlat
 
 
 # ---------------------------------------------------------------------------------------------
@@ -800,7 +1085,20 @@ def load(path) -> Scene:
 
 def _read_scene(path, *, geometry=True):
     """``load``'s work; ``geometry=False`` leaves the meshes' faces, normals and UVs unread
-    (see ``_read_mesh``), for callers that need the points only."""
+    (see ``_read_mesh``), for callers that need the points only, and reads a flat file's
+    specs without composing a stage (``_Flat``)."""
+    layer = None
+    if not geometry:
+        try:
+            layer = Sdf.Layer.FindOrOpen(os.fspath(path))
+        except Tf.ErrorException:
+            layer = None  # not readable: the stage's open below names the problem
+        if layer is not None:
+            try:
+                return _flat_scene(layer, path)
+            except (_NotFlat, FormatError, InputError):
+                pass  # USD's path reads it (and reports what is wrong with it)
+    # A layer found above stays open here: the stage reuses it rather than parsing it again.
     stage = _open(path)
     tcps = float(stage.GetTimeCodesPerSecond()) or 24.0
     up_axis = str(UsdGeom.GetStageUpAxis(stage))

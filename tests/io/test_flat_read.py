@@ -1,0 +1,275 @@
+"""``bake`` reads a flat file (one layer that composes to itself) from its specs, without a
+stage: what it reads must be exactly what the composed stage gives, and anything composition
+could change must go to the stage.
+
+Scenes are compared field by field with exact equality: both paths hand the same pxr values
+to the same conversions, so any difference is a wrong read, not rounding.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
+
+from animkit.io import usd
+from tests.conftest import shared_file
+from tests.io.usd_reference import author_arm
+
+_FLAT_ASSETS = ["CesiumMan.usdz", "RiggedSimple.usdz", "skel_dqs.usda", "skel_lbs.usda", "skinned_arm.usda"]
+#: Shared assets with blend shapes: read by the stage (the flat reader leaves them to it).
+_STAGE_ASSETS = ["skel_blendshapes.usda", "skel_blendshapes_normals.usda"]
+ARM = "/Arm"
+ANIM = "/Arm/Skel/Anim"
+
+
+def _same(a, b, where="scene"):
+    if dataclasses.is_dataclass(a):
+        assert type(a) is type(b), where
+        for f in dataclasses.fields(a):
+            _same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
+    elif isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        assert isinstance(a, np.ndarray) and isinstance(b, np.ndarray), where
+        assert (a.dtype, a.shape) == (b.dtype, b.shape), where
+        np.testing.assert_array_equal(a, b, err_msg=where)
+    elif isinstance(a, (tuple, list)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _same(x, y, f"{where}[{i}]")
+    else:
+        assert type(a) is type(b) and a == b, (where, a, b)
+
+
+def _flat(path):
+    return usd._flat_scene(Sdf.Layer.FindOrOpen(str(path)), path)
+
+
+def _composed(path, monkeypatch):
+    """The points-only read through a composed stage (the flat reader switched off)."""
+    with monkeypatch.context() as m:
+        m.setattr(usd, "_flat_scene", _not_flat)
+        return usd._read_scene(path, geometry=False)
+
+
+def _not_flat(*_):
+    raise usd._NotFlat
+
+
+@pytest.mark.parametrize("asset", _FLAT_ASSETS)
+def test_flat_read_of_a_shared_asset_is_the_composed_read(asset, monkeypatch):
+    path = shared_file("usd", asset)
+    _same(_flat(path), _composed(path, monkeypatch))
+
+
+@pytest.mark.parametrize("asset", _STAGE_ASSETS)
+def test_blend_shapes_are_left_to_the_stage(asset):
+    with pytest.raises(usd._NotFlat):
+        _flat(shared_file("usd", asset))
+
+
+@pytest.mark.parametrize("asset", _FLAT_ASSETS + _STAGE_ASSETS)
+def test_one_call_sample_read_equals_get_at_every_sample(asset):
+    # Every time-sampled attribute of every shared asset: the spec's samples read in one call
+    # are USD's resolved value at each of its time codes.
+    stage = Usd.Stage.Open(str(shared_file("usd", asset)))
+    checked = 0
+    for prim in stage.Traverse():
+        for attr in prim.GetAttributes():
+            if attr.GetNumTimeSamples() == 0:
+                continue
+            stack = attr.GetPropertyStack(Usd.TimeCode.EarliestTime())
+            codes, values = usd._spec_samples(stack[0])
+            assert codes == list(attr.GetTimeSamples())
+            for code, value in zip(codes, values):
+                assert value == attr.Get(code), (attr.GetPath(), code)
+            checked += 1
+    assert checked
+
+
+def test_synthetic_parts_flat_read_is_the_composed_read(tmp_path, monkeypatch):
+    # Several meshes on one skeleton (the bench's per-mesh worst case), as write_skinned_mesh
+    # authors them.
+    from animkit.anim.synthetic import joint_chain
+
+    rig, clip = joint_chain(rings=12)
+    parts = np.array_split(np.arange(rig.faces.shape[0]), 3)
+    path = usd.write_skinned_mesh(tmp_path / "parts.usdc", rig.points, rig.faces, rig.skeleton, rig.indices,
+                                  rig.weights, clip.sample(np.arange(5) / 24.0), method="dqs", parts=parts)
+    scene = _flat(path)
+    assert len(scene.meshes) == 3 and {m.skin.method for m in scene.meshes} == {"dqs"}
+    _same(scene, _composed(path, monkeypatch))
+
+
+def test_unskinned_mesh_under_transforms_is_placed_as_the_stage_places_it(tmp_path, monkeypatch):
+    # A mesh outside every SkelRoot keeps its world transform: the product of its ancestors'
+    # matrices, as UsdGeom.XformCache computes it.
+    stage = Usd.Stage.CreateNew(str(tmp_path / "placed.usda"))
+    outer = UsdGeom.Xform.Define(stage, "/Outer")
+    outer.AddTransformOp().Set(Gf.Matrix4d(Gf.Rotation(Gf.Vec3d(0, 0, 1), 30), Gf.Vec3d(1, 2, 3)))
+    UsdGeom.Scope.Define(stage, "/Outer/Group")
+    inner = UsdGeom.Xform.Define(stage, "/Outer/Group/Inner")
+    inner.AddTransformOp().Set(Gf.Matrix4d(Gf.Rotation(Gf.Vec3d(1, 0, 0), -45), Gf.Vec3d(0, 0.5, 0)))
+    mesh = UsdGeom.Mesh.Define(stage, "/Outer/Group/Inner/Tri")
+    mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0), Gf.Vec3f(1, 0, 0), Gf.Vec3f(0, 1, 0)]))
+    stage.GetRootLayer().Save()
+    path = tmp_path / "placed.usda"
+    scene = _flat(path)
+    assert scene.meshes[0].skin is None
+    _same(scene, _composed(path, monkeypatch))
+
+
+@pytest.mark.parametrize("metadata", [
+    {"framesPerSecond": 30.0},  # timeCodesPerSecond falls back to framesPerSecond
+    {"startTimeCode": 1.0},  # half a range: no authored range
+    {"upAxis": "Z", "metersPerUnit": 1.0, "timeCodesPerSecond": 12.0},
+    {},  # USD's fallbacks throughout
+])
+def test_stage_metadata_and_its_fallbacks_are_the_stages(tmp_path, monkeypatch, metadata):
+    path = author_arm(tmp_path / "arm.usda")
+    layer = Sdf.Layer.FindOrOpen(str(path))
+    for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond", "upAxis"):
+        layer.pseudoRoot.ClearInfo(key)
+    for key, value in metadata.items():
+        layer.pseudoRoot.SetInfo(key, value)
+    layer.Save()
+    scene = _flat(path)
+    assert scene.frames_per_second == Usd.Stage.Open(str(path)).GetTimeCodesPerSecond()
+    _same(scene, _composed(path, monkeypatch))
+
+
+def _sublayered(tmp_path, offset=0.0):
+    arm = author_arm(tmp_path / "arm.usda")
+    root = Sdf.Layer.CreateNew(str(tmp_path / "shot.usda"))
+    root.subLayerPaths.append(str(arm))
+    root.subLayerOffsets[0] = Sdf.LayerOffset(offset, 1.0)
+    root.Save()
+    return tmp_path / "shot.usda"
+
+
+def _referencing(tmp_path):
+    author_arm(tmp_path / "arm.usda")
+    stage = Usd.Stage.CreateNew(str(tmp_path / "ref.usda"))
+    stage.DefinePrim(ARM).GetReferences().AddReference(str(tmp_path / "arm.usda"), ARM, Sdf.LayerOffset(3.0))
+    stage.GetRootLayer().Save()
+    return tmp_path / "ref.usda"
+
+
+def _edited(tmp_path, edit):
+    path = author_arm(tmp_path / "arm.usda")
+    stage = Usd.Stage.Open(str(path))
+    edit(stage)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def _value_clips(stage):
+    # The animation's rotations come from a clip layer whose samples are shifted by 2 codes.
+    clip = Sdf.Layer.CreateNew(str(stage.GetRootLayer().realPath).replace("arm.usda", "clip.usda"))
+    clip_stage = Usd.Stage.Open(clip)
+    anim = UsdSkel.Animation.Define(clip_stage, ANIM)
+    for code in range(1, 6):
+        q = Gf.Quatf(Gf.Rotation(Gf.Vec3d(0, 0, 1), 10.0 * code).GetQuat())
+        anim.CreateRotationsAttr().Set(Vt.QuatfArray([q] * 3), code)
+    clip.Save()
+    clips = Usd.ClipsAPI(stage.GetPrimAtPath(ANIM))
+    clips.SetClipAssetPaths([Sdf.AssetPath("./clip.usda")])
+    clips.SetClipPrimPath(ANIM)
+    clips.SetClipActive([(1.0, 0.0)])
+    clips.SetClipTimes([(1.0, 3.0), (5.0, 7.0)])
+
+
+def _variant(stage):
+    vset = stage.GetPrimAtPath(ARM).GetVariantSets().AddVariantSet("pose")
+    vset.AddVariant("bent")
+    vset.SetVariantSelection("bent")
+    with vset.GetVariantEditContext():
+        UsdGeom.Xformable(stage.GetPrimAtPath(ARM)).AddTranslateOp().Set(Gf.Vec3d(0, 4, 0))
+
+
+def _internal_inherit(stage):
+    cls = stage.CreateClassPrim("/_arm_class")
+    cls.CreateAttribute("primvars:skel:geomBindTransform", Sdf.ValueTypeNames.Matrix4d).Set(
+        Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(0, 0, 2)))
+    stage.GetPrimAtPath(ARM).GetInherits().AddInherit("/_arm_class")
+
+
+def _animated_root_transform(stage):
+    op = UsdGeom.Xformable(stage.GetPrimAtPath(ARM)).AddTransformOp()
+    for code in (1, 5):
+        op.Set(Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(code, 0, 0)), code)
+
+
+def _translate_op(stage):
+    UsdGeom.Xformable(stage.GetPrimAtPath(ARM)).AddTranslateOp().Set(Gf.Vec3d(1, 2, 3))
+
+
+def _inactive_mesh(stage):
+    stage.GetPrimAtPath("/Arm/Mesh").SetActive(False)
+
+
+def _over_prim(stage):
+    stage.OverridePrim("/Elsewhere").CreateAttribute("x", Sdf.ValueTypeNames.Float).Set(1.0)
+
+
+def _point_cache(stage):
+    points = UsdGeom.Mesh(stage.GetPrimAtPath("/Arm/Mesh")).GetPointsAttr()
+    rest = np.asarray(points.Get(), np.float32)
+    for code in (1, 5):
+        points.Set(Vt.Vec3fArray.FromNumpy(rest + np.float32(code)), code)
+
+
+def _indexed_weights(stage):
+    binding = UsdSkel.BindingAPI(stage.GetPrimAtPath("/Arm/Mesh"))
+    binding.GetJointWeightsPrimvar().SetIndices(Vt.IntArray(list(range(10))))
+
+
+@pytest.mark.parametrize("build", [
+    lambda tmp: _sublayered(tmp),  # the asset is a sublayer: a stronger layer may override it
+    lambda tmp: _sublayered(tmp, offset=10.0),  # a layer offset shifts its samples
+    _referencing,  # a reference (with a layer offset) brings the prims in
+    lambda tmp: _edited(tmp, _value_clips),  # value clips replace the channel's samples
+    lambda tmp: _edited(tmp, _variant),  # a variant adds a transform
+    lambda tmp: _edited(tmp, _internal_inherit),  # an inherited class prim adds a geomBindTransform
+    lambda tmp: _edited(tmp, _animated_root_transform),  # the skeleton's world transform moves
+    lambda tmp: _edited(tmp, _translate_op),  # a transform op the flat reader does not evaluate
+    lambda tmp: _edited(tmp, _inactive_mesh),  # deactivation hides a subtree
+    lambda tmp: _edited(tmp, _over_prim),  # an over is no defined prim
+    lambda tmp: _edited(tmp, _point_cache),  # time-sampled points
+    lambda tmp: _edited(tmp, _indexed_weights),  # an indexed primvar
+    lambda tmp: author_arm(tmp / "arm.usda", blend_shapes=True),
+])
+def test_what_composition_could_change_is_read_by_the_stage(tmp_path, build):
+    path = build(tmp_path)
+    with pytest.raises(usd._NotFlat):
+        _flat(path)
+    # bake then reads through the stage: what load reads and evaluate computes from it.
+    from animkit.scene import evaluate_meshes
+
+    scene = usd.load(path)
+    codes = usd.time_codes(scene)
+    expected = evaluate_meshes(scene, codes / scene.frames_per_second)
+    baked = usd.bake(path, codes)
+    assert baked.keys() == expected.keys()
+    for name, points in expected.items():
+        np.testing.assert_array_equal(baked[name], points)
+
+
+def test_unreadable_or_missing_files_still_raise_the_stage_errors(tmp_path):
+    from animkit.errors import FormatError, InputError
+
+    bad = tmp_path / "bad.usda"
+    bad.write_text("#usda 1.0\n(\n this is not usd\n")
+    with pytest.raises(FormatError):
+        usd.bake(bad)
+    with pytest.raises(InputError):
+        usd.bake(tmp_path / "missing.usda")
+
+
+def test_a_bad_binding_in_a_flat_file_gets_the_stage_paths_error(tmp_path):
+    # The flat reader refuses what it would have to report: the error is the stage path's own.
+    from animkit.errors import FormatError
+
+    path = _edited(tmp_path, lambda stage: UsdSkel.BindingAPI(stage.GetPrimAtPath("/Arm/Mesh"))
+                   .GetJointIndicesPrimvar().Set(Vt.IntArray([0, 7] * 10)))
+    with pytest.raises(FormatError, match="jointIndices"):
+        usd.bake(path)
