@@ -464,6 +464,29 @@ def _occluded(tris, band, box, ids, zbuf, cand):
     return out
 
 
+def _coarse_bins():
+    """Per window shape: the shape it moves up to (2, 4 or 8 pixels per axis, or the same),
+    that shape's pixel count, and the shapes that can move (tiled ones stay)."""
+    n = len(_WINDOWS)
+    up = [min((j for j, w in enumerate(_WINDOWS) if w >= size and w in (2, 4, 8)), default=i)
+          for i, size in enumerate(_WINDOWS)]
+    bins = np.arange(n * n)
+    promoted = np.array([up[b // n] * n + up[b % n] for b in bins])
+    area = np.array([_WINDOWS[p // n] * _WINDOWS[p % n] for p in promoted])
+    movable = np.flatnonzero((promoted != bins) & (bins // n < n - 1) & (bins % n < n - 1))
+    return bins, promoted, area, movable
+
+
+_IDENTITY_BINS, _PROMOTED, _PROMOTED_AREA, _MOVABLE = _coarse_bins()
+#: A sparse window shape moves up when that adds at most this many window pixels in all.
+_COARSE_COST = 4096
+
+
+def _promote_mask(counts):
+    c = counts[_MOVABLE]
+    return _MOVABLE[(c > 0) & (c * _PROMOTED_AREA[_MOVABLE] <= _COARSE_COST)]
+
+
 class _Setup:
     """Sorted per-triangle raster data of one pass (see :func:`_setup`)."""
 
@@ -476,10 +499,19 @@ def _setup(tris, band, box, ids, subset):
     width, lo, hi = tris.width, band.lo, band.hi
     n_bins = len(_WINDOWS)
     key = box.shape_key[subset]
+    counts = np.bincount(key, minlength=n_bins * n_bins)
+    # Each window shape costs a dozen NumPy calls (~50 µs): a shape with few triangles is
+    # cheaper evaluated in a coarser, larger window (any window covering the box gives the same
+    # centres), so those move up to the next of 2, 4, 8 pixels per axis when that is cheap.
+    promote = _promote_mask(counts)
+    if promote.size:
+        remap = _IDENTITY_BINS.copy()
+        remap[promote] = _PROMOTED[promote]
+        key = remap.take(key)
     order = np.argsort(key, kind="stable")
     sel = subset[order]
     s = _Setup()
-    s.counts = np.bincount(key, minlength=n_bins * n_bins)
+    s.counts = counts if not promote.size else np.bincount(key, minlength=n_bins * n_bins)
     s.needs_box = np.bincount(key, weights=box.clamped[subset], minlength=n_bins * n_bins) > 0
     s.draw = sel if band.triangles is None else band.triangles[sel]  # index in draw order
     ids = [c[sel] for c in ids]
