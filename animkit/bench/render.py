@@ -3,8 +3,9 @@
 Tables: ms per frame for each mesh, resolution and shading mode with llvmpipe timed in the same
 run (through moderngl's EGL backend with the reference GLSL of ../shared/data/render/shaders
 when present; skipped, saying so, when moderngl or Mesa is missing) and the error of "vertex"
-and "flat" against "pixel"; the cost of 100 lights that cannot reach the mesh; and pixels that
-pick the wrong surface under each depth mapping with near = 0.01 and far = 1e5.
+and "flat" against "pixel"; the goal scene on one thread and on the default number (bands of
+rows in parallel); the cost of 100 lights that cannot reach the mesh; and pixels that pick the
+wrong surface under each depth mapping with near = 0.01 and far = 1e5.
 """
 
 import json
@@ -13,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from animkit.bench import Table, median_time
+from animkit import native
+from animkit.bench import Table, interleaved_medians, median_time
 from animkit.bench.plots import scatter_table
 
 #: Issue 6's goal: at most this many times llvmpipe's time for the bunny at 512² (per-pixel
@@ -81,8 +83,10 @@ def run(*, data_dir, quick, report):
     else:
         table.notes.append(f"llvmpipe: {gl_why}, draw + glFinish timed (no read-back), reference shaders "
                            "from ../shared/data/render/shaders where present")
-        table.notes.append("ms: median wall time; CPU ms: least process CPU time of the repeats, all threads "
-                           "(llvmpipe rasterizes on every core, animkit on one), the fairer figure on a busy machine")
+        table.notes.append(f"ms: median wall time; CPU ms: least process CPU time of the repeats, all threads "
+                           f"(llvmpipe rasterizes on every core, animkit in bands of rows on "
+                           f"{native.default_threads()} threads), the fairer figure on a busy machine; the goal "
+                           f"row times both renderers in turn")
     if not meshes:
         table.notes.append(f"no meshes under {Path(data_dir) / 'render' / 'meshes'}: nothing measured")
         return
@@ -97,14 +101,25 @@ def run(*, data_dir, quick, report):
                 def ours():
                     return render(m["positions"], m["faces"], **kw)
 
-                t = median_time(ours, repeat=repeat)
-                c = _cpu_time(ours, repeat)
-                images[shading] = ours().color
+                is_goal = name == "bunny" and size == 512 and shading == "pixel"
                 t_gl, c_gl, vs_gl = None, None, None
+                scene = None
                 if gl_ok:
                     scene = glref.GLScene(m["positions"], m["faces"], shaders=_shaders(data_dir, shading), **kw)
-                    t_gl = median_time(scene.draw, repeat=max(repeat, 5))
-                    c_gl = _cpu_time(scene.draw, max(repeat, 5))
+                if is_goal and scene is not None:
+                    # The goal's ratio: both renderers in turn, so a swing of the shared
+                    # machine's load hits both alike.
+                    rounds = max(repeat, 9)
+                    t, t_gl = interleaved_medians([ours, scene.draw], rounds)
+                    c, c_gl = _cpu_time(ours, rounds), _cpu_time(scene.draw, rounds)
+                else:
+                    t = median_time(ours, repeat=repeat)
+                    c = _cpu_time(ours, repeat)
+                    if scene is not None:
+                        t_gl = median_time(scene.draw, repeat=max(repeat, 5))
+                        c_gl = _cpu_time(scene.draw, max(repeat, 5))
+                images[shading] = ours().color
+                if scene is not None:
                     vs_gl = _psnr(images[shading], scene.read()[0])
                 rmse = float(np.sqrt(np.mean((images[shading].astype(np.float64) - images["pixel"]) ** 2)))
                 table.add(name, int(m["faces"].shape[0]), size, shading, t * 1e3,
@@ -112,7 +127,7 @@ def run(*, data_dir, quick, report):
                           c * 1e3, None if c_gl is None else c_gl * 1e3, None if c_gl is None else c / c_gl,
                           _psnr(images[shading], images["pixel"]) if shading != "pixel" else None,
                           rmse, vs_gl)
-                if name == "bunny" and size == 512 and shading == "pixel" and t_gl:
+                if is_goal and t_gl:
                     goal = (t / t_gl, c / c_gl)
     if goal is not None:
         verdicts = ["met" if g <= GOAL_RATIO else "missed" for g in goal]
@@ -121,6 +136,7 @@ def run(*, data_dir, quick, report):
     # Per-pixel shading is the reference of the error axis (RMSE 0: not drawn on a log axis).
     scatter_table(report, "render_time_vs_error", table, x="animkit ms", y="RMSE vs pixel",
                   group="shading", logx=True, logy=True)
+    _threads(report, meshes, common, repeat)
     _light_culling(report, meshes, common, repeat)
     _depth_precision(report)
 
@@ -133,6 +149,27 @@ def _cpu_time(fn, repeat):
         fn()
         best = min(best, time.process_time() - start)
     return best
+
+
+def _threads(report, meshes, common, repeat):
+    """The goal scene on 1 thread and on the default, in turn (the images are bit-identical)."""
+    from animkit.render import render
+
+    if "bunny" not in meshes:
+        return
+    m = meshes["bunny"]
+    kw = dict(common, width=512, height=512, model=m["model"], normals=m["vertex_normals"])
+    counts = sorted({1, native.default_threads()})
+    table = report.add(Table("render: bands of rows on threads (bunny 512², per-pixel Gooch)",
+                             ["threads", "ms", "CPU ms", "speed-up", "CPU vs 1 thread"]))
+    fns = [lambda n=n: render(m["positions"], m["faces"], threads=n, **kw) for n in counts]
+    rounds = max(repeat, 9)
+    walls = interleaved_medians(fns, rounds)
+    cpus = [_cpu_time(fn, rounds) for fn in fns]
+    for n, t, c in zip(counts, walls, cpus):
+        table.add(n, t * 1e3, c * 1e3, walls[0] / t, c / cpus[0])
+    table.notes.append("threads: bands with about as many triangles each, drawn and shaded in parallel "
+                       "(NumPy releases the GIL inside its loops); the images are bit-identical for any count")
 
 
 def _light_culling(report, meshes, common, repeat):
