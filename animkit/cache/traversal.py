@@ -17,8 +17,10 @@ import numpy as np
 from animkit import native
 from animkit.errors import InputError
 
-#: The compiled traversal (animkit/native/_codec.c), or None: build() then runs the NumPy path.
-_native = native.load("_codec")
+#: The compiled traversal (animkit/native/_traversal.c), or None: build() then runs the NumPy path.
+_native = native.load("_traversal")
+#: The kernel's work arrays are int32: beyond these sizes build() runs the NumPy path.
+_NATIVE_MAX_VERTICES, _NATIVE_MAX_TRIANGLES = 2**31 - 3, (2**31 - 1) // 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -189,7 +191,7 @@ def build(faces, vertex_count):
     canonical order), so everything downstream is the same whichever ran.
     """
     faces = check_faces(faces, vertex_count)
-    if _native is not None:
+    if _native is not None and vertex_count <= _NATIVE_MAX_VERTICES and len(faces) <= _NATIVE_MAX_TRIANGLES:
         return _build_compiled(faces, vertex_count)
     return _build_numpy(faces, vertex_count)
 

@@ -1,0 +1,558 @@
+/* The decoding order of a mesh's vertices (data_formats/akc.md §Traversal): the same arrays as
+ * the NumPy path of animkit.cache.traversal.build, element for element.
+ *
+ * Linear in the mesh, with no comparison sort on the hot path:
+ * - corners are bucketed by vertex (a counting sort), each entry holding the corner's two other
+ *   vertices, so a vertex's neighbours, triangles and parallelograms are one contiguous scan;
+ * - edges are found by visiting the vertices in index order: an edge {u, w}, u < w, is named
+ *   when u is visited, through a table stamped with u (no edge list sorted or searched); an edge
+ *   keeps the XOR of its corners, which on a manifold edge gives each corner its opposite;
+ * - the wavefront counts visited corners per triangle: a triangle whose three corners are
+ *   visited completes the parallelograms of the vertices opposite its edges, so each level
+ *   looks only at what the previous level added;
+ * - a vertex's predictor lists are a handful of entries, put in order by insertion sort.
+ * Work arrays are int32 (V and 6T below 2^31; the caller uses the NumPy path beyond) in one
+ * allocation; the outputs are widened to int64 straight into the bytes objects returned.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef int32_t i32;
+typedef int64_t i64;
+
+/* Corner k of triangle t is named 4t + k (its triangle and position are a shift and a mask);
+ * per-corner arrays have 4 slots per triangle. */
+#define CORNER(t, k) (4 * (t) + (k))
+#define TRI(c) ((c) >> 2)
+static const int NEXT[3] = {1, 2, 0}, PREV[3] = {2, 0, 1};
+
+/* A corner (v, a, b) as listed under v. */
+typedef struct {
+    i32 a, b, id;
+} Corner;
+
+/* A parallelogram (a, b, c) of one vertex, in rank space. */
+typedef struct {
+    i32 a, b, c;
+} Triple;
+
+/* opp[corner] when no other triangle has the corner's opposite edge; values <= OPP_GROUP name
+ * the edge's group (OPP_GROUP - g) when three or more triangles share it. */
+#define OPP_NONE (-1)
+#define OPP_GROUP (-2)
+
+/* Flags per vertex in the wavefront. */
+#define VISITED 1
+#define CANDIDATE 2  /* taken into the level being built */
+
+typedef struct {
+    Py_ssize_t V, T;
+    i32 *f;               /* 4T: the corners' vertices */
+    unsigned char *hits;  /* T: corners of the triangle visited so far; starts at 4 when the
+                             triangle repeats a vertex, so it never reaches 3 (no parallelograms) */
+    i32 *vptr;            /* corners by vertex: vc[vptr[v]..vptr[v + 1]], in triangle order */
+    Corner *vc;
+    i32 *opp;             /* 4T: across the edge opposite each corner, the other triangle's
+                             opposite vertex, or OPP_NONE, or a group (non-manifold edges) */
+    i32 *gptr, *grp;      /* per group, the opposite vertices of all its triangles */
+    i32 *level, *log, *order, *rank, *level_starts;
+    Py_ssize_t levels;
+    i32 *nbr_ptr, *nbr_other;  /* by rank; nbr_other: the earlier neighbours' ranks, sorted */
+    Py_ssize_t nbr_count;
+    i64 *par_ptr;
+    Triple *par;               /* malloc'd apart: its size is known only at the end */
+    Py_ssize_t par_count, par_cap;
+    i32 *s0, *s1, *s2;         /* scratch, max(V, 3T) + 2 entries each */
+    unsigned char *flags;
+    void *block;
+} Build;
+
+/* Offsets from counts stored two slots ahead: on entry ptr[i + 2] is the count of i; after it
+ * ptr[i + 1] is the start of i, and filling item by item with ptr[i + 1]++ leaves ptr[i + 1] at
+ * its end, i.e. the usual offsets ptr[0..n]. */
+static void shifted_prefix(i32 *ptr, Py_ssize_t n)
+{
+    ptr[0] = ptr[1] = 0;
+    for (Py_ssize_t i = 2; i < n + 2; i++) ptr[i] += ptr[i - 1];
+}
+
+/* Every work array from one block (one allocation, which malloc hands back warm to the next
+ * call). Scratch arrays are per vertex or per edge (at most 3T edges). */
+static int carve(Build *b)
+{
+    const size_t V = (size_t)b->V, T = (size_t)b->T, S = (V > 3 * T ? V : 3 * T) + 2;
+    const size_t ints = 4 * T + (V + 2) + 9 * T + 4 * T + 3 * T + 5 * V + 2 + (V + 1) + 6 * T + 3 * S;
+    char *p = malloc((V + 1) * sizeof(i64) + ints * sizeof(i32) + T + V + 16);
+    if (!p) return -1;
+    b->block = p;
+    b->par_ptr = (i64 *)p;
+    i32 *q = (i32 *)(p + (V + 1) * sizeof(i64));
+#define TAKE(field, count) (b->field = (void *)q, q += (count))
+    TAKE(f, 4 * T);
+    TAKE(vptr, V + 2);
+    TAKE(vc, 3 * 3 * T);
+    TAKE(opp, 4 * T);
+    TAKE(grp, 3 * T);
+    TAKE(level, V);
+    TAKE(log, V + 1);
+    TAKE(order, V);
+    TAKE(rank, V);
+    TAKE(level_starts, V + 1);
+    TAKE(nbr_ptr, V + 1);
+    TAKE(nbr_other, 6 * T);
+    TAKE(s0, S);
+    TAKE(s1, S);
+    TAKE(s2, S);
+#undef TAKE
+    b->hits = (unsigned char *)q;
+    b->flags = b->hits + T;
+    return 0;
+}
+
+/* 1. Corners by vertex (a counting sort); -2 if a face index is outside 0..V-1. */
+static int corners_by_vertex(Build *b, const i64 *faces)
+{
+    const Py_ssize_t T = b->T, V = b->V;
+    i32 *f = b->f, *vptr = b->vptr;
+    memset(vptr, 0, (size_t)(V + 2) * sizeof(i32));
+    for (Py_ssize_t t = 0; t < T; t++) {
+        const i64 x = faces[3 * t], y = faces[3 * t + 1], z = faces[3 * t + 2];
+        if (((uint64_t)x >= (uint64_t)V) | ((uint64_t)y >= (uint64_t)V) | ((uint64_t)z >= (uint64_t)V)) return -2;
+        f[4 * t] = (i32)x;
+        f[4 * t + 1] = (i32)y;
+        f[4 * t + 2] = (i32)z;
+        b->hits[t] = (x != y && y != z && z != x) ? 0 : 4;
+        vptr[x + 2]++;
+        vptr[y + 2]++;
+        vptr[z + 2]++;
+    }
+    shifted_prefix(vptr, V);
+    Corner *vc = b->vc;
+    for (i32 t = 0; t < (i32)T; t++) {
+        const i32 x = f[4 * t], y = f[4 * t + 1], z = f[4 * t + 2];
+        vc[vptr[x + 1]++] = (Corner){y, z, CORNER(t, 0)};
+        vc[vptr[y + 1]++] = (Corner){z, x, CORNER(t, 1)};
+        vc[vptr[z + 1]++] = (Corner){x, y, CORNER(t, 2)};
+    }
+    return 0;
+}
+
+/* Union-find links: the root of a set is its smallest vertex (the larger root is linked
+ * under the smaller), which is the seed §Traversal asks for. */
+static i32 root(i32 *parent, i32 v)
+{
+    while (parent[v] != v) {
+        parent[v] = parent[parent[v]];  /* path halving */
+        v = parent[v];
+    }
+    return v;
+}
+
+static void unite(i32 *parent, i32 u, i32 w)
+{
+    u = root(parent, u);
+    w = root(parent, w);
+    if (u < w) parent[w] = u;
+    else parent[u] = w;
+}
+
+/* 2. Components, and the edges of the triangles with three distinct corners with, across each,
+ * the opposite corners. Visiting u = 0, 1, ... through its corners (u, a, b), the edges {u, a}
+ * and {u, b} with a, b > u are new exactly when the stamp table has not seen their other end
+ * since u began: each edge is named once, by its smaller end. An edge keeps its corner count
+ * and the XOR of its corners, which for the usual two corners gives either one from the other. */
+static void opposites(Build *b)
+{
+    const i32 V = (i32)b->V, T = (i32)b->T;
+    const i32 *f = b->f, *vptr = b->vptr;
+    const Corner *vc = b->vc;
+    const unsigned char *hits = b->hits;
+    i32 *stamp = b->s0, *gid = b->s1, *count = b->s2, *parent = b->level;  /* level: parents first */
+    i32 *edge_of = b->opp, *xor = b->grp;  /* opp holds edge ids first; grp is filled afterwards */
+    for (i32 v = 0; v < V; v++) {
+        stamp[v] = -1;
+        parent[v] = v;
+    }
+    i32 G = 0;
+    /* Edge {u, w} (if w > u), opposite corner `across`: named if new, then counted. */
+#define EDGE(w, across)                                                                           \
+    do {                                                                                        \
+        const i32 w_ = (w), x_ = (across);                                                      \
+        if (w_ > u) {                                                                           \
+            if (stamp[w_] != u) {                                                               \
+                stamp[w_] = u;                                                                  \
+                gid[w_] = G;                                                                    \
+                count[G] = 0;                                                                   \
+                xor[G] = 0;                                                                     \
+                G++;                                                                            \
+                unite(parent, u, w_);                                                           \
+            }                                                                                   \
+            const i32 g_ = gid[w_];                                                             \
+            edge_of[x_] = g_;                                                                   \
+            count[g_]++;                                                                        \
+            xor[g_] ^= x_;                                                                      \
+        }                                                                                       \
+    } while (0)
+    for (i32 u = 0; u < V; u++)
+        for (i32 e = vptr[u]; e < vptr[u + 1]; e++) {
+            const Corner c = vc[e];
+            const i32 t = TRI(c.id), k = c.id & 3;
+            if (hits[t]) {  /* a repeated corner: its edges only connect */
+                if (c.a > u) unite(parent, u, c.a);
+                if (c.b > u) unite(parent, u, c.b);
+                continue;
+            }
+            /* edge {u, a} is opposite corner PREV[k], {u, b} opposite NEXT[k] */
+            const i32 base = c.id - k;
+            EDGE(c.a, base + PREV[k]);
+            EDGE(c.b, base + NEXT[k]);
+        }
+#undef EDGE
+    int non_manifold = 0;
+    for (i32 t = 0; t < T; t++) {
+        if (hits[t]) {  /* a repeated corner: in no parallelogram */
+            b->opp[CORNER(t, 0)] = b->opp[CORNER(t, 1)] = b->opp[CORNER(t, 2)] = OPP_NONE;
+            continue;
+        }
+        for (int k = 0; k < 3; k++) {
+            const i32 i = CORNER(t, k), g = edge_of[i], n = count[g];
+            non_manifold |= n > 2;
+            b->opp[i] = n == 2 ? f[xor[g] ^ i] : n == 1 ? OPP_NONE : OPP_GROUP - g;
+        }
+    }
+    if (!non_manifold) return;
+    /* Edges of three or more triangles: their opposite vertices by edge (CSR in gptr = s2). */
+    i32 *gptr = b->s2;
+    memset(gptr, 0, (size_t)(G + 2) * sizeof(i32));
+    for (i32 t = 0; t < T; t++)
+        for (int k = 0; k < 3 && !hits[t]; k++)
+            if (b->opp[CORNER(t, k)] <= OPP_GROUP) gptr[OPP_GROUP - b->opp[CORNER(t, k)] + 2]++;
+    shifted_prefix(gptr, G);
+    for (i32 t = 0; t < T; t++)
+        for (int k = 0; k < 3 && !hits[t]; k++)
+            if (b->opp[CORNER(t, k)] <= OPP_GROUP) b->grp[gptr[OPP_GROUP - b->opp[CORNER(t, k)] + 1]++] = f[CORNER(t, k)];
+    b->gptr = gptr;
+}
+
+/* The vertices opposite corner i's edge in the other triangles of a non-manifold edge. */
+#define FOR_GROUP(b, o, w, body)                                                                  \
+    do {                                                                                        \
+        const i32 g_ = OPP_GROUP - (o);                                                         \
+        for (i32 j_ = (b)->gptr[g_]; j_ < (b)->gptr[g_ + 1]; j_++) {                            \
+            const i32 w = (b)->grp[j_];                                                          \
+            body;                                                                               \
+        }                                                                                       \
+    } while (0)
+
+/* Adds w to the level being built (at log[top + n]) unless visited or taken: branch-free, the
+ * slot is always written and kept when taken (at most V - top are, so log[V] is the last). */
+#define OFFER(w, ok)                                                                              \
+    do {                                                                                        \
+        const i32 take_ = (ok) & !flags[w];                                                     \
+        flags[w] |= (unsigned char)(take_ * CANDIDATE);                                         \
+        log[top + n] = (w);                                                                     \
+        n += take_;                                                                             \
+    } while (0)
+
+/* 3. Levels, written one after another into log[]. A parallelogram (v, a, b, c) completes when
+ * the triangle (c, a, b) has its three corners visited; so each vertex a level adds counts
+ * itself into its triangles, and a triangle reaching 3 makes the vertices v != c opposite each
+ * of its edges the next level's candidates. The fallback (unvisited neighbours of visited
+ * vertices) is computed only when a level has no candidate, from the vertices visited since the
+ * previous fallback, which took every unvisited neighbour of the vertices before. So the loop
+ * is O(V + T) whatever the level count. Returns -1 if a level comes out empty (impossible:
+ * every component has a seed). */
+static int levels(Build *b)
+{
+    const i32 V = (i32)b->V;
+    const i32 *f = b->f, *vptr = b->vptr, *opp = b->opp;
+    const Corner *vc = b->vc;
+    i32 *level = b->level, *log = b->log;
+    unsigned char *flags = b->flags, *hits = b->hits;
+    i32 top = 0;
+    for (i32 v = 0; v < V; v++) {
+        const int seed = level[v] == v;  /* level holds the union-find parents */
+        flags[v] = seed ? VISITED : 0;
+        if (seed) log[top++] = v;
+    }
+    for (i32 v = 0; v < V; v++) level[v] = flags[v] ? 0 : -1;
+    i32 cur = 0, fallback_from = 0, L = 0;
+    while (top < V) {
+        i32 n = 0;
+        for (i32 i = cur; i < top; i++) {
+            const i32 u = log[i];
+            for (i32 e = vptr[u]; e < vptr[u + 1]; e++) {
+                const i32 t = TRI(vc[e].id);
+                if (++hits[t] != 3) continue;
+                for (int k = 0; k < 3; k++) {
+                    const i32 o = opp[CORNER(t, k)], c = f[CORNER(t, k)];
+                    if (o >= 0) OFFER(o, o != c);
+                    else if (o <= OPP_GROUP) FOR_GROUP(b, o, w, OFFER(w, w != c));
+                }
+            }
+        }
+        if (n == 0) {
+            for (i32 i = fallback_from; i < top; i++) {
+                const i32 u = log[i];
+                for (i32 e = vptr[u]; e < vptr[u + 1]; e++) {
+                    OFFER(vc[e].a, 1);
+                    OFFER(vc[e].b, 1);
+                }
+            }
+            fallback_from = top;
+        }
+        if (n == 0) return -1;
+        L++;
+        for (i32 i = top; i < top + n; i++) {
+            level[log[i]] = L;
+            flags[log[i]] = VISITED;
+        }
+        cur = top;
+        top += n;
+    }
+    b->levels = L + 1;
+    return 0;
+}
+
+/* 4. Order by (level, vertex index): a counting sort by level, stable in index order. */
+static void order_by_level(Build *b)
+{
+    const i32 V = (i32)b->V;
+    i32 *starts = b->s1, *level = b->level;  /* the shifted offsets need levels + 2 entries */
+    memset(starts, 0, (size_t)(b->levels + 2) * sizeof(i32));
+    for (i32 v = 0; v < V; v++) starts[level[v] + 2]++;
+    shifted_prefix(starts, b->levels);
+    memcpy(b->level_starts, starts + 1, (size_t)(b->levels + 1) * sizeof(i32));  /* the starts, then V */
+    for (i32 v = 0; v < V; v++) {
+        const i32 r = starts[level[v] + 1]++;
+        b->rank[v] = r;
+        b->order[r] = v;
+    }
+}
+
+
+/* Short lists (a vertex's entries) by insertion sort, long ones (a fan's hub) by qsort. */
+static int cmp_i32(const void *x, const void *y)
+{
+    const i32 a = *(const i32 *)x, b = *(const i32 *)y;
+    return (a > b) - (a < b);
+}
+
+static inline int triple_less(const Triple *x, const Triple *y)
+{
+    if (x->a != y->a) return x->a < y->a;
+    if (x->b != y->b) return x->b < y->b;
+    return x->c < y->c;
+}
+
+static int cmp_triple(const void *x, const void *y) { return triple_less(y, x) - triple_less(x, y); }
+
+static void sort_ranks(i32 *v, i32 n)
+{
+    if (n > 32) {
+        qsort(v, (size_t)n, sizeof(i32), cmp_i32);
+        return;
+    }
+    for (i32 i = 1; i < n; i++) {
+        const i32 x = v[i];
+        i32 j = i - 1;
+        for (; j >= 0 && v[j] > x; j--) v[j + 1] = v[j];
+        v[j + 1] = x;
+    }
+}
+
+static void sort_triples(Triple *v, Py_ssize_t n)
+{
+    if (n > 16) {
+        qsort(v, (size_t)n, sizeof(Triple), cmp_triple);
+        return;
+    }
+    for (Py_ssize_t i = 1; i < n; i++) {
+        const Triple x = v[i];
+        Py_ssize_t j = i - 1;
+        for (; j >= 0 && triple_less(&x, &v[j]); j--) v[j + 1] = v[j];
+        v[j + 1] = x;
+    }
+}
+
+/* Room for `more` parallelograms; -1 when out of memory. */
+static int reserve(Build *b, Py_ssize_t more)
+{
+    if (b->par_count + more <= b->par_cap) return 0;
+    const Py_ssize_t cap = 2 * b->par_cap + more;
+    Triple *grown = realloc(b->par, (size_t)cap * sizeof(Triple));
+    if (!grown) return -1;
+    b->par = grown;
+    b->par_cap = cap;
+    return 0;
+}
+
+/* 5. Predictor lists, vertex by vertex in rank order: the neighbours of earlier levels (a
+ * neighbour met at two corners is stamped) by (rank, other rank), and the complete
+ * parallelograms of earlier levels by (rank, a, b, c): for each corner (v, a, b) of v whose a
+ * and b are earlier, every vertex c != v of an earlier level opposite the edge {a, b}.
+ * Returns -1 when out of memory. */
+static int predictor_lists(Build *b)
+{
+    const i32 V = (i32)b->V;
+    const i32 *vptr = b->vptr, *opp = b->opp, *level = b->level, *rank = b->rank, *order = b->order;
+    const Corner *vc = b->vc;
+    const unsigned char *hits = b->hits;
+    i32 *other = b->nbr_other, *stamp = b->s0, *nbr_ptr = b->nbr_ptr, nc = 0;
+    i64 *par_ptr = b->par_ptr;
+    Py_ssize_t pc = 0;  /* b->par_count, kept in a register: stores through pointers may alias b */
+    for (i32 v = 0; v < V; v++) stamp[v] = -1;
+    for (i32 r = 0; r < V; r++) {
+        const i32 v = order[r], lv = level[v], nstart = nc;
+        const Py_ssize_t pstart = pc;
+        nbr_ptr[r] = nstart;
+        par_ptr[r] = pstart;
+        b->par_count = pc;
+        if (reserve(b, vptr[v + 1] - vptr[v])) return -1;  /* one per corner on manifold edges */
+        Triple *par = b->par;
+        for (i32 e = vptr[v]; e < vptr[v + 1]; e++) {
+            const Corner c = vc[e];
+            const i32 la = level[c.a], lb = level[c.b], ra = rank[c.a], rb = rank[c.b];
+            /* branch-free: each slot is written always and kept when taken (nc < 2e + 2) */
+            const i32 sa = stamp[c.a], take_a = (la < lv) & (sa != r);
+            stamp[c.a] = take_a ? r : sa;
+            other[nc] = ra;
+            nc += take_a;
+            const i32 sb = stamp[c.b], take_b = (lb < lv) & (sb != r);
+            stamp[c.b] = take_b ? r : sb;
+            other[nc] = rb;
+            nc += take_b;
+            const i32 ab = (la < lv) & (lb < lv) & (hits[TRI(c.id)] <= 3);  /* distinct corners only */
+            const i32 o = opp[c.id];
+            if (o >= 0) {
+                const Triple q = {ra, rb, rank[o]};
+                par[pc] = q;
+                pc += ab & (o != v) & (level[o] < lv);
+            } else if (o <= OPP_GROUP && ab) {
+                const i32 g = OPP_GROUP - o;
+                b->par_count = pc;
+                if (reserve(b, b->gptr[g + 1] - b->gptr[g] + vptr[v + 1] - e)) return -1;
+                par = b->par;
+                FOR_GROUP(b, o, w, {
+                    par[pc].a = ra;
+                    par[pc].b = rb;
+                    par[pc].c = rank[w];
+                    pc += (w != v) & (level[w] < lv);
+                });
+            }
+        }
+        sort_ranks(other + nstart, nc - nstart);
+        sort_triples(par + pstart, pc - pstart);
+    }
+    nbr_ptr[V] = nc;
+    b->nbr_count = nc;
+    par_ptr[V] = pc;
+    b->par_count = pc;
+    return 0;
+}
+
+/* Faces (T, 3) int64: 0, -1 (out of memory) or -2 (an index outside 0..V-1). */
+static int build(Build *b, const i64 *faces)
+{
+    if (carve(b)) return -1;
+    b->par_cap = 3 * b->T + 64;  /* about one per corner on a closed mesh; grown when needed */
+    b->par = malloc((size_t)b->par_cap * sizeof(Triple));
+    if (!b->par) return -1;
+    if (corners_by_vertex(b, faces)) return -2;
+    opposites(b);
+    if (levels(b)) return -1;
+    order_by_level(b);
+    return predictor_lists(b);
+}
+
+/* Output arrays: int64 bytes objects filled (widened) with the GIL released. */
+enum { ORDER, LEVEL_STARTS, NBR_PTR, NBR_RANK, NBR_OTHER, PAR_PTR, PAR_RANK, PAR_A, PAR_B, PAR_C, OUTPUTS };
+
+static void widen(i64 *dst, const i32 *src, Py_ssize_t n)
+{
+    for (Py_ssize_t i = 0; i < n; i++) dst[i] = src[i];
+}
+
+static void fill_outputs(const Build *b, i64 *const dst[OUTPUTS])
+{
+    const i32 V = (i32)b->V;
+    widen(dst[ORDER], b->order, V);
+    widen(dst[LEVEL_STARTS], b->level_starts, b->levels + 1);
+    widen(dst[NBR_PTR], b->nbr_ptr, V + 1);
+    widen(dst[NBR_OTHER], b->nbr_other, b->nbr_count);
+    memcpy(dst[PAR_PTR], b->par_ptr, (size_t)(V + 1) * sizeof(i64));
+    for (i32 r = 0; r < V; r++) {
+        for (i32 e = b->nbr_ptr[r]; e < b->nbr_ptr[r + 1]; e++) dst[NBR_RANK][e] = r;
+        for (i64 e = b->par_ptr[r]; e < b->par_ptr[r + 1]; e++) dst[PAR_RANK][e] = r;
+    }
+    for (Py_ssize_t e = 0; e < b->par_count; e++) {
+        dst[PAR_A][e] = b->par[e].a;
+        dst[PAR_B][e] = b->par[e].b;
+        dst[PAR_C][e] = b->par[e].c;
+    }
+}
+
+/* traversal(faces (T, 3) int64, V) -> (order, level_starts, nbr_ptr, nbr_rank, nbr_other, par_ptr,
+ * par_rank, par_a, par_b, par_c) as bytes of int64 (the ptr arrays: CSR offsets by rank). */
+static PyObject *py_traversal(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_buffer faces;
+    Py_ssize_t V;
+    if (!PyArg_ParseTuple(args, "y*n", &faces, &V)) return NULL;
+    if (V < 1 || V > INT32_MAX - 2 || faces.len % 24 || faces.len / 24 > INT32_MAX / 6) {
+        PyBuffer_Release(&faces);
+        PyErr_SetString(PyExc_ValueError, "traversal: expected (T, 3) int64 faces, 1 <= V < 2^31 - 2 and 6T < 2^31");
+        return NULL;
+    }
+    Build b;
+    memset(&b, 0, sizeof(b));
+    b.V = V;
+    b.T = faces.len / 24;
+    int status;
+    Py_BEGIN_ALLOW_THREADS
+    status = build(&b, faces.buf);
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&faces);
+    PyObject *result = NULL;
+    if (status == -2) {
+        PyErr_SetString(PyExc_ValueError, "traversal: face index outside 0..V-1");
+    } else if (status < 0) {
+        PyErr_NoMemory();
+    } else {
+        const Py_ssize_t sizes[OUTPUTS] = {V, b.levels + 1, V + 1, b.nbr_count, b.nbr_count, V + 1,
+                                           b.par_count, b.par_count, b.par_count, b.par_count};
+        PyObject *parts[OUTPUTS] = {NULL};
+        i64 *dst[OUTPUTS];
+        int ok = 1;
+        for (int i = 0; i < OUTPUTS && ok; i++) {
+            parts[i] = PyBytes_FromStringAndSize(NULL, sizes[i] * (Py_ssize_t)sizeof(i64));
+            ok = parts[i] != NULL;
+            if (ok) dst[i] = (i64 *)PyBytes_AS_STRING(parts[i]);
+        }
+        if (ok) {
+            Py_BEGIN_ALLOW_THREADS
+            fill_outputs(&b, dst);
+            Py_END_ALLOW_THREADS
+            result = PyTuple_New(OUTPUTS);
+        }
+        for (int i = 0; i < OUTPUTS; i++) {
+            if (result) PyTuple_SET_ITEM(result, i, parts[i]);
+            else Py_XDECREF(parts[i]);
+        }
+    }
+    free(b.block);
+    free(b.par);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"traversal", py_traversal, METH_VARARGS, "traversal(faces, V) -> int64 bytes of the decoding order and lists"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_traversal", NULL, -1, methods, NULL, NULL, NULL, NULL};
+
+PyMODINIT_FUNC PyInit__traversal(void) { return PyModule_Create(&module); }
