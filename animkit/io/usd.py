@@ -33,6 +33,7 @@ own transform.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -331,6 +332,49 @@ class _Xforms:
 # Skeletons and animations
 
 
+def _token_list(tokens):
+    """A VtTokenArray (or None) as a list of str. Its text ``[a, b, c]`` is split at ", " when
+    that gives one piece per token, which proves no token holds ", " (each one would add a
+    piece); made ~6x faster than iterating, which has pxr make one Python str per token."""
+    if tokens is None:
+        return []
+    count = len(tokens)
+    if count:
+        text = str(tokens)
+        pieces = text[1:-1].split(", ")
+        if len(pieces) == count:
+            return pieces
+    return list(tokens)
+
+
+#: Joint paths UsdSkel.Topology reads as ``_joint_parents`` does, one per line: relative prim
+#: paths of plain identifiers (anything else, "..", absolute paths, other characters, goes to
+#: UsdSkel).
+_PLAIN_JOINTS = re.compile(r"[A-Za-z_]\w*(?:/[A-Za-z_]\w*)*(?:\n[A-Za-z_]\w*(?:/[A-Za-z_]\w*)*)*", re.ASCII)
+
+
+def _joint_parents(joints):
+    """UsdSkel.Topology's parent indices of distinct plain joint paths, each joint's nearest
+    ancestor path in the list (not only its direct parent) or -1, when every parent comes before
+    its child (what Topology.Validate requires); None otherwise, for UsdSkel.Topology to decide
+    and explain. A Python pass over a skeleton's few joints costs less than the Topology."""
+    index = {name: i for i, name in enumerate(joints)}
+    if len(index) != len(joints) or not _PLAIN_JOINTS.fullmatch("\n".join(joints)):
+        return None
+    parents = []
+    for i, name in enumerate(joints):
+        parent = -1
+        while "/" in name:
+            name = name.rpartition("/")[0]
+            parent = index.get(name, -1)
+            if parent >= 0:
+                break
+        if parent >= i:
+            return None
+        parents.append(parent)
+    return parents
+
+
 def _read_skeleton(skel_prim):
     """``(Skeleton, joints)`` of a Skeleton prim; ``joints`` is its ``joints`` attribute as read
     (a VtTokenArray, or None), which an animation naming the same joints shares."""
@@ -342,16 +386,19 @@ def _read_skeleton(skel_prim):
 def _skeleton_from(name, tokens, bind_value, rest_value):
     """``_read_skeleton``'s result from the values read: ``joints``, ``bindTransforms`` and
     ``restTransforms`` as USD holds them (None when not authored); ``name`` names the prim."""
-    joints = list(tokens or [])
+    joints = _token_list(tokens)
     if not joints:
         # Valid: a skeleton that only carries blend-shape animation.
         empty = np.zeros((0, 4, 4))
         return Skeleton((), np.zeros(0, np.int64), empty, empty), tokens
-    topology = UsdSkel.Topology(tokens)  # the VtTokenArray as read: no rebuild from the list
-    ok, reason = topology.Validate()
-    if not ok:
-        raise FormatError(f"skeleton {name}: 'joints' is not a valid hierarchy ({reason})")
-    parents = np.asarray(topology.GetParentIndices(), dtype=np.int64)
+    parents = _joint_parents(joints)
+    if parents is None:
+        topology = UsdSkel.Topology(tokens)  # the VtTokenArray as read: no rebuild from the list
+        ok, reason = topology.Validate()
+        if not ok:
+            raise FormatError(f"skeleton {name}: 'joints' is not a valid hierarchy ({reason})")
+        parents = topology.GetParentIndices()
+    parents = np.asarray(parents, dtype=np.int64)
     if bind_value is None or len(bind_value) != len(joints):
         got = 0 if bind_value is None else len(bind_value)
         raise FormatError(f"skeleton {name}: 'bindTransforms' has {got} matrices, expected {len(joints)} (one per joint)")
@@ -811,16 +858,22 @@ def _skin_from(name, count, skeleton, element_sizes, indices, weights, interp, o
     if idx.size and (idx.min() < 0 or idx.max() >= mapping.shape[0]):
         v = int(np.argwhere((idx < 0) | (idx >= mapping.shape[0]))[0, 0])
         raise FormatError(f"mesh {name}: '{field}' of point {v} is {idx[v].tolist()}, expected joint indices in [0, {mapping.shape[0]})")
-    if not np.isfinite(w.sum(dtype=np.float64)):  # any inf or NaN makes the sum so; finite float32 never overflow it
-        v = int(np.argwhere(~np.isfinite(w))[0, 0])
-        raise FormatError(f"mesh {name}: 'primvars:skel:jointWeights' of point {v} is not finite")
     geom = np.eye(4) if geom_value is None else np.asarray(geom_value, dtype=np.float64).T
     method_token = "classicLinear" if method_token is None else str(method_token)
     if method_token not in _METHODS:
         raise FormatError(f"mesh {name}: 'primvars:skel:skinningMethod' is {method_token!r}, expected classicLinear or dualQuaternion")
-    # Joints stored in file order (the usual case) need no remapping of the indices.
-    identity = np.array_equal(mapping, np.arange(mapping.shape[0]))
-    return Skin(Influences(idx if identity else mapping[idx], w), geom, _METHODS[method_token])
+    # Joints stored in file order (the usual case) need no remapping of the indices (a list
+    # comparison of a skeleton's few joints costs less than NumPy's).
+    identity = mapping.tolist() == list(range(mapping.shape[0]))
+    try:
+        # Influences proves the weights finite (its one test of them, not a second one here).
+        influences = Influences(idx if identity else mapping[idx], w)
+    except InputError as exc:
+        bad = np.argwhere(~np.isfinite(w))
+        if not bad.size:
+            raise FormatError(f"mesh {name}: {exc}") from None
+        raise FormatError(f"mesh {name}: 'primvars:skel:jointWeights' of point {int(bad[0, 0])} is not finite") from None
+    return Skin(influences, geom, _METHODS[method_token])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -952,7 +1005,7 @@ class _Flat:
             path = self.nodes[path][1]
         world = None
         for p in reversed(chain):
-            spec, _, kinds = self.nodes[p]
+            kinds = self.nodes[p][2]
             order = self.value(p, "xformOpOrder")
             if order is None or not len(order):
                 continue
@@ -969,7 +1022,7 @@ class _Flat:
 
     def binding(self, path):
         """``_binding_walk`` over the specs: ``(attrs, skeleton path)`` of a mesh, ``attrs``
-        name → ``(prim path, spec)`` of the nearest authored ``_INHERITED`` attribute within
+        name → ``(spec, value)`` of the nearest authored ``_INHERITED`` attribute within
         its outermost SkelRoot; None when it is under no SkelRoot."""
         chain, outermost, p = [], -1, path
         while p is not None:
@@ -988,10 +1041,11 @@ class _Flat:
             for n in _INHERITED:
                 if n not in attrs and n in names:
                     attr = self.spec(p, n)
-                    if attr is not None and (attr.default is not None or self.layer.GetNumTimeSamplesForPath(attr.path)):
+                    value = None if attr is None else self.value(p, n, attr)
+                    if value is not None:
                         if n + ":indices" in names:
                             raise _NotFlat  # an indexed primvar
-                        attrs[n] = (p, attr)
+                        attrs[n] = (attr, value)
             if skeleton is None and "skel:skeleton" in names:
                 skeleton = self.target(p, "skel:skeleton", 2)[1]
         return attrs, skeleton
@@ -1026,10 +1080,10 @@ def _flat_scene(layer, path):
         rig = skin = None
         if binding is not None:
             attrs, skel_path = binding
-            values = {n: flat.value(p, n, spec) for n, (p, spec) in attrs.items()}
+            values = {n: value for n, (_, value) in attrs.items()}
             if "primvars:skel:jointIndices" in values or "primvars:skel:jointWeights" in values:
-                if skel_path is None or values.get("primvars:skel:jointIndices") is None \
-                        or values.get("primvars:skel:jointWeights") is None:
+                if skel_path is None or "primvars:skel:jointIndices" not in values \
+                        or "primvars:skel:jointWeights" not in values:
                     raise _NotFlat
                 anim_path = flat.animation(skel_path)
                 key = (skel_path, anim_path)
@@ -1043,7 +1097,7 @@ def _flat_scene(layer, path):
                     index[key] = len(rigs)
                     rigs.append(Rig(skel_path, skeleton, clip, flat.track(skel_path, up)))
                 rig = index[key]
-                indices_spec, weights_spec = attrs["primvars:skel:jointIndices"][1], attrs["primvars:skel:jointWeights"][1]
+                indices_spec, weights_spec = attrs["primvars:skel:jointIndices"][0], attrs["primvars:skel:jointWeights"][0]
                 skin = _skin_from(
                     mesh_path, count, rigs[rig].skeleton,
                     (indices_spec.GetInfo("elementSize"), weights_spec.GetInfo("elementSize")),

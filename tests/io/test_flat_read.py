@@ -273,3 +273,52 @@ def test_a_bad_binding_in_a_flat_file_gets_the_stage_paths_error(tmp_path):
                    .GetJointIndicesPrimvar().Set(Vt.IntArray([0, 7] * 10)))
     with pytest.raises(FormatError, match="jointIndices"):
         usd.bake(path)
+
+
+@pytest.mark.parametrize("flat", [True, False])
+def test_a_non_finite_weight_names_its_point(tmp_path, flat):
+    from animkit.errors import FormatError
+
+    def nan_weight(stage):
+        weights = UsdSkel.BindingAPI(stage.GetPrimAtPath("/Arm/Mesh")).GetJointWeightsPrimvar()
+        w = np.array(weights.Get(), np.float32)
+        w[2 * 7 + 1] = np.nan  # point 7's second influence
+        weights.Set(Vt.FloatArray.FromNumpy(w))
+        if not flat:
+            _translate_op(stage)  # sends the file to the stage's path
+
+    path = _edited(tmp_path, nan_weight)
+    with pytest.raises(FormatError, match=r"jointWeights' of point 7 is not finite"):
+        usd.bake(path)
+    with pytest.raises(FormatError, match=r"jointWeights' of point 7 is not finite"):
+        usd.load(path)
+
+
+_JOINT_SETS = [
+    ["a", "a/b", "a/b/c", "a/d", "e", "e/f"],
+    ["a", "a/b/c/d", "a/b"],  # a/b listed after a/b/c/d: UsdSkel gives the nearest listed ancestor (a)
+    ["root", "root/x", "root/x/y", "other/y"],  # other/y: no listed ancestor, a root
+    ["a/b", "a"],  # parent after child: mis-ordered
+    ["a", "a", "a/b"],  # duplicate
+    ["a", "a/../b", "/abs", "a/ b", "ü", "a/b.c"],  # not plain: UsdSkel reads them
+    ["x, y", "z"],  # a token holding ", "
+    [""],
+]
+
+
+@pytest.mark.parametrize("names", _JOINT_SETS)
+def test_joint_tokens_and_parents_are_usdskels(names):
+    tokens = Vt.TokenArray(names)
+    assert usd._token_list(tokens) == names
+    parents = usd._joint_parents(names)
+    if parents is not None:
+        topology = UsdSkel.Topology(tokens)
+        assert topology.Validate()[0]
+        assert parents == list(topology.GetParentIndices())
+
+
+def test_joint_parents_decline_what_usdskel_must_explain():
+    assert usd._joint_parents(["a/b", "a"]) is None  # mis-ordered
+    assert usd._joint_parents(["a", "a"]) is None  # duplicate
+    assert usd._joint_parents(["a", "../b"]) is None  # not a plain relative path
+    assert usd._joint_parents(["a", "a/b"]) == [-1, 0]
