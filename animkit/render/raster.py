@@ -528,34 +528,48 @@ def _setup(tris, band, box, ids, subset):
     orient = np.sign(area)
     area = np.abs(area)
 
-    # Edge k runs from corner k+1 to corner k+2 (opposite corner k):
+    # Edge k runs from corner a = k+1 to corner b = k+2 (opposite corner k):
     # E_k(p) = dx (py − ya) − dy (px − xa) > 0 inside; E_k / area is corner k's weight.
-    # All three edges stacked as (3, R) arrays so each step below is one NumPy call.
-    Xs, Ys = np.stack(X), np.stack(Y)
-    a_idx, b_idx = [1, 2, 0], [2, 0, 1]
-    dx = (Xs[b_idx] - Xs[a_idx]) * orient
-    dy = (Ys[b_idx] - Ys[a_idx]) * orient
-    # Top-left rule in this frame: an edge going down (dy < 0), or horizontal going right, owns
-    # the pixel centres on it; the others need E > 0, i.e. E − 1 ≥ 0 in integers.
-    bias = ((dy < 0) | ((dy == 0) & (dx > 0))).astype(np.int64) - 1
+    # Computed edge by edge into rows of (3, R) arrays (out=: no (3, R) temporaries).
+    R = sel.size
+    dx, dy, s.e_exact = (np.empty((3, R), dtype=np.int64) for _ in range(3))
     px0 = s.i0 * ONE + HALF
     py0 = s.j0s * ONE + HALF
-    s.e_exact = dx * (py0 - Ys[a_idx]) - dy * (px0 - Xs[a_idx])  # at the screen box's first centre
-    s.step_x = -dy * ONE
-    s.step_y = dx * ONE
-    # At the band's first centre.
-    s.e_start = (s.e_exact if s.below is None else s.e_exact + s.step_y * s.below) + bias
+    tmp = np.empty(R, dtype=np.int64)
+    for k, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):
+        np.subtract(X[b], X[a], out=dx[k])
+        dx[k] *= orient
+        np.subtract(Y[b], Y[a], out=dy[k])
+        dy[k] *= orient
+        np.multiply(dx[k], np.subtract(py0, Y[a], out=tmp), out=s.e_exact[k])  # at the screen box's
+        s.e_exact[k] -= np.multiply(dy[k], np.subtract(px0, X[a], out=tmp), out=tmp)  # first centre
+    # Top-left rule in this frame: an edge going down (dy < 0), or horizontal going right, owns
+    # the pixel centres on it; the others need E > 0, i.e. E − 1 ≥ 0 in integers.
+    owned = (dy < 0) | ((dy == 0) & (dx > 0))
+    s.step_x = np.multiply(dy, -ONE)
+    s.step_y = np.multiply(dx, ONE, out=dx)
+    start = s.e_exact if s.below is None else s.e_exact + s.step_y * s.below  # at the band's first centre
     # Untiled windows hold small triangles only: int32 edge functions, half the memory traffic
-    # in the per-pixel pass.
-    s.small32 = [a.astype(np.int32) for a in (s.e_start, s.step_x, s.step_y)]
+    # in the per-pixel pass; int64 ones are made only for tiled windows.
+    e32 = start.astype(np.int32)
+    e32 += owned
+    e32 -= 1
+    s.small32 = [e32, s.step_x.astype(np.int32), s.step_y.astype(np.int32)]
+    tiled = s.counts.reshape(n_bins, n_bins)
+    s.e_start = start + owned - 1 if tiled[-1].any() or tiled[:, -1].any() else None
 
-    # Depth (or 1/w for log depth) as a plane over window pixels, from the same edge functions.
+    # Depth (or 1/w for log depth) as a plane over window pixels, from the same edge functions:
+    # Σ_k c_k value_k / area, summed left to right.
     inv_area = 1.0 / area.astype(np.float64)
-    vals = np.stack(value)
-    e_exact_f, step_x_f, step_y_f = (a.astype(np.float64) for a in (s.e_exact, s.step_x, s.step_y))
-    s.v0 = (e_exact_f * vals).sum(0) * inv_area
-    s.vx = (step_x_f * vals).sum(0) * inv_area
-    s.vy = (step_y_f * vals).sum(0) * inv_area
+
+    def plane(c):
+        out = c[0] * value[0]
+        out += c[1] * value[1]
+        out += c[2] * value[2]
+        out *= inv_area
+        return out
+
+    s.v0, s.vx, s.vy = plane(s.e_exact), plane(s.step_x), plane(s.step_y)
     s.base = (hi - s.j0s) * width + s.i0  # band index of the plane's first pixel
     return s
 
