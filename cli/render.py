@@ -74,9 +74,11 @@ def _load(path, frames):
 @click.option("--lights", type=click.Choice(["default", "key", "headlight"]), default="default",
               show_default=True, help="default: key, fill and rim point lights scaled to the mesh.")
 @click.option("--fps", type=click.FloatRange(0.1, 100), default=24.0, show_default=True, help="GIF frame rate.")
+@click.option("--threads", type=click.IntRange(1, 64), default=None,
+              help="Threads drawing bands of each image (default: one per core, at most 2).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @reports_errors
-def render(input_path, output, frames, shading, model, size, turntable, lights, fps, quiet):
+def render(input_path, output, frames, shading, model, size, turntable, lights, fps, threads, quiet):
     """Render INPUT (.obj, .ply, .npz, .akc or USD) to a PNG or an animated GIF."""
     from animkit.render.image import write_gif, write_png
     from animkit.render.preview import render_preview
@@ -91,7 +93,7 @@ def render(input_path, output, frames, shading, model, size, turntable, lights, 
         raise UserError(f"-o {output}: a PNG holds one image but {count} were asked for; write a .gif")
     with progressbar(count, "rendering", quiet=quiet) as bar:
         images = render_preview(positions, faces, width=width, height=height, shading=shading, model=model,
-                                lights=lights, turntable=turntable, progress=bar.update)
+                                lights=lights, turntable=turntable, threads=threads, progress=bar.update)
     if suffix == ".png":
         write_png(output, images[0])
     else:

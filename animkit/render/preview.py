@@ -27,12 +27,13 @@ def _rig(kind, centre, radius, view):
 
 def render_preview(positions, faces, *, width=512, height=512, shading="pixel", model="gooch",
                    lights="default", turntable=0, surface_color=(0.8, 0.55, 0.35), background=BACKGROUND,
-                   progress=None):
+                   threads=None, progress=None):
     """Colour images (list of (H, W, 3) float32) of ``positions`` (F, V, 3) or (V, 3).
 
     One camera frames the bounding box of all frames. ``turntable`` N > 0 circles the camera
     about the up axis: a single frame becomes N views; a sequence turns once every N frames.
-    ``progress`` is called with 1 per image rendered.
+    ``threads``: as :func:`animkit.render.render` (bands of rows in parallel; same images for
+    any count). ``progress`` is called with 1 per image rendered.
     """
     p = np.asarray(positions, dtype=np.float32)
     if p.ndim == 2:
@@ -54,7 +55,8 @@ def render_preview(positions, faces, *, width=512, height=512, shading="pixel", 
         azimuth = 2 * math.pi * i / turntable if turntable else 0.0
         view, proj = camera.frame_bounds(lo, hi, width, height, azimuth=azimuth)
         result = render(frame, faces, view=view, projection=proj, lights=_rig(lights, centre, radius, view),
-                        material=material, width=width, height=height, shading=shading, background=background)
+                        material=material, width=width, height=height, shading=shading, background=background,
+                        threads=threads)
         images.append(result.color)
         if progress is not None:
             progress(1)

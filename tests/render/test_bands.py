@@ -8,6 +8,7 @@ import pytest
 from animkit.errors import InputError
 from animkit.math import projection as pr
 from animkit.render import InverseSquare, Material, PointLight, SpotLight, pipeline, raster, render
+from animkit.render.preview import render_preview
 from tests.render.scenes import load_mesh, reference_scene
 
 FIELDS = ("color", "depth", "mask", "triangle")
@@ -171,3 +172,16 @@ def test_bad_thread_counts_raise_input_error(threads):
     with pytest.raises(InputError, match="threads"):
         render(np.zeros((3, 3), np.float32), [(0, 1, 2)], view=np.eye(4), projection=np.eye(4), lights=[],
                material=Material(), width=4, height=4, threads=threads)
+
+
+def test_preview_passes_threads_through(always_split):
+    # A turntable of a small sequence: any thread count draws the same images.
+    rng = np.random.default_rng(3)
+    verts = rng.normal(size=(200, 3)).astype(np.float32)
+    faces = rng.integers(0, 200, (400, 3))
+    one = render_preview(verts, faces, width=64, height=48, turntable=3, threads=1)
+    two = render_preview(verts, faces, width=64, height=48, turntable=3, threads=2)
+    for a, b in zip(one, two):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(InputError, match="threads"):
+        render_preview(verts, faces, width=8, height=8, threads=0)
