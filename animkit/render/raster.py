@@ -132,8 +132,14 @@ def _outcodes(c, planes):
     return code
 
 
+_COORD_LIMIT = 2 ** 30
+
+
 def _to_window(c, width, height, zero_to_one):
-    """Window x, y (fixed point, int64), window z and 1/w of clip-space points (..., 4)."""
+    """Window x, y (fixed point, int32), window z and 1/w of clip-space points (..., 4).
+
+    Corners of drawn triangles lie within the guard band (|x|, |y| ≤ 2^20 pixels, 2^28 units):
+    int32 holds them and their differences; products of differences are formed in int64."""
     inv_w = 1.0 / c[..., 3]
     xw = (c[..., 0] * inv_w + 1.0) * (width / 2.0)
     yw = (c[..., 1] * inv_w + 1.0) * (height / 2.0)
@@ -142,9 +148,10 @@ def _to_window(c, width, height, zero_to_one):
     with np.errstate(invalid="ignore"):
         X = np.rint(xw * ONE)
         Y = np.rint(yw * ONE)
-    # Non-finite values (only in triangles that are skipped) must not poison the int cast.
-    X = np.where(np.isfinite(X), X, 0).astype(np.int64)
-    Y = np.where(np.isfinite(Y), Y, 0).astype(np.int64)
+    # Non-finite or far-away values (only in triangles that are skipped or clipped) must not
+    # poison the int cast.
+    X = np.clip(np.where(np.isfinite(X), X, 0), -_COORD_LIMIT, _COORD_LIMIT).astype(np.int32)
+    Y = np.clip(np.where(np.isfinite(Y), Y, 0), -_COORD_LIMIT, _COORD_LIMIT).astype(np.int32)
     return X, Y, zw, inv_w
 
 
@@ -218,7 +225,7 @@ class Triangles:
     """Triangles ready for the per-pixel pass, shared read-only by every band of one frame.
 
     Per "vertex" (the mesh's vertices, then three corners per clipped triangle): fixed-point
-    window ``X``, ``Y`` (int64), the interpolated depth ``value`` (window z, or 1/w for log
+    window ``X``, ``Y`` (int32), the interpolated depth ``value`` (window z, or 1/w for log
     depth) and ``inv_w``. Per triangle, in draw order (the unclipped ones in face order, then
     the clipped pieces): its corners' vertex ``ids`` and the ``parent`` face; ``clip_weights``
     (pieces, 3, 3) express a clipped piece's corners in its parent's.
@@ -391,7 +398,7 @@ def _boxes(tris, band, ids):
     b = _Boxes()
     X0, X1, X2 = b.X = [tris.X[c] for c in ids]
     Y0, Y1, Y2 = b.Y = [tris.Y[c] for c in ids]
-    b.area = (X1 - X0) * (Y2 - Y0) - (X2 - X0) * (Y1 - Y0)
+    b.area = np.multiply(X1 - X0, Y2 - Y0, dtype=np.int64) - np.multiply(X2 - X0, Y1 - Y0, dtype=np.int64)
     # Counter-clockwise in window coordinates (y up) is front-facing (GL_CCW).
     keep = b.area > 0 if tris.cull_backfaces else b.area != 0
     # Bounding box of the pixel centres (256 i + 128) the triangle can cover, then clamped to
@@ -570,7 +577,7 @@ def _setup(tris, band, box, ids, subset):
         return out
 
     s.v0, s.vx, s.vy = plane(s.e_exact), plane(s.step_x), plane(s.step_y)
-    s.base = (hi - s.j0s) * width + s.i0  # band index of the plane's first pixel
+    s.base = (hi - s.j0s.astype(np.int64)) * width + s.i0  # band index of the plane's first pixel
     return s
 
 
