@@ -12,7 +12,9 @@ Besides the shared assets (``DATA/usd``), every run writes synthetic characters 
 classic and dual-quaternion skinning, and a CesiumMan-sized tube authored as 10 meshes, the
 per-mesh costs' worst case) into a temporary folder, so that the goal is measured on more than
 CesiumMan. Both sides open the file cold in each run: for a big text (.usda) asset the
-parse, paid by both, dominates and bounds the ratio.
+parse, paid by both, dominates and bounds the ratio. ``usd.bake`` reads a file that provably
+composes to its own layer (no sublayers, composition arcs, value clips...: ``usd._Flat``) from
+the layer's specs without composing a stage, and every other file through a stage, as ``load``.
 """
 
 import tempfile
@@ -95,8 +97,9 @@ def run(*, data_dir, quick, report):
         for path in shared + _synthetic_assets(folder):
             _measure(path, quick, table, misses)
     table.notes.append(
-        "load+bake = usd.bake(path) end to end (open, read, evaluate); BakeSkinning = open a stage "
-        "over the asset + UsdSkel.BakeSkinning over the range, results left in USD's layer"
+        "load+bake = usd.bake(path) end to end (open, read, evaluate; a file that composes to its own "
+        "layer is read from its specs, without a stage); load = usd.load(path) (a stage, every field); "
+        "BakeSkinning = open a stage over the asset + UsdSkel.BakeSkinning over the range, results left in USD's layer"
     )
     table.notes.append(
         "both sides open the file cold in every run (no stage or layer outlives a run); one warm-up "

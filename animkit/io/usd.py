@@ -944,12 +944,10 @@ class _Flat:
                 stack.extend((path + "/" + n, c, path) for n, c in reversed(list(children.items())))
 
     def spec(self, path, name):
-        """The attribute spec ``name`` of prim ``path``, or None; one with a spline (a value
-        source the reader does not evaluate) is refused."""
-        spec = self.layer.GetAttributeAtPath(path + "." + name)
-        if spec is not None and spec.HasSpline():
-            raise _NotFlat
-        return spec
+        """The attribute spec ``name`` of prim ``path``, or None. (No spline can be among an
+        attribute's value sources here: USD keys splines on scalar floating-point attributes
+        only, and every attribute read here is an array, a matrix or a token.)"""
+        return self.layer.GetAttributeAtPath(path + "." + name)
 
     def value(self, path, name, spec=None):
         """The value of an unanimated attribute (None when it has none); time-sampled or

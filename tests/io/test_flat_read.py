@@ -322,3 +322,17 @@ def test_joint_parents_decline_what_usdskel_must_explain():
     assert usd._joint_parents(["a", "a"]) is None  # duplicate
     assert usd._joint_parents(["a", "../b"]) is None  # not a plain relative path
     assert usd._joint_parents(["a", "a/b"]) == [-1, 0]
+
+
+@pytest.mark.parametrize("type_name", ["FloatArray", "IntArray", "Point3fArray", "Float3Array", "Half3Array",
+                                       "QuatfArray", "Matrix4dArray", "Matrix4d", "TokenArray", "Token"])
+def test_no_attribute_the_flat_reader_reads_can_hold_a_spline(type_name):
+    # The flat reader takes an attribute's value from its default or time samples only: that is
+    # complete because USD refuses splines on every type it reads (arrays, matrices, tokens).
+    from pxr import Tf, Ts
+
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    spec = Sdf.AttributeSpec(Sdf.CreatePrimInLayer(layer, "/P"), "a", getattr(Sdf.ValueTypeNames, type_name))
+    with pytest.raises(Tf.ErrorException):
+        spec.SetSpline(Ts.Spline())
+    assert not spec.HasSpline()
