@@ -6,6 +6,7 @@ so memory stays at one group however the file is read (a read of several groups,
 them all, has the next group's chunk read and decompressed ahead, on a worker thread).
 """
 
+import functools
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -26,9 +27,10 @@ class CacheReader:
     (or call ``close``) to release the file. ``threads`` (default ``codec.default_threads()``)
     splits each group's frames between threads in the compiled decoder; the frames decoded do
     not depend on it (the NumPy fallback is single-threaded). ``prefetch``: the frames (as
-    ``read`` takes them) the caller reads first; with threads > 1 the chunk of their first
-    group is read, checked and decompressed on a worker thread while the connectivity is
-    decoded and the traversal built (which need nothing from the groups).
+    ``read`` takes them) the caller reads first; with threads > 1 the chunks of their first
+    two groups are read, checked and decompressed on a worker thread while the connectivity is
+    decoded and the traversal built (which need nothing from the groups); a read of several
+    groups holds the next one's parsed chunk anyway.
     """
 
     def __init__(self, path, *, threads=None, prefetch=None):
@@ -36,7 +38,8 @@ class CacheReader:
         self.path = os.fspath(path)
         self._handle = open(self.path, "rb")
         self._io = threading.Lock()  # the handle's position, shared with the prefetching thread
-        self._pool = None
+        self._pool = None            # reads groups ahead
+        self._decoder = None         # decodes the second group of a pair (_group_pair)
         self._parsed = {}            # group index -> Future of its codec.ParsedGroup
         self._cached = None
         try:
@@ -47,9 +50,10 @@ class CacheReader:
             self.header = h
             self._starts = np.array([g[1] for g in self._layout.groups], dtype=np.int64)
             if prefetch is not None:
-                touched = self._groups_of(self._frames_index(prefetch))
-                if touched.size:
-                    self._prefetch(int(touched.min()))
+                # The first two groups read: the traversal takes long enough to parse both, so
+                # the first decode does not share the cores with the second group's parse.
+                for g in np.unique(self._groups_of(self._frames_index(prefetch)))[:2]:
+                    self._prefetch(int(g))
             self.faces = decode_faces(self._layout.faces_payload, h)
             self._tables = predict.SpatialTables(traversal.build(self.faces, h.vertex_count) if h.weld is None else
                                                  traversal.build(h.weld.coded_faces(self.faces), h.weld.coded_count))
@@ -150,6 +154,35 @@ class CacheReader:
         self._cached = (i, group) if out is None else None
         return group
 
+    def _in_place(self, g, where, idx, out):
+        first, count = self._layout.groups[g][1:]
+        if where.size == count and where[-1] - where[0] == count - 1 and (
+                np.array_equal(idx[where], np.arange(first, first + count))):
+            return out[where[0]:where[0] + count]
+        return None
+
+    def _group_pair(self, a, b, out_a, out_b, then):
+        """Groups a and b decoded into ``out_a`` and ``out_b`` at the same time, each on one
+        thread (b on the worker), and ``then`` read ahead: on two cores this beats splitting each
+        group's frames between threads, whose every pass over the ranks is paid by both threads
+        (and which waits for the slower one at every step when the machine is busy)."""
+        pending = [self._parsed.pop(i, None) for i in (a, b)]
+        if then is not None:
+            self._prefetch(then)
+        parsed = [p.result() if p is not None else self._parse(i) for p, i in zip(pending, (a, b))]
+        self._cached = None
+        decode = functools.partial(codec.reconstruct_group, header=self.header, tables=self._tables, threads=1,
+                                   normal_order=self._normal_order)
+        if self._decoder is None:
+            self._decoder = ThreadPoolExecutor(1, thread_name_prefix="akc-decode")
+        second = self._decoder.submit(decode, parsed[1], out=out_b)
+        try:
+            decode(parsed[0], out=out_a)
+        finally:
+            error = second.exception()  # waits: the worker must be done with out_b either way
+        if error is not None:
+            raise error
+
     def _parse(self, i):
         """Group i's chunk read, CRC-checked, parsed and decompressed (no traversal needed)."""
         offset, first, count = self._layout.groups[i]
@@ -195,16 +228,25 @@ class CacheReader:
         out = np.empty((idx.size, v, 3), dtype=np.float32)
         groups = self._groups_of(idx)
         touched = np.unique(groups)
-        for k, g in enumerate(touched):  # one decode per group touched, the next one read ahead
-            where = np.flatnonzero(groups == g)
+        wheres = [np.flatnonzero(groups == g) for g in touched]
+        # Groups whose frames are all asked for, in order, side by side in the result: decoded
+        # in place (their slice of the result, else None).
+        slots = [self._in_place(int(g), where, idx, out) if field == "positions" else None
+                 for g, where in zip(touched, wheres)]
+        k = 0
+        while k < touched.size:  # one decode per group touched, the next one read ahead
+            g, where = int(touched[k]), wheres[k]
             then = int(touched[k + 1]) if k + 1 < touched.size else None
-            first, count = self._layout.groups[g][1:]
-            if field == "positions" and where.size == count and where[-1] - where[0] == count - 1 and (
-                    np.array_equal(idx[where], np.arange(first, first + count))):
-                # All its frames in order, side by side in the result: decoded in place.
-                self._group(int(g), then=then, out=out[where[0]:where[0] + count])
+            if slots[k] is not None and self.threads > 1 and then is not None and slots[k + 1] is not None:
+                self._group_pair(g, then, slots[k], slots[k + 1],
+                                 int(touched[k + 2]) if k + 2 < touched.size else None)
+                k += 2
                 continue
-            group = self._group(int(g), then=then)
+            k += 1
+            if slots[k - 1] is not None:
+                self._group(g, then=then, out=slots[k - 1])
+                continue
+            group = self._group(g, then=then)
             local = idx[where] - group.first_frame
             if field == "positions":
                 out[where] = group.positions(local)
@@ -241,6 +283,9 @@ class CacheReader:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)  # it may be using the handle
             self._pool = None
+        if self._decoder is not None:
+            self._decoder.shutdown(wait=True)
+            self._decoder = None
         self._parsed.clear()
         self._handle.close()
 

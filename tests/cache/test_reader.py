@@ -83,6 +83,25 @@ def test_a_corrupt_group_read_ahead_raises_format_error(encoded):
                 r[15]
 
 
+def test_groups_decoded_two_at_a_time_raise_the_error_of_either(encoded, monkeypatch):
+    # With two threads a whole read decodes groups in pairs (the second on a worker): a group
+    # failing on either side fails the read with its own error, after the other side finished.
+    path, p, _ = encoded
+    full = expected_reconstruction(path, p)
+    original = codec.reconstruct_group
+    for bad in (0, 5, 20):  # first or second of a pair, or the last, unpaired group
+        def failing(parsed, *args, **kwargs):
+            if parsed.first_frame == bad:
+                raise FormatError(f"group {bad} is corrupt")
+            return original(parsed, *args, **kwargs)
+
+        monkeypatch.setattr(codec, "reconstruct_group", failing)
+        with pytest.raises(FormatError, match=f"group {bad} "):
+            cache.decode(path, threads=2)
+        monkeypatch.setattr(codec, "reconstruct_group", original)
+        np.testing.assert_array_equal(cache.decode(path, threads=2), full)
+
+
 def test_a_group_reconstructed_into_the_callers_array_is_the_same(encoded):
     path, _, _ = encoded
     with cache.CacheReader(path) as r:
