@@ -955,7 +955,7 @@ class _Flat:
         spec = self.spec(path, name) if spec is None else spec
         if spec is None:
             return None
-        if self.layer.GetNumTimeSamplesForPath(spec.path):
+        if spec.GetNumTimeSamples():
             raise _NotFlat
         value = spec.default
         if isinstance(value, _BLOCKS):
@@ -968,7 +968,7 @@ class _Flat:
         spec = self.spec(path, name)
         if spec is None:
             return None
-        if self.layer.GetNumTimeSamplesForPath(spec.path):
+        if spec.GetNumTimeSamples():
             read = _spec_samples(spec)
             if read is None:
                 raise _NotFlat
