@@ -120,12 +120,18 @@ _NON_FINITE = 1 << 10
 def _outcodes(c, planes):
     """Bit i set where a clip-space point is outside plane i (the six clip planes, then
     x > w, x < −w, y > w, y < −w); bit 10 for non-finite points."""
-    x, y, z, w = (np.ascontiguousarray(c[..., i]) for i in range(4))
+    x, y, z, w = comps = [np.ascontiguousarray(c[..., i]) for i in range(4)]
     code = np.zeros(c.shape[:-1], dtype=np.int32)
     with np.errstate(invalid="ignore"):
         for i in range(_N_CLIP):
+            # a · c without its zero terms (and unit factors): each plane reads two coordinates.
+            # Same value wherever the point is finite (non-finite ones are flagged below).
             a = planes[i]
-            code |= ((a[0] * x + a[1] * y + a[2] * z + a[3] * w) < 0).astype(np.int32) << i
+            terms = [comps[j] if a[j] == 1 else a[j] * comps[j] for j in range(4) if a[j] != 0]
+            value = terms[0]
+            for t in terms[1:]:
+                value = value + t
+            code |= (value < 0).astype(np.int32) << i
         for i, out in enumerate((x > w, x < -w, y > w, y < -w)):
             code |= out.astype(np.int32) << (_N_CLIP + i)
     code |= (~(np.isfinite(x) & np.isfinite(y) & np.isfinite(z) & np.isfinite(w))).astype(np.int32) << 10
