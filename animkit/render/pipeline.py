@@ -113,7 +113,7 @@ def _normalize_rows(n):
     return n / np.where(length > 0, length, 1)
 
 
-#: Below this much work (triangles plus pixels / 4) one frame is drawn on one thread: handing
+#: Below this much work (faces plus pixels / 4) one frame is drawn on one thread: handing
 #: bands to a second thread costs more than it saves.
 _MIN_PARALLEL_WORK = 40_000
 
@@ -162,14 +162,22 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
     v64 = v.astype(np.float64)
     mvp = (projection @ view @ model).astype(np.float32).astype(np.float64)
     clip = v64 @ mvp[:, :3].T + mvp[:, 3]
+    parallel = threads > 1 and f.shape[0] + width * height // 4 >= _MIN_PARALLEL_WORK
+    surface_args = (v64, f, normals, model, view, lights, material, shading)
+    # What shading reads does not depend on the raster setup: with threads, made meanwhile.
+    pending = _pool(1).submit(_Surface, *surface_args) if parallel else None
     tris = raster.prepare(clip, f, width, height, zero_to_one=zero_to_one, depth=depth, far=far,
                           cull_backfaces=cull_backfaces)
+    surface = pending.result() if pending is not None else None
+    if not tris.count:
+        surface = None  # nothing to shade
+    elif surface is None:
+        surface = _Surface(*surface_args)
 
     color = np.empty((height * width, 3), dtype=np.float32)
     depth_img = np.empty(height * width, dtype=np.float32)
     tri_img = np.empty(height * width, dtype=np.int32)
     mask = np.empty(height * width, dtype=bool)
-    surface = _Surface(v64, f, normals, model, view, lights, material, shading) if tris.count else None
 
     def draw(band):
         # Each band owns its rows of the images: no two threads write the same element.
@@ -192,8 +200,7 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
         for c in range(3):  # three 1-D scatters: faster than one (n, 3) row scatter
             flat[at + c] = shaded[c]
 
-    work = tris.count + width * height // 4
-    bands = raster.split_rows(tris, threads if work >= _MIN_PARALLEL_WORK else 1)
+    bands = raster.split_rows(tris, threads if parallel else 1)
     _run(draw, bands)
     return RenderResult(color.reshape(height, width, 3), depth_img.reshape(height, width),
                         mask.reshape(height, width), tri_img.reshape(height, width))
@@ -211,19 +218,22 @@ _POOL = (0, None)  # (workers, executor) shared by every render call
 _POOL_LOCK = threading.Lock()
 
 
+def _pool(workers):
+    """The shared pool, grown to at least ``workers`` threads."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL[0] < workers:
+            _POOL = (workers, concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="render"))
+        return _POOL[1]
+
+
 def _run(fn, items):
     """fn(item) for every item: the first on the calling thread, the others on a shared pool
     (NumPy releases the GIL inside its loops, so the bands run in parallel)."""
-    global _POOL
     if len(items) == 1:
         fn(items[0])
         return
-    with _POOL_LOCK:
-        if _POOL[0] < len(items) - 1:
-            _POOL = (len(items) - 1, concurrent.futures.ThreadPoolExecutor(len(items) - 1,
-                                                                            thread_name_prefix="render"))
-        pool = _POOL[1]
-    futures = [pool.submit(fn, item) for item in items[1:]]
+    futures = [_pool(len(items) - 1).submit(fn, item) for item in items[1:]]
     try:
         fn(items[0])
     finally:

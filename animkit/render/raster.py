@@ -117,11 +117,11 @@ _CULL_MASK = 0x3FF   # bits 0-9: also x, y beyond ±w (outside the viewport: cul
 _NON_FINITE = 1 << 10
 
 
-def _outcodes(c, planes):
-    """Bit i set where a clip-space point is outside plane i (the six clip planes, then
-    x > w, x < −w, y > w, y < −w); bit 10 for non-finite points."""
-    x, y, z, w = comps = [np.ascontiguousarray(c[..., i]) for i in range(4)]
-    code = np.zeros(c.shape[:-1], dtype=np.int32)
+def _outcodes(comps, planes):
+    """Bit i set where a clip-space point (x, y, z, w given as four arrays) is outside plane i
+    (the six clip planes, then x > w, x < −w, y > w, y < −w); bit 10 for non-finite points."""
+    x, y, z, w = comps
+    code = np.zeros(x.shape, dtype=np.int32)
     with np.errstate(invalid="ignore"):
         for i in range(_N_CLIP):
             # a · c without its zero terms (and unit factors): each plane reads two coordinates.
@@ -141,15 +141,17 @@ def _outcodes(c, planes):
 _COORD_LIMIT = 2 ** 30
 
 
-def _to_window(c, width, height, zero_to_one):
-    """Window x, y (fixed point, int32), window z and 1/w of clip-space points (..., 4).
+def _to_window(comps, width, height, zero_to_one):
+    """Window x, y (fixed point, int32), window z and 1/w of clip-space points (x, y, z, w
+    given as four arrays).
 
     Corners of drawn triangles lie within the guard band (|x|, |y| ≤ 2^20 pixels, 2^28 units):
     int32 holds them and their differences; products of differences are formed in int64."""
-    inv_w = 1.0 / c[..., 3]
-    xw = (c[..., 0] * inv_w + 1.0) * (width / 2.0)
-    yw = (c[..., 1] * inv_w + 1.0) * (height / 2.0)
-    zn = c[..., 2] * inv_w
+    x, y, z, w = comps
+    inv_w = 1.0 / w
+    xw = (x * inv_w + 1.0) * (width / 2.0)
+    yw = (y * inv_w + 1.0) * (height / 2.0)
+    zn = z * inv_w
     zw = zn if zero_to_one else 0.5 * zn + 0.5
     with np.errstate(invalid="ignore"):
         X = np.rint(xw * ONE)
@@ -272,7 +274,8 @@ def prepare(clip, faces, width, height, *, zero_to_one=False, depth="standard", 
     planes = _clip_planes(z_low, guard)
     # Classify vertices once, triangles by their corners' outcodes: all outside one plane →
     # culled; some outside a clip plane → clipped; NaN anywhere → skipped.
-    code = _outcodes(clip, planes)
+    comps = [np.ascontiguousarray(clip[:, i]) for i in range(4)]  # contiguous rows: faster reads
+    code = _outcodes(comps, planes)
     c0, c1, c2 = (code[ids] for ids in corner_ids)
     both = c0 & c1 & c2
     either = c0 | c1 | c2
@@ -280,7 +283,7 @@ def prepare(clip, faces, width, height, *, zero_to_one=False, depth="standard", 
     crossing = live & ((either & ((1 << _N_CLIP) - 1)) != 0)
     direct = np.flatnonzero(live & ~crossing)
 
-    X, Y, zw, inv_w = _to_window(clip, width, height, zero_to_one)
+    X, Y, zw, inv_w = _to_window(comps, width, height, zero_to_one)
     ids = tuple(c[direct] for c in corner_ids)
     parent, clip_weights = direct, None
     if crossing.any():
@@ -292,8 +295,8 @@ def prepare(clip, faces, width, height, *, zero_to_one=False, depth="standard", 
         # The pieces' corners become vertices of their own, after the mesh's.
         piece = X.size + 3 * np.arange(p.size)
         ids = tuple(np.concatenate([ids[k], piece + k]) for k in range(3))
-        X, Y, zw, inv_w = (np.concatenate([a, b.reshape(-1)])
-                           for a, b in zip((X, Y, zw, inv_w), _to_window(c, width, height, zero_to_one)))
+        corners = _to_window([c[..., i] for i in range(4)], width, height, zero_to_one)
+        X, Y, zw, inv_w = (np.concatenate([a, b.reshape(-1)]) for a, b in zip((X, Y, zw, inv_w), corners))
         parent, clip_weights = np.concatenate([parent, p]), wts
     return Triangles(X, Y, inv_w if depth == "log" else zw, inv_w, ids, parent, direct.size, clip_weights,
                      width, height, depth, far, cull_backfaces)
