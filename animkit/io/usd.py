@@ -57,6 +57,9 @@ _METHODS = {"classicLinear": "lbs", "dualQuaternion": "dqs"}
 #: Unanimated data is read here: the default value if authored, else the first time sample.
 _FIRST = Usd.TimeCode.EarliestTime()
 
+#: Value types that are no value of their own (a spec holding one is left to USD's resolution).
+_BLOCKS = (Sdf.ValueBlock,) + ((Sdf.AnimationBlock,) if hasattr(Sdf, "AnimationBlock") else ())
+
 
 # ---------------------------------------------------------------------------------------------
 # Opening
@@ -208,7 +211,7 @@ def _spec_samples(spec):
     if not values or len(set(map(type, values))) != 1:
         return None
     kind = type(values[0])
-    if not kind.__module__.startswith("pxr") or kind is Sdf.ValueBlock:
+    if not kind.__module__.startswith("pxr") or kind in _BLOCKS:
         return None
     return codes, values
 
@@ -893,9 +896,6 @@ _FLAT_LAYER_FIELDS = frozenset({"customLayerData", "comment", "documentation", "
 #: variants), value clips, instancing, activation or child reordering can be among them.
 _FLAT_PRIM_FIELDS = frozenset({"specifier", "typeName", "apiSchemas", "kind", "assetInfo", "customData",
                                "comment", "documentation", "hidden", "displayName"})
-
-#: Value types that are no value of their own (a spec holding one is left to USD's resolution).
-_BLOCKS = (Sdf.ValueBlock,) + ((Sdf.AnimationBlock,) if hasattr(Sdf, "AnimationBlock") else ())
 
 _SCHEMAS = (UsdGeom.Mesh, UsdSkel.Root, UsdSkel.Skeleton, UsdSkel.Animation, UsdGeom.Xformable)
 _KINDS = {}

@@ -218,6 +218,12 @@ def _point_cache(stage):
         points.Set(Vt.Vec3fArray.FromNumpy(rest + np.float32(code)), code)
 
 
+def _blocked(block):
+    def edit(stage):
+        UsdSkel.BindingAPI(stage.GetPrimAtPath("/Arm/Mesh")).GetGeomBindTransformAttr().Set(block)
+    return edit
+
+
 def _indexed_weights(stage):
     binding = UsdSkel.BindingAPI(stage.GetPrimAtPath("/Arm/Mesh"))
     binding.GetJointWeightsPrimvar().SetIndices(Vt.IntArray(list(range(10))))
@@ -236,6 +242,8 @@ def _indexed_weights(stage):
     lambda tmp: _edited(tmp, _over_prim),  # an over is no defined prim
     lambda tmp: _edited(tmp, _point_cache),  # time-sampled points
     lambda tmp: _edited(tmp, _indexed_weights),  # an indexed primvar
+    lambda tmp: _edited(tmp, _blocked(Sdf.ValueBlock())),  # a blocked default: no value
+    lambda tmp: _edited(tmp, _blocked(Sdf.AnimationBlock())),  # an animation block as the default
     lambda tmp: author_arm(tmp / "arm.usda", blend_shapes=True),
 ])
 def test_what_composition_could_change_is_read_by_the_stage(tmp_path, build):
