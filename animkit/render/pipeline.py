@@ -161,7 +161,10 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
 
     v64 = v.astype(np.float64)
     mvp = (projection @ view @ model).astype(np.float32).astype(np.float64)
-    clip = v64 @ mvp[:, :3].T + mvp[:, 3]
+    # Clip coordinates as four contiguous rows (the same sums as (V, 4) + translation, which
+    # broadcasts over a short innermost axis).
+    prod = v64 @ mvp[:, :3].T
+    clip = [prod[:, i] + mvp[i, 3] for i in range(4)]
     parallel = threads > 1 and f.shape[0] + width * height // 4 >= _MIN_PARALLEL_WORK
     surface_args = (v64, f, normals, model, view, lights, material, shading)
     # What shading reads does not depend on the raster setup: with threads, made meanwhile.

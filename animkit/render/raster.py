@@ -262,9 +262,14 @@ def prepare(clip, faces, width, height, *, zero_to_one=False, depth="standard", 
             cull_backfaces=False):
     """The per-frame, per-vertex part of rasterization: outcodes, culling of triangles outside
     the view volume or with a non-finite corner, clipping of those crossing a clip plane, and
-    the window transform. A :class:`Triangles` (arguments as :func:`rasterize`)."""
+    the window transform. A :class:`Triangles` (arguments as :func:`rasterize`; ``clip`` may
+    also be its four columns x, y, z, w as 1-D arrays, which are faster to read)."""
     width, height = int(width), int(height)
-    clip = np.asarray(clip, dtype=np.float64)
+    if isinstance(clip, (list, tuple)):
+        comps = [np.asarray(c, dtype=np.float64) for c in clip]
+    else:
+        clip = np.asarray(clip, dtype=np.float64)
+        comps = [np.ascontiguousarray(clip[:, i]) for i in range(4)]
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     z_low = 0.0 if zero_to_one else -1.0
     corner_ids = [np.ascontiguousarray(faces[:, k]) for k in range(3)]
@@ -274,7 +279,6 @@ def prepare(clip, faces, width, height, *, zero_to_one=False, depth="standard", 
     planes = _clip_planes(z_low, guard)
     # Classify vertices once, triangles by their corners' outcodes: all outside one plane →
     # culled; some outside a clip plane → clipped; NaN anywhere → skipped.
-    comps = [np.ascontiguousarray(clip[:, i]) for i in range(4)]  # contiguous rows: faster reads
     code = _outcodes(comps, planes)
     c0, c1, c2 = (code[ids] for ids in corner_ids)
     both = c0 & c1 & c2
@@ -288,7 +292,8 @@ def prepare(clip, faces, width, height, *, zero_to_one=False, depth="standard", 
     parent, clip_weights = direct, None
     if crossing.any():
         idx = np.flatnonzero(crossing)
-        c, wts, p = clip[faces[idx]], np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy(), idx
+        c = np.stack([a[faces[idx]] for a in comps], axis=-1)  # (n, 3 corners, 4)
+        wts, p = np.broadcast_to(np.eye(3), (idx.size, 3, 3)).copy(), idx
         for k in range(_N_CLIP):
             if (c @ planes[k] < 0).any():
                 c, wts, p = _clip_against(c, wts, p, planes[k])
