@@ -102,9 +102,13 @@ def _gather(values, corners, weights):
     """Σ_k weights[k] · values[:, corners[k]] as (C, n) rows; values (C, V), corners and
     weights per corner as 1-D arrays (1-D gathers are several times faster than 2-D ones)."""
     out = np.empty((values.shape[0], corners[0].size), dtype=values.dtype)
+    term = np.empty(corners[0].size, dtype=values.dtype)
     for c in range(values.shape[0]):
-        row = values[c]
-        out[c] = row[corners[0]] * weights[0] + row[corners[1]] * weights[1] + row[corners[2]] * weights[2]
+        # (v0 w0 + v1 w1) + v2 w2 in place: take() gathers faster than [], out= saves temporaries.
+        row, acc = values[c], out[c]
+        np.multiply(row.take(corners[0]), weights[0], out=acc)
+        for k in (1, 2):
+            acc += np.multiply(row.take(corners[k], out=term), weights[k], out=term)
     return out
 
 

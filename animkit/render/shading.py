@@ -96,7 +96,9 @@ class Gooch(ShadingModel):
         # r · v = 2 (n·l)(n·v) − l·v, without building r.
         r_dot_v = 2.0 * n_dot_l * v.n_dot_v - (l[0] * v.v[0] + l[1] * v.v[1] + l[2] * v.v[2])
         s = np.clip(k.scale * r_dot_v - k.bias, 0.0, 1.0)
-        return k.warm + s * k.high_minus_warm
+        lit = s * k.high_minus_warm
+        lit += k.warm
+        return lit
 
 
 MODELS = {m.name: m for m in (Gooch(), Lambert())}
@@ -150,7 +152,8 @@ def shade(p, n, eye, lights, material):
         if model.constant_lit:
             summed += weight
         else:
-            summed += weight * model.lit(k, l, n, view, n_dot_l)
+            lit = np.broadcast_to(model.lit(k, l, n, view, n_dot_l), weight.shape)
+            summed += np.multiply(weight, lit, out=weight)  # weight is this light's own array
     if model.constant_lit and lights:
         out += summed * model.lit(k, None, n, view, None)
     return out
