@@ -479,7 +479,9 @@ def _clip_from(name, tokens, shapes, channel, resolve, skeleton, tcps, skeleton_
     for field in needed:
         if channels[field] is None:
             raise FormatError(f"animation {name}: '{field}' has no samples (neither a default value nor time samples)")
-    codes = sorted(set().union(*(c[0] for c in channels.values() if c is not None)))
+    keyed = [c[0] for c in channels.values() if c is not None and c[0]]
+    # Channels keyed at the same codes (the usual case) need no merge; each list is sorted.
+    codes = keyed[0] if keyed and all(k == keyed[0] for k in keyed) else sorted(set().union(*keyed))
     samples = codes or [Usd.TimeCode.Default()]
     if same:
         keep = slice(None)

@@ -344,3 +344,25 @@ def test_no_attribute_the_flat_reader_reads_can_hold_a_spline(type_name):
     with pytest.raises(Tf.ErrorException):
         spec.SetSpline(Ts.Spline())
     assert not spec.HasSpline()
+
+
+def test_channels_keyed_at_different_codes_merge_their_keys(tmp_path, monkeypatch):
+    # Translations keyed at 1, 3, 5 and rotations at 1..5: the clip is keyed at the union, the
+    # translations at 2 and 4 being USD's interpolation of theirs; the flat reader leaves such
+    # a file to the stage (only USD interpolates), and both reads agree.
+    def sparse_translations(stage):
+        attr = UsdSkel.Animation(stage.GetPrimAtPath(ANIM)).GetTranslationsAttr()
+        attr.Clear()
+        for code in (1, 3, 5):
+            attr.Set(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0), Gf.Vec3f(2, 0.1 * code, 0), Gf.Vec3f(2, 0, 0)]), code)
+
+    path = _edited(tmp_path, sparse_translations)
+    scene = usd.load(path)
+    clip = scene.rigs[0].clip
+    np.testing.assert_array_equal(clip.times * scene.frames_per_second, [1, 2, 3, 4, 5])
+    stage = Usd.Stage.Open(str(path))
+    attr = UsdSkel.Animation(stage.GetPrimAtPath(ANIM)).GetTranslationsAttr()
+    np.testing.assert_array_equal(clip.translations, np.stack([np.asarray(attr.Get(c), np.float64) for c in range(1, 6)]))
+    with pytest.raises(usd._NotFlat):
+        _flat(path)
+    _same(usd._read_scene(path, geometry=False), _composed(path, monkeypatch))
