@@ -985,29 +985,40 @@ static u64 place_frames(const double *pred, const i64 *sum, i64 e0, double *xr, 
     return bad;
 }
 
-/* Rigid mode, frames t0..t1-1 (t0 >= 1) of every rank, level order: the predictions read those
- * frames of earlier ranks; X = pred + E_t with E_t = E_0 + the motion sum (orders 1, 2) or the
- * sum itself (order 0), checked, kept for later ranks and written out. */
+/* Rigid mode, frames t0..t1-1 of every rank, level order: the predictions read those frames of
+ * earlier ranks; X = pred + E_t with E_t = E_0 + the motion sum (orders 1, 2) or the sum itself
+ * (order 0), checked, kept for later ranks and written out. From t0 = 0 (one thread for all
+ * frames) each rank's anchor is taken on the way: its motion sums (unless given),
+ * coefficients and E_0 from the prediction of frame 0, computed with the others (so no second
+ * pass over the ranks, and an even frame count); from t0 >= 1, rigid_anchor took them. */
 static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
     GroupJob *j = ctx;
     const Output *o = j->o;
     const Py_ssize_t n = j->s->n, V = j->s->V, w = t1 - t0, stride = o->rows * 3;
+    const int anchored = t0 == 0;
+    const Py_ssize_t first = anchored ? 1 : t0;  /* the first frame placed */
     double *scratch = j->scratch + 6 * n * worker;
     i64 *ipred = j->tmp + 9 * n * worker;
     for (Py_ssize_t r = 0; r < V; r++) {
+        if (anchored) {
+            if (j->compute_sums) motion_sum_ranks(j->s, j->orders, r, r + 1, j->sums);
+            rigid_coefficients(j->x, n, j->L, (Rigid *)j->R, r, r + 1);
+        }
         const double *pred = rigid_predict(j->x, n, j->L, j->R, r, t0, t1, scratch, scratch + 3 * n, ipred);
         if (!pred) {  /* no usable triangle (rare): the int64 predictions as binary64 (grid-sized) */
             double *converted = scratch + 3 * n;
             for (Py_ssize_t i = 0; i < 3 * w; i++) converted[i] = (double)ipred[i];
             pred = converted;
         }
-        float *dst = o->out + o->order[r] * 3 + t0 * stride;
+        if (anchored)
+            for (int a = 0; a < 3; a++) j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], (i64)pred[a * w]);
+        float *dst = o->out + o->order[r] * 3 + first * stride;
         u64 bad = 0;
         for (int a = 0; a < 3; a++)
-            bad |= place_frames(pred + a * w, j->sums + (a * V + r) * (n - 1) + t0 - 1,
-                                j->orders[a] ? j->e0[3 * r + a] : 0, XAT(j->x, n, r, a) + t0, dst + a, w, stride,
-                                o->lo[a], o->step, o->top);
+            bad |= place_frames(pred + a * w + first - t0, j->sums + (a * V + r) * (n - 1) + first - 1,
+                                j->orders[a] ? j->e0[3 * r + a] : 0, XAT(j->x, n, r, a) + first, dst + a,
+                                t1 - first, stride, o->lo[a], o->step, o->top);
         if (bad) {
             j->status[worker] = 2;
             return;
@@ -1045,8 +1056,12 @@ static int decode_group(GroupJob *j, int threads)
                 dst[a] = (float)(o->lo[a] + (double)value * o->step);
             }
         }
-        parallel_for(rigid_anchor, j, 0, V, threads);
-        parallel_for(rigid_frames, j, 1, n, threads);
+        if (threads_for(threads, n - 1) == 1) {
+            rigid_frames(j, 0, n, 0);
+        } else {
+            parallel_for(rigid_anchor, j, 0, V, threads);
+            parallel_for(rigid_frames, j, 1, n, threads);
+        }
     } else {
         /* The spatial step on every frame (Y of the motion frames, which later ranks predict
          * from), then each rank's frames by the temporal step. */
