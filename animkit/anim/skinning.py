@@ -21,9 +21,11 @@ Shared contract of ``lbs``, ``dqs`` and ``cor``:
 
 How the work is organised: with the compiled kernels (``animkit/native/_skin.c``, the default
 when built) each call is one fused pass per vertex over its non-zero influences (the plan's CSR
-``csr``), all frames at once, in the points' dtype; the joints' matrices, (dual) quaternions and
-stretches are prepared here per call, except CoR's: its kernel takes the transforms as given
-and makes its own joint data (``_compiled_cor``). The NumPy path below is the reference and the fallback
+``csr``), all frames at once, in the points' dtype. The CoR kernel, and the DQS kernel when every
+joint is a rotation, take the transforms as given and make their own joint data (quaternions or
+dual quaternions aligned per (joint, pivot) pair: ``_compiled_cor``, ``_compiled_dqs``); LBS's
+3×4 rows, and DQS's stretches and dual quaternions when a joint scales, are prepared here. The
+kernels run AVX2 copies of their loops where the CPU has it (same bits as the baseline copies). The NumPy path below is the reference and the fallback
 (``ANIMKIT_NO_NATIVE=1`` or no compiler); tests compare the two.
 
 The NumPy path: a *plan* of the influences is built once and memoized (keyed by a
@@ -245,6 +247,8 @@ class SkinPlan:
     pairs: tuple                # (joint, pivot) pairs of the multi-influence vertices' influences:
                                 # the pair of each CSR influence (nnz,) int32 (-1 for single-
                                 # influence vertices) and the pairs (P, 2) int32
+    row_slots: tuple            # the CoR kernel's shared weight rows: slot (V,) int32 (-1: none)
+                                # and the slot count (see ``_row_slots``)
 
     @property
     def multi_vertices(self) -> np.ndarray:
@@ -376,8 +380,10 @@ def _new_plan(key, idx, given, joint_count, normalize_weights):
            np.ascontiguousarray(dense[rows, cols]), dense[rows, cols].astype(np.float32))
     plan = SkinPlan(key, v, joints, dense, perm, bounds, dense[single, pivot[single]],
                     slice(single.size, single.size + multi.size), tuple(groups), tuple(group_weights), weightless,
-                    inverse, multi_t, _alignment_tree(np.abs(dense[multi])), csr, _pairs(rows, cols, pivot, count))
-    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights, *csr, *plan.pairs):
+                    inverse, multi_t, _alignment_tree(np.abs(dense[multi])), csr, _pairs(rows, cols, pivot, count),
+                    _row_slots(dense, multi))
+    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights, *csr, *plan.pairs,
+              plan.row_slots[0]):
         a.flags.writeable = False
     return _remember(_PLANS, key, plan, (idx, given))
 
@@ -391,6 +397,31 @@ def _pairs(rows, cols, pivot, count):
     pair = np.full(rows.size, -1, np.int32)
     pair[blended] = which.reshape(-1)
     return pair, np.ascontiguousarray(pairs, dtype=np.int32).reshape(-1, 2)
+
+
+#: Weight rows the CoR kernel shares at most (its cache holds 12 values per frame of a block per
+#: row and share: 6.3 MB of float32); the kernel caps it the same way (MAX_SLOTS in _skin.c).
+_COR_SLOTS = 1 << 13
+
+
+def _row_slots(dense, multi):
+    """(slot (V,) int32, count) for SkinPlan.row_slots: multi-influence vertices whose weight row
+    (joints and weights) another one repeats get the slot of their row, numbered by first vertex;
+    every other vertex -1. The CoR kernel computes LBS(p*) and the rotation once per row and frame
+    for all of them (center of rotation and blended quaternion depend on the row alone, given
+    equal centers, which the kernel checks). CesiumMan: 792 of 2,815 vertices repeat a row (its
+    UV seams), the 35k chain 33,136 of 33,841."""
+    slot = np.full(dense.shape[0], -1, np.int32)
+    if multi.size < 2:
+        return slot, 0
+    _, first, which, counts = np.unique(dense[multi], axis=0, return_index=True, return_inverse=True,
+                                        return_counts=True)
+    repeated = np.flatnonzero(counts >= 2)
+    repeated = repeated[np.argsort(first[repeated])][:_COR_SLOTS]
+    ids = np.full(counts.size, -1, np.int32)
+    ids[repeated] = np.arange(repeated.size, dtype=np.int32)
+    slot[multi] = ids[which.reshape(-1)]
+    return slot, int(repeated.size)
 
 
 def _alignment_tree(w):
@@ -723,12 +754,13 @@ def _cross_components(x, y, z, vx, vy, vz):
 
 
 def _inverse_norm2(x, y, z, w):
-    """2 / |q|² (0 where q = 0, so a zero blend leaves vectors unchanged)."""
+    """2 / |q|² (0 where |q|² is below the smallest normal number — a zero blend, or weights
+    that cancel, where 2/|q|² would overflow — so such a blend leaves vectors unchanged)."""
     n2 = x * x
     n2 += y * y
     n2 += z * z
     n2 += w * w
-    n2[n2 == 0] = np.inf
+    n2[n2 < np.finfo(n2.dtype).tiny] = np.inf
     return np.divide(2, n2, out=n2)
 
 
@@ -869,7 +901,20 @@ def _joint_quaternions(plan, rot, translation=None):
 
 def _compiled_dqs(plan, p, m, n, threads):
     """DQS by the compiled kernel: (points, normals or None), or None when a vertex's blended
-    stretch is singular (its normal has no inverse transpose)."""
+    stretch is singular (its normal has no inverse transpose). When every joint is a rotation
+    (within RIGID_TOLERANCE) the kernel prepares the joints' dual quaternions itself, aligned per
+    (joint, pivot) pair (``rigid_dual_quaternion``: no per-call NumPy work, which was most of a
+    small rig's call); otherwise the stretches are split off here (``_joint_rotations``)."""
+    src, points_per_frame = _vertex_arrays(p, p.dtype)
+    nsrc, normals_per_frame = _vertex_arrays(n, p.dtype)
+    shape = (m.shape[0], plan.vertex_count, 3)
+    out = np.empty(shape, p.dtype)
+    out_n = None if n is None else np.empty(shape, p.dtype)
+    head = (*_kernel_args(plan, m, p.dtype), src, points_per_frame, nsrc, normals_per_frame, out, out_n,
+            p.dtype == np.float64)
+    if _native.rigid_dual_quaternion(*head, np.ascontiguousarray(m), *plan.pairs, RIGID_TOLERANCE, threads) == -1:
+        return out, out_n
+    # a joint scales or shears (or reflects: quat.from_matrix names it)
     rot, stretch = _joint_rotations(m)
     dq = _joint_quaternions(plan, rot, m[..., :3, 3])
     rigid = m
@@ -877,15 +922,8 @@ def _compiled_dqs(plan, p, m, n, threads):
         rigid = m.copy()
         rigid[..., :3, :3] = rot
         stretch = _frame_minor(stretch, p.dtype)
-    src, points_per_frame = _vertex_arrays(p, p.dtype)
-    nsrc, normals_per_frame = _vertex_arrays(n, p.dtype)
-    shape = (m.shape[0], plan.vertex_count, 3)
-    out = np.empty(shape, p.dtype)
-    out_n = None if n is None else np.empty(shape, p.dtype)
-    regular = _native.dual_quaternion(*_kernel_args(plan, m, p.dtype), src, points_per_frame, nsrc, normals_per_frame,
-                                      out, out_n, p.dtype == np.float64,
-                                      _frame_minor(dq, p.dtype), _frame_minor(rigid[..., :3, :], p.dtype), stretch,
-                                      threads)
+    regular = _native.dual_quaternion(*head, _frame_minor(dq, p.dtype), _frame_minor(rigid[..., :3, :], p.dtype),
+                                      stretch, threads)
     return (out, out_n) if regular else None
 
 
@@ -982,7 +1020,7 @@ def _compiled_cor(plan, p, m, n, c, threads):
     m = np.ascontiguousarray(m)
     head = (*_kernel_args(plan, m, p.dtype), src, points_per_frame, nsrc, normals_per_frame, out, out_n,
             p.dtype == np.float64, m)
-    tail = (*plan.pairs, normal_mats, c, RIGID_TOLERANCE, threads)
+    tail = (*plan.pairs, normal_mats, c, *plan.row_slots, RIGID_TOLERANCE, threads)
     status = _native.center_of_rotation(*head, None, *tail)
     if status == -2:  # a joint that is not a rotation (or a reflection: from_matrix names it)
         rot, _ = _joint_rotations(m)

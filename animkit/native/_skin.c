@@ -16,6 +16,7 @@
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <float.h>
 #include <math.h>
 #include <pthread.h>
 #include <stdint.h>
@@ -226,7 +227,9 @@ static inline void dual_quaternion_apply_##T(const T *restrict q, const T *restr
         const T x = q[i], y = q[FB + i], z = q[2 * FB + i], w = q[3 * FB + i];                                          \
         const T p0 = p[i], p1 = p[FB + i], p2 = p[2 * FB + i];                                                          \
         const T n2 = x * x + y * y + z * z + w * w;                                                                     \
-        const T s = 2 / (n2 + (n2 == 0)); /* q = 0: s = 2 times zero terms; no branch (vectorizes) */                   \
+        /* |q|^2 below the smallest normal (a zero q, weights that cancel): s = 2/(|q|^2 + 1) times   \
+         * terms of q that vanish (p stays put) instead of an overflow; no branch (vectorizes) */     \
+        const T s = 2 / (n2 + (n2 < (sizeof(T) == sizeof(float) ? FLT_MIN : DBL_MIN)));                   \
         const T e0 = y * p2 - z * p1 + d[i];                                                                            \
         const T e1 = z * p0 - x * p2 + d[FB + i];                                                                       \
         const T e2 = x * p1 - y * p0 + d[2 * FB + i];                                                                   \
@@ -252,23 +255,6 @@ static inline void add_scaled_##T(T *restrict acc, int width, const T *restrict 
 {                                                                                                                       \
     for (int c = 0; c < width; c++)                                                                                     \
         for (int i = 0; i < fb; i++) acc[c * FB + i] += w * r[c * F + i];                                               \
-}                                                                                                                       \
-                                                                                                                        \
-/* acc += R(q) d for a d that is the same in every frame: rotate's formula, d + s (w c + q_v × c),                      \
- * c = q_v × d, s = 2/|q|^2 (exact for any non-zero q; a zero q leaves d as it is). */                                  \
-static inline void rotate_add_at_##T(const T *restrict q, const T d[3], T *restrict acc, int fb)                        \
-{                                                                                                                       \
-    const T d0 = d[0], d1 = d[1], d2 = d[2];                                                                            \
-    for (int i = 0; i < fb; i++) {                                                                                      \
-        const T x = q[i], y = q[FB + i], z = q[2 * FB + i], w = q[3 * FB + i];                                          \
-        const T n2 = x * x + y * y + z * z + w * w;                                                                     \
-        const T s = 2 / (n2 + (n2 == 0));                                                                               \
-        const T c0 = y * d2 - z * d1, c1 = z * d0 - x * d2, c2 = x * d1 - y * d0;                                       \
-        const T f0 = y * c2 - z * c1, f1 = z * c0 - x * c2, f2 = x * c1 - y * c0;                                       \
-        acc[i] += s * (w * c0 + f0) + d0;                                                                               \
-        acc[FB + i] += s * (w * c1 + f1) + d1;                                                                          \
-        acc[2 * FB + i] += s * (w * c2 + f2) + d2;                                                                      \
-    }                                                                                                                   \
 }                                                                                                                       \
                                                                                                                         \
 /* n through the inverse transpose of the 3x3 matrices a (9, FB) (cofactors / det). Returns 0                           \
@@ -345,7 +331,7 @@ MATH(double)
  * influences [first, last)) of every block of frames
  * [f0, f0 + fb); it leaves its results in ``tile`` (and ``tile_n``), copied out per block. Its
  * frame loops run over ``lanes`` frames: fb, a constant in full blocks (the loops unroll).
- * With ``padded`` joint data (rows rounded up to whole blocks of 8 frames, see PADDED_FRAMES)
+ * With ``padded`` joint data (whole blocks of FB frames, see BLOCKS)
  * a last, partial block computes a constant 8 or FB lanes too, of which fb are stored. */
 #define VERTICES(in, ...)                                                                           \
     (void)lanes;                                                                                    \
@@ -381,6 +367,24 @@ MATH(double)
             }                                                                                       \
         }                                                                                           \
     }
+
+/* ----- SIMD ---------------------------------------------------------------------------------
+ *
+ * Every kernel exists twice: compiled for the baseline x86-64 (SSE2, 4 float lanes) and, as its
+ * *_avx2 copy (``target("avx2")``), for AVX2 (8 float lanes); ``use_avx2`` picks one at run time
+ * (set at import from __builtin_cpu_supports, switchable by simd() for tests). The arithmetic
+ * per lane is the same in both (no FMA: -ffp-contract=off, and AVX2 alone does not enable it),
+ * so the two copies give bit-identical results. The CoR kernel's hot path uses GCC's vector
+ * extensions (32-byte vectors: 8 floats or 4 doubles, two SSE2 operations each in the
+ * baseline copy) to keep its seven blend sums in registers across the influences. */
+#define VBYTES 32
+typedef float vec_float __attribute__((vector_size(VBYTES)));
+typedef double vec_double __attribute__((vector_size(VBYTES)));
+#define VLOAD(dst, src) memcpy(&(dst), (src), sizeof(dst))
+#define VSTORE(dst, src) memcpy((dst), &(src), sizeof(src))
+#define AVX2_TARGET __attribute__((target("avx2")))
+
+static int use_avx2 = 0;
 
 /* ----- threads ------------------------------------------------------------------------------
  *
@@ -438,19 +442,23 @@ typedef struct {
     const void *p, *n;
     Py_ssize_t pstride, nstride;
     void *out, *out_n;
+    const int32_t *slot;      /* CoR: (V,) cache slot of the vertex's weight row, -1 for none */
+    Py_ssize_t slots;
     int translate, normalize;
     int regular[MAX_THREADS]; /* DQS: per share, 0 if a blended stretch is singular */
 } Job;
 
-/* Frames rounded up to a whole number of 8-frame blocks: the padded row length. */
-#define PADDED_FRAMES(F) (((F) + 7) / 8 * 8)
+/* Blocks of FB frames (the last one padded) of joint data prepared by blocks (prepare_joints),
+ * and joint j's entries (C per joint) of the current block f0. */
+#define BLOCKS(F) (((F) + FB - 1) / FB)
+#define BLOCK(data, C, j) ((data) + ((Py_ssize_t)(j) * NB + f0 / FB) * (C) * FB)
 
 /* A joint's entries at frame f0 (``C`` entries per joint). */
 #define JOINT(data, C, j) ((data) + (Py_ssize_t)(j) * (C) * F + f0)
 
 /* LBS of points (3x4 [A t]) or normals (3x3 inverse transposes, then renormalized). */
-#define LINEAR(T)                                                                                   \
-    static void linear_##T(const Influences *in, const T *m, int translate, const T *p,        \
+#define LINEAR(T, SUF, ATTR)                                                                        \
+    static ATTR void linear_##T##SUF(const Influences *in, const T *m, int translate, const T *p,        \
                            Py_ssize_t pstride, T *out, int normalize, Py_ssize_t vlo, Py_ssize_t vhi) \
     {                                                                                               \
         T *const out_n = NULL; /* one output */                                                     \
@@ -479,11 +487,14 @@ typedef struct {
             STORE(tile, y);                                                                         \
         })                                                                                          \
     }                                                                                               \
+
+#define LINEAR_SHARE(T)                                                                             \
     static void linear_share_##T(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker)             \
     {                                                                                               \
         const Job *j = job;                                                                         \
         (void)worker;                                                                               \
-        linear_##T(j->in, j->m, j->translate, j->p, j->pstride, j->out, j->normalize, vlo, vhi);    \
+        (use_avx2 ? linear_##T##_avx2 : linear_##T)(j->in, j->m, j->translate, j->p, j->pstride, j->out, \
+                                                    j->normalize, vlo, vhi);                        \
     }
 
 /* DQS the way UsdSkel does it: stretch (scale/shear, 3x3 per joint, or NULL) blended linearly
@@ -491,8 +502,8 @@ typedef struct {
  * their joint's rigid 3x4 [R t] (no blend, no normalization); weightless vertices stay put.
  * Normals: the inverse transpose of the blended stretch, then the rotation. Returns 0 if a
  * blended stretch is singular (normals only). */
-#define DUAL_QUATERNION(T)                                                                          \
-    static int dual_quaternion_##T(const Influences *in, const T *dq, const T *rigid,     \
+#define DUAL_QUATERNION(T, SUF, ATTR)                                                               \
+    static ATTR int dual_quaternion_##T##SUF(const Influences *in, const T *dq, const T *rigid,     \
                                    const T *stretch, const T *p, Py_ssize_t pstride,           \
                                    const T *n, Py_ssize_t nstride, T *out, T *out_n,                \
                                    Py_ssize_t vlo, Py_ssize_t vhi)                                  \
@@ -546,11 +557,13 @@ typedef struct {
         })                                                                                          \
         return regular;                                                                             \
     }                                                                                               \
+
+#define DUAL_QUATERNION_SHARE(T)                                                                    \
     static void dual_quaternion_share_##T(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker)    \
     {                                                                                               \
         Job *j = job;                                                                               \
-        j->regular[worker] = dual_quaternion_##T(j->in, j->dq, j->m, j->stretch, j->p, j->pstride,  \
-                                                 j->n, j->nstride, j->out, j->out_n, vlo, vhi);     \
+        j->regular[worker] = (use_avx2 ? dual_quaternion_##T##_avx2 : dual_quaternion_##T)(         \
+            j->in, j->dq, j->m, j->stretch, j->p, j->pstride, j->n, j->nstride, j->out, j->out_n, vlo, vhi); \
     }
 
 /* ----- per-call joint data of the CoR kernel ------------------------------------------------
@@ -569,6 +582,8 @@ typedef struct {
     const int32_t *pairs;   /* (count, 2) joint, pivot */
     Py_ssize_t count;
     double tolerance;       /* skinning.RIGID_TOLERANCE */
+    int width;              /* 4: rotation quaternions (CoR); 8: rigid dual quaternions (DQS), every
+                             * joint then required to be a rotation (its singles move by [A t]) */
 } Joints;
 
 /* Every pair index the kernel reads (those of vertices with two or more influences) and every
@@ -603,6 +618,16 @@ static Py_ssize_t first_bad_center(const double *c, Py_ssize_t vertices)
     return -1;
 }
 
+/* cbrt(x) for the determinant of a rotation within tolerance (|x - 1| < 1e-4 here, far less in
+ * practice): the Taylor series to e^3, whose remainder (10/243) e^4 is below double round-off for
+ * |e| < 1e-4; libm's cbrt cost a fifth of a small CoR call (~40 ns a joint-frame). */
+static inline double cbrt_near_one(double x)
+{
+    const double e = x - 1;
+    if (!(fabs(e) < 1e-4)) return cbrt(x);
+    return 1 + e * (1.0 / 3 + e * (-1.0 / 9 + e * (5.0 / 81)));
+}
+
 /* The rotation quaternion of the 3x3 part of a row-major 4x4 ``a`` that is a rotation within
  * ``tolerance`` (max |A^T A - I|, the test of skinning._joint_rotations, and det > 0), by
  * quat.from_matrix's arithmetic: the largest component from its square (eqs. 4.47-4.51, the
@@ -620,7 +645,7 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
         return 0;
     const double det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20);
     if (!(det > 0)) return 0; /* a reflection: quat.from_matrix names it */
-    const double one = cbrt(det), trace = m00 + m11 + m22;
+    const double one = cbrt_near_one(det), trace = m00 + m11 + m22;
     const double wx = m21 - m12, wy = m02 - m20, wz = m10 - m01, xy = m01 + m10, xz = m02 + m20, yz = m12 + m21;
     const int big_x = m00 > m11 && m00 > m22 && m00 > trace;
     const int big_y = !big_x && m11 > m22 && m11 > trace;
@@ -639,92 +664,187 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
     return 1;
 }
 
-/* Into ``m`` (J, 12, Fp) the [A t] rows and into ``aligned`` (count, 4, Fp) the pairs' aligned
- * quaternions, in T, rows padded with zeros from F to Fp = PADDED_FRAMES(F); ``rot`` is work
- * space (J, 4, F) for the quaternions in double. Returns 0 if a quaternion is to be computed
- * here and a joint is not a rotation. */
+/* Into ``m`` (J, NB, 12, FB) the [A t] rows and into ``aligned`` (count, NB, width, FB) the pairs'
+ * aligned quaternions (width 4) or dual quaternions (width 8: (q, ½ (t, 0) q), dualquat.from_rigid's
+ * formula), in T, by blocks of FB frames (NB = BLOCKS(F), the last one padded with zeros): the
+ * entries a vertex reads in a block are then at constant offsets from one pointer; ``rot`` is work space
+ * (J, width, F) in double. Returns 0 if a quaternion is to be computed here and a joint is not a
+ * rotation (with width 8: any joint). */
 #define PREPARE_JOINTS(T)                                                                           \
     static int prepare_joints_##T(const Joints *jd, Py_ssize_t J, Py_ssize_t F, T *m, T *aligned,   \
                                   double *rot)                                                      \
     {                                                                                               \
-        const Py_ssize_t Fp = PADDED_FRAMES(F);                                                     \
-        memset(m, 0, sizeof(T) * (size_t)(J * 12 * Fp));                                            \
-        memset(aligned, 0, sizeof(T) * (size_t)(jd->count * 4 * Fp));                               \
+        const Py_ssize_t NB = BLOCKS(F);                                                            \
+        const int width = jd->width, every = width == 8;                                            \
+        memset(m, 0, sizeof(T) * (size_t)(J * 12 * NB * FB));                                       \
+        memset(aligned, 0, sizeof(T) * (size_t)(jd->count * width * NB * FB));                      \
         for (Py_ssize_t f = 0; f < F; f++)                                                          \
             for (Py_ssize_t j = 0; j < J; j++) {                                                    \
                 const double *a = jd->xforms + (f * J + j) * 16;                                    \
-                for (int c = 0; c < 12; c++) m[(j * 12 + c) * Fp + f] = (T)a[c];                    \
-                double q[4] = {0, 0, 0, 0};                                                         \
+                for (int c = 0; c < 12; c++) m[((j * NB + f / FB) * 12 + c) * FB + f % FB] = (T)a[c]; \
+                double q[8] = {0, 0, 0, 0, 0, 0, 0, 0};                                             \
                 if (jd->quats != NULL) {                                                            \
                     for (int c = 0; c < 4; c++) q[c] = jd->quats[(f * J + j) * 4 + c];              \
-                } else if (jd->count && !rotation_quaternion(a, jd->tolerance, q)) {                \
+                } else if ((jd->count || every) && !rotation_quaternion(a, jd->tolerance, q)) {     \
                     return 0;                                                                       \
                 }                                                                                   \
-                for (int c = 0; c < 4 && jd->count; c++) rot[(j * 4 + c) * F + f] = q[c];           \
+                if (every) { /* ½ (t, 0) q: vector ½ (w t + t × q_v), scalar -½ t · q_v */          \
+                    const double tx = a[3], ty = a[7], tz = a[11];                                  \
+                    q[4] = 0.5 * (q[3] * tx + (ty * q[2] - tz * q[1]));                             \
+                    q[5] = 0.5 * (q[3] * ty + (tz * q[0] - tx * q[2]));                             \
+                    q[6] = 0.5 * (q[3] * tz + (tx * q[1] - ty * q[0]));                             \
+                    q[7] = 0.5 * -(tx * q[0] + ty * q[1] + tz * q[2]);                              \
+                }                                                                                   \
+                for (int c = 0; c < width && jd->count; c++) rot[(j * width + c) * F + f] = q[c];   \
             }                                                                                       \
         for (Py_ssize_t p = 0; p < jd->count; p++) {                                                \
-            const double *q = rot + jd->pairs[2 * p] * 4 * F, *r = rot + jd->pairs[2 * p + 1] * 4 * F; \
-            T *out = aligned + p * 4 * Fp;                                                          \
+            const double *q = rot + jd->pairs[2 * p] * width * F, *r = rot + jd->pairs[2 * p + 1] * width * F; \
+            T *out = aligned + p * NB * width * FB;                                                 \
             for (Py_ssize_t f = 0; f < F; f++) {                                                    \
                 const double side = q[f] * r[f] + q[F + f] * r[F + f] + q[2 * F + f] * r[2 * F + f] + \
                                     q[3 * F + f] * r[3 * F + f];                                    \
                 const double s = q != r && side < 0 ? -1 : 1;                                       \
-                for (int c = 0; c < 4; c++) out[c * Fp + f] = (T)(s * q[c * F + f]);                \
+                for (int c = 0; c < width; c++) out[(f / FB * width + c) * FB + f % FB] = (T)(s * q[c * F + f]); \
             }                                                                                       \
         }                                                                                           \
         return 1;                                                                                   \
     }
 
+/* Vertices u and v have the same influences (joints, weights, pairs) and the same center, so
+ * the same LBS(p*) and rotation (the CoR group cache's test: a wrong slot only costs sharing). */
+static int same_row(const Influences *in, const int32_t *pair, const double *centers, Py_ssize_t u,
+                    Py_ssize_t v, size_t item)
+{
+    const int64_t a = in->start[u], b = in->start[v], k = in->start[u + 1] - a;
+    if (in->start[v + 1] - b != k) return 0;
+    return !memcmp(in->joint + a, in->joint + b, (size_t)k * sizeof(int32_t)) &&
+           !memcmp(pair + a, pair + b, (size_t)k * sizeof(int32_t)) &&
+           !memcmp((const char *)in->weight + a * item, (const char *)in->weight + b * item, (size_t)k * item) &&
+           !memcmp(centers + 3 * u, centers + 3 * v, 3 * sizeof(double));
+}
+
 /* CoR (Le & Hodgins 2016): a vertex with two or more influences and a center p* (not NaN) moves
  * to LBS(p*) + R(q)(v - p*), q the pivot-aligned blend of the joints' rotation quaternions
- * (one pass over the influences blends both), and its normal rotates by q; every other vertex
+ * (one pass over the influences blends both), and its normal rotates by R(q); every other vertex
  * is skinned by LBS (normals by the blended inverse transposes). Normals are renormalized.
- * ``m`` (J, 12, Fp) [A t] and ``aligned`` (P, 4, Fp) come from prepare_joints: influence e
+ * ``m`` (J, NB, 12, FB) [A t] and ``aligned`` (P, NB, 4, FB) come from prepare_joints: influence e
  * blends the quaternion of its (joint, pivot) pair ``pair[e]``, already in the pivot's
- * hemisphere, so the blend is 4 multiply-adds per influence and frame. Bind-pose points
- * (pstride 0) make v - p* one constant per vertex: nothing is loaded per frame but the joints'
- * data. The padded rows let every block compute a constant number of lanes. */
-#define CENTER_OF_ROTATION(T)                                                                       \
-    static void cor_vertices_##T(const Influences *in, const int32_t *pair, const T *m,             \
-                                 const T *aligned, const T *normal_m, const double *centers,        \
-                                 const T *p, Py_ssize_t pstride, const T *n, Py_ssize_t nstride,    \
-                                 T *out, T *out_n, Py_ssize_t vlo, Py_ssize_t vhi)                  \
+ * hemisphere, so the blend is 4 multiply-adds per influence and frame. R(q) is formed as a
+ * matrix from the unnormalized blend scaled by 2/|q|^2 (exact for any non-zero q, no square
+ * root; a q below the smallest normal number, a blend whose weights cancel, gives R = I, as in
+ * the NumPy path). LBS(p*) and R depend only on the vertex's influences and center, so vertices
+ * with the same weight row (``slot`` >= 0, the plan's groups; same_row confirms) share them: the
+ * first one of a frame block computes them into the per-share ``cache``, the others apply them
+ * (owner: block and vertex that filled each slot). The padded rows let every block compute a
+ * constant number of lanes, a whole number of vectors. */
+#define COR_VERTICES(T, SUF, ATTR)                                                                  \
+    static ATTR void cor_vertices_##T##SUF(const Job *j, T *cache, int64_t *owner, Py_ssize_t slots, \
+                                           Py_ssize_t vlo, Py_ssize_t vhi)                          \
     {                                                                                               \
-        T x[3 * FB] = {0}, y[3 * FB], q[4 * FB], d[3 * FB];                                         \
+        typedef vec_##T V;                                                                          \
+        enum { W = VBYTES / sizeof(T) };                                                            \
+        const Influences *in = j->in;                                                               \
+        const int32_t *pair = j->pair, *slot = j->slot;                                             \
+        const T *m = j->m, *aligned = j->aligned, *normal_m = j->normal_m, *p = j->p, *n = j->n;    \
+        const double *centers = j->centers;                                                         \
+        const Py_ssize_t pstride = j->pstride, nstride = j->nstride;                                \
+        T *out = j->out, *out_n = j->out_n;                                                         \
+        const T tiny = sizeof(T) == sizeof(float) ? FLT_MIN : DBL_MIN;                              \
+        T x[3 * FB] = {0}, y[3 * FB], d[3 * FB] = {0};                                \
         T nx[3 * FB] = {0}, ny[3 * FB] = {0};                                                       \
         const T *wt = in->weight;                                                                   \
-        const Py_ssize_t Fp = PADDED_FRAMES(in->frames);                                            \
+        const Py_ssize_t NB = BLOCKS(in->frames);                                                   \
         FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, 1, {                                       \
             const double *cv = centers + 3 * v;                                                     \
-            const T at[3] = {p[3 * v], p[3 * v + 1], p[3 * v + 2]}; /* bind pose (pstride 0) */     \
             if (n != NULL) { LOAD(nx, n, nstride); }                                                \
-            zero_##T(y, 3);                                                                         \
             if (last - first >= 2 && !isnan(cv[0])) {                                               \
                 const T c[3] = {(T)cv[0], (T)cv[1], (T)cv[2]};                                      \
-                zero_##T(q, 4);                                                                     \
-                for (int64_t e = first; e < last; e++) {                                            \
-                    add_affine_at_##T(y, m + in->joint[e] * 12 * Fp + f0, Fp, wt[e], c, lanes);     \
-                    add_scaled_##T(q, 4, aligned + pair[e] * 4 * Fp + f0, Fp, wt[e], lanes);        \
-                }                                                                                   \
-                if (pstride == 0) {                                                                 \
-                    const T offset[3] = {at[0] - c[0], at[1] - c[1], at[2] - c[2]};                 \
-                    rotate_add_at_##T(q, offset, y, lanes);                                         \
+                if (pstride == 0) { /* bind pose: one offset v - p* for every frame */              \
+                    for (int k = 0; k < 3; k++) {                                                   \
+                        const T o = p[3 * v + k] - c[k];                                            \
+                        for (int i = 0; i < lanes; i++) d[k * FB + i] = o;                          \
+                    }                                                                               \
                 } else {                                                                            \
                     LOAD(x, p, pstride);                                                            \
                     for (int k = 0; k < 3; k++)                                                     \
                         for (int i = 0; i < lanes; i++) d[k * FB + i] = x[k * FB + i] - c[k];       \
-                    rotate_##T(q, d, x, lanes);                                                     \
-                    for (int i = 0; i < 3 * FB; i++) y[i] += x[i];                                  \
                 }                                                                                   \
-                if (n != NULL) rotate_##T(q, nx, ny, lanes);                                        \
+                T *slot_rows = NULL; /* the shared LBS(p*) (3, FB) then R row-major (9, FB) */      \
+                int shared = 0;                                                                     \
+                const Py_ssize_t s = slot != NULL ? slot[v] : -1;                                   \
+                if (s >= 0 && s < slots) {                                                          \
+                    int64_t *o = owner + 2 * s;                                                     \
+                    if (o[0] != f0 + 1) { /* the first of its row in this block: fills the slot */  \
+                        o[0] = f0 + 1, o[1] = v;                                                    \
+                        slot_rows = cache + s * 12 * FB;                                            \
+                    } else if (same_row(in, pair, centers, o[1], v, sizeof(T))) {                   \
+                        slot_rows = cache + s * 12 * FB;                                            \
+                        shared = 1;                                                                 \
+                    }                                                                               \
+                }                                                                                   \
+                for (int i = 0; i < lanes; i += W) {                                                \
+                    V y0 = {0}, y1 = {0}, y2 = {0}, m0, m1, m2, m3, m4, m5, m6, m7, m8, r0, r1, r2, r3; \
+                    T *row = slot_rows != NULL ? slot_rows + i : NULL;                              \
+                    if (shared) {                                                                   \
+                        VLOAD(y0, row), VLOAD(y1, row + FB), VLOAD(y2, row + 2 * FB);               \
+                        VLOAD(m0, row + 3 * FB), VLOAD(m1, row + 4 * FB), VLOAD(m2, row + 5 * FB);  \
+                        VLOAD(m3, row + 6 * FB), VLOAD(m4, row + 7 * FB), VLOAD(m5, row + 8 * FB);  \
+                        VLOAD(m6, row + 9 * FB), VLOAD(m7, row + 10 * FB), VLOAD(m8, row + 11 * FB); \
+                    } else {                                                                        \
+                        V q0 = {0}, q1 = {0}, q2 = {0}, q3 = {0};                                   \
+                        for (int64_t e = first; e < last; e++) {                                    \
+                            const T w = wt[e], x0 = w * c[0], x1 = w * c[1], x2 = w * c[2];         \
+                            const T *r = BLOCK(m, 12, in->joint[e]) + i;                            \
+                            VLOAD(r0, r), VLOAD(r1, r + FB), VLOAD(r2, r + 2 * FB), VLOAD(r3, r + 3 * FB); \
+                            y0 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
+                            VLOAD(r0, r + 4 * FB), VLOAD(r1, r + 5 * FB), VLOAD(r2, r + 6 * FB);    \
+                            VLOAD(r3, r + 7 * FB);                                                  \
+                            y1 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
+                            VLOAD(r0, r + 8 * FB), VLOAD(r1, r + 9 * FB), VLOAD(r2, r + 10 * FB);   \
+                            VLOAD(r3, r + 11 * FB);                                                 \
+                            y2 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
+                            const T *a = BLOCK(aligned, 4, pair[e]) + i;                            \
+                            VLOAD(r0, a), VLOAD(r1, a + FB), VLOAD(r2, a + 2 * FB), VLOAD(r3, a + 3 * FB); \
+                            q0 += w * r0, q1 += w * r1, q2 += w * r2, q3 += w * r3;                 \
+                        }                                                                           \
+                        const V n2 = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3;                         \
+                        const V sc = 2 / (n2 - __builtin_convertvector(n2 < tiny, V)); /* n2 + 1 if tiny */ \
+                        const V xs = q0 * sc, ys = q1 * sc, zs = q2 * sc;                           \
+                        const V wx = q3 * xs, wy = q3 * ys, wz = q3 * zs, xx = q0 * xs, xy = q0 * ys; \
+                        const V xz = q0 * zs, yy = q1 * ys, yz = q1 * zs, zz = q2 * zs;             \
+                        m0 = 1 - (yy + zz), m1 = xy - wz, m2 = xz + wy;                             \
+                        m3 = xy + wz, m4 = 1 - (xx + zz), m5 = yz - wx;                             \
+                        m6 = xz - wy, m7 = yz + wx, m8 = 1 - (xx + yy);                             \
+                        if (slot_rows != NULL) {                                                    \
+                            VSTORE(row, y0), VSTORE(row + FB, y1), VSTORE(row + 2 * FB, y2);        \
+                            VSTORE(row + 3 * FB, m0), VSTORE(row + 4 * FB, m1), VSTORE(row + 5 * FB, m2); \
+                            VSTORE(row + 6 * FB, m3), VSTORE(row + 7 * FB, m4), VSTORE(row + 8 * FB, m5); \
+                            VSTORE(row + 9 * FB, m6), VSTORE(row + 10 * FB, m7), VSTORE(row + 11 * FB, m8); \
+                        }                                                                           \
+                    }                                                                               \
+                    VLOAD(r0, d + i), VLOAD(r1, d + FB + i), VLOAD(r2, d + 2 * FB + i);             \
+                    y0 += m0 * r0 + m1 * r1 + m2 * r2;                                              \
+                    y1 += m3 * r0 + m4 * r1 + m5 * r2;                                              \
+                    y2 += m6 * r0 + m7 * r1 + m8 * r2;                                              \
+                    VSTORE(y + i, y0), VSTORE(y + FB + i, y1), VSTORE(y + 2 * FB + i, y2);          \
+                    if (n != NULL) {                                                                \
+                        VLOAD(r0, nx + i), VLOAD(r1, nx + FB + i), VLOAD(r2, nx + 2 * FB + i);      \
+                        y0 = m0 * r0 + m1 * r1 + m2 * r2;                                           \
+                        y1 = m3 * r0 + m4 * r1 + m5 * r2;                                           \
+                        y2 = m6 * r0 + m7 * r1 + m8 * r2;                                           \
+                        VSTORE(ny + i, y0), VSTORE(ny + FB + i, y1), VSTORE(ny + 2 * FB + i, y2);   \
+                    }                                                                               \
+                }                                                                                   \
             } else {                                                                                \
+                zero_##T(y, 3);                                                                     \
                 if (pstride == 0) {                                                                 \
+                    const T at[3] = {p[3 * v], p[3 * v + 1], p[3 * v + 2]};                         \
                     for (int64_t e = first; e < last; e++)                                          \
-                        add_affine_at_##T(y, m + in->joint[e] * 12 * Fp + f0, Fp, wt[e], at, lanes); \
+                        add_affine_at_##T(y, BLOCK(m, 12, in->joint[e]), FB, wt[e], at, lanes);     \
                 } else {                                                                            \
                     LOAD(x, p, pstride);                                                            \
                     for (int64_t e = first; e < last; e++)                                          \
-                        add_affine_##T(y, m + in->joint[e] * 12 * Fp + f0, Fp, wt[e], x, lanes);    \
+                        add_affine_##T(y, BLOCK(m, 12, in->joint[e]), FB, wt[e], x, lanes);         \
                 }                                                                                   \
                 if (n != NULL) {                                                                    \
                     zero_##T(ny, 3);                                                                \
@@ -734,32 +854,44 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
             }                                                                                       \
             STORE_RESULTS(T, y, ny);                                                                \
         })                                                                                          \
-    }                                                                                               \
+    }
+
+/* The largest group cache a share allocates (slots of 12 FB values: 12.6 MB of doubles); weight
+ * rows beyond it are not shared. */
+#define MAX_SLOTS (1 << 13)
+
+#define CENTER_OF_ROTATION(T)                                                                       \
     static void cor_share_##T(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker)                \
     {                                                                                               \
         const Job *j = job;                                                                         \
         (void)worker;                                                                               \
-        cor_vertices_##T(j->in, j->pair, j->m, j->aligned, j->normal_m, j->centers, j->p, j->pstride, \
-                         j->n, j->nstride, j->out, j->out_n, vlo, vhi);                             \
+        Py_ssize_t slots = j->slots < MAX_SLOTS ? j->slots : MAX_SLOTS;                             \
+        T *cache = slots > 0 ? malloc(sizeof(T) * (size_t)slots * 12 * FB) : NULL;                  \
+        int64_t *owner = slots > 0 ? calloc((size_t)slots * 2, sizeof(int64_t)) : NULL;            \
+        if (cache == NULL || owner == NULL) slots = 0; /* no sharing: the same results, per vertex */ \
+        (use_avx2 ? cor_vertices_##T##_avx2 : cor_vertices_##T)(j, cache, owner, slots, vlo, vhi);  \
+        free(cache);                                                                                \
+        free(owner);                                                                                \
     }                                                                                               \
                                                                                                     \
     /* The whole call: joints prepared (-2 if a quaternion is to be computed and a joint is not a   \
      * rotation), then the vertices (-1); -3 when out of memory. */                                 \
     static Py_ssize_t center_of_rotation_##T(const Influences *in, const Joints *jd, const T *normal_m, \
-                                             const double *centers, const T *p, Py_ssize_t pstride, \
+                                             const double *centers, const int32_t *slot,            \
+                                             Py_ssize_t slots, const T *p, Py_ssize_t pstride,      \
                                              const T *n, Py_ssize_t nstride, T *out, T *out_n,      \
                                              int threads)                                           \
     {                                                                                               \
-        const Py_ssize_t J = in->joints, F = in->frames, rows = J * 12 * PADDED_FRAMES(F);          \
-        T *m = malloc(sizeof(T) * (size_t)(rows + jd->count * 4 * PADDED_FRAMES(F)) + 1);           \
-        double *rot = malloc(sizeof(double) * (size_t)(J * 4 * F) + 1);                             \
+        const Py_ssize_t J = in->joints, F = in->frames, rows = J * 12 * BLOCKS(F) * FB;            \
+        T *m = malloc(sizeof(T) * (size_t)(rows + jd->count * jd->width * BLOCKS(F) * FB) + 1);     \
+        double *rot = malloc(sizeof(double) * (size_t)(J * jd->width * F) + 1);                     \
         Py_ssize_t status = -3;                                                                     \
         if (m != NULL && rot != NULL) {                                                             \
             status = -2;                                                                            \
             if (prepare_joints_##T(jd, J, F, m, m + rows, rot)) {                                   \
                 Job job = {.in = in, .pair = jd->pair, .m = m, .aligned = m + rows, .normal_m = normal_m, \
-                           .centers = centers, .p = p, .pstride = pstride, .n = n, .nstride = nstride, \
-                           .out = out, .out_n = out_n};                                             \
+                           .centers = centers, .slot = slot, .slots = slots, .p = p, .pstride = pstride, \
+                           .n = n, .nstride = nstride, .out = out, .out_n = out_n};                 \
                 parallel_tiles(cor_share_##T, &job, in, threads);                                   \
                 status = -1;                                                                        \
             }                                                                                       \
@@ -769,14 +901,96 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
         return status;                                                                              \
     }
 
-PREPARE_JOINTS(float)
-PREPARE_JOINTS(double)
-LINEAR(float)
-LINEAR(double)
-DUAL_QUATERNION(float)
-DUAL_QUATERNION(double)
-CENTER_OF_ROTATION(float)
-CENTER_OF_ROTATION(double)
+/* DQS of rigid joints with the joint data prepared here (prepare_joints, width 8): influence e
+ * blends the dual quaternion of its (joint, pivot) pair, already in the pivot's hemisphere (no
+ * per vertex-frame test); one-influence vertices move by their joint's [A t] (a rotation); the
+ * rest as dual_quaternion. */
+#define RIGID_DUAL_QUATERNION(T, SUF, ATTR)                                                         \
+    static ATTR void rigid_dual_quaternion_##T##SUF(const Job *j, Py_ssize_t vlo, Py_ssize_t vhi)   \
+    {                                                                                               \
+        const Influences *in = j->in;                                                               \
+        const int32_t *pair = j->pair;                                                              \
+        const T *m = j->m, *dq = j->aligned, *p = j->p, *n = j->n;                                  \
+        const Py_ssize_t pstride = j->pstride, nstride = j->nstride;                                \
+        T *out = j->out, *out_n = j->out_n;                                                         \
+        T x[3 * FB] = {0}, y[3 * FB], b[8 * FB];                                                    \
+        T nx[3 * FB] = {0}, ny[3 * FB] = {0};                                                       \
+        const T *wt = in->weight;                                                                   \
+        const Py_ssize_t NB = BLOCKS(in->frames);                                                   \
+        FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, 1, {                                       \
+            LOAD(x, p, pstride);                                                                    \
+            if (n != NULL) { LOAD(nx, n, nstride); }                                                \
+            if (last == first) {                                                                    \
+                STORE(tile, x);                                                                     \
+                if (n != NULL) { unit_##T(nx, fb); STORE(tile_n, nx); }                             \
+                continue;                                                                           \
+            }                                                                                       \
+            if (last - first == 1) {                                                                \
+                const T *r = BLOCK(m, 12, in->joint[first]);                                        \
+                zero_##T(y, 3);                                                                     \
+                add_affine_##T(y, r, FB, 1, x, lanes);                                              \
+                if (n != NULL) {                                                                    \
+                    zero_##T(ny, 3);                                                                \
+                    add_linear_##T(ny, r, FB, 4, 1, nx, lanes);                                     \
+                }                                                                                   \
+            } else {                                                                                \
+                zero_##T(b, 8);                                                                     \
+                for (int64_t e = first; e < last; e++)                                              \
+                    add_scaled_##T(b, 8, BLOCK(dq, 8, pair[e]), FB, wt[e], lanes);                  \
+                dual_quaternion_apply_##T(b, b + 4 * FB, x, y, lanes);                              \
+                if (n != NULL) rotate_##T(b, nx, ny, lanes);                                        \
+            }                                                                                       \
+            STORE_RESULTS(T, y, ny);                                                                \
+        })                                                                                          \
+    }
+
+#define RIGID_DUAL_QUATERNION_CALL(T)                                                               \
+    static void rigid_dual_quaternion_share_##T(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker) \
+    {                                                                                               \
+        (void)worker;                                                                               \
+        (use_avx2 ? rigid_dual_quaternion_##T##_avx2 : rigid_dual_quaternion_##T)(job, vlo, vhi);   \
+    }                                                                                               \
+                                                                                                    \
+    /* The whole call: -2 if a joint is not a rotation (nothing written), -3 out of memory, else -1. */ \
+    static Py_ssize_t rigid_dual_quaternion_call_##T(const Influences *in, const Joints *jd, const T *p, \
+                                                     Py_ssize_t pstride, const T *n, Py_ssize_t nstride, \
+                                                     T *out, T *out_n, int threads)                 \
+    {                                                                                               \
+        const Py_ssize_t J = in->joints, F = in->frames, rows = J * 12 * BLOCKS(F) * FB;            \
+        T *m = malloc(sizeof(T) * (size_t)(rows + jd->count * 8 * BLOCKS(F) * FB) + 1);             \
+        double *rot = malloc(sizeof(double) * (size_t)(J * 8 * F) + 1);                             \
+        Py_ssize_t status = -3;                                                                     \
+        if (m != NULL && rot != NULL) {                                                             \
+            status = -2;                                                                            \
+            if (prepare_joints_##T(jd, J, F, m, m + rows, rot)) {                                   \
+                Job job = {.in = in, .pair = jd->pair, .m = m, .aligned = m + rows, .p = p,         \
+                           .pstride = pstride, .n = n, .nstride = nstride, .out = out, .out_n = out_n}; \
+                parallel_tiles(rigid_dual_quaternion_share_##T, &job, in, threads);                 \
+                status = -1;                                                                        \
+            }                                                                                       \
+        }                                                                                           \
+        free(m);                                                                                    \
+        free(rot);                                                                                  \
+        return status;                                                                              \
+    }
+
+#define KERNELS(T)                                                                                  \
+    LINEAR(T, , )                                                                                   \
+    LINEAR(T, _avx2, AVX2_TARGET)                                                                   \
+    LINEAR_SHARE(T)                                                                                 \
+    DUAL_QUATERNION(T, , )                                                                          \
+    DUAL_QUATERNION(T, _avx2, AVX2_TARGET)                                                          \
+    DUAL_QUATERNION_SHARE(T)                                                                        \
+    PREPARE_JOINTS(T)                                                                               \
+    COR_VERTICES(T, , )                                                                             \
+    COR_VERTICES(T, _avx2, AVX2_TARGET)                                                             \
+    CENTER_OF_ROTATION(T)                                                                           \
+    RIGID_DUAL_QUATERNION(T, , )                                                                    \
+    RIGID_DUAL_QUATERNION(T, _avx2, AVX2_TARGET)                                                    \
+    RIGID_DUAL_QUATERNION_CALL(T)
+
+KERNELS(float)
+KERNELS(double)
 
 /* ----- Python entry points ----------------------------------------------------------------- */
 
@@ -924,29 +1138,41 @@ static PyObject *py_dual_quaternion(PyObject *self, PyObject *args)
     return PyBool_FromLong(regular);
 }
 
+/* The tail of a call's arguments: an int at ``from_end`` from the end (the thread count). */
+static int int_argument(PyObject *args, Py_ssize_t from_end, int *ok)
+{
+    const long value = *ok ? PyLong_AsLong(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - from_end)) : 0;
+    if (*ok && PyErr_Occurred()) *ok = 0;
+    return value > INT_MAX ? INT_MAX : value < INT_MIN ? INT_MIN : (int)value;
+}
+
 /* center_of_rotation(<shared>, xforms, quats or None, pair, pairs, normal_mats (None without
- * normals), centers, tolerance) -> -1 when done; -2 when quats is None and a joint is not a
- * rotation within ``tolerance`` (the caller passes the polar rotations' quaternions); v >= 0
- * when vertex v's center is neither finite nor all NaN (nothing is written in either case). */
+ * normals), centers, slot or None, slots, tolerance, threads) -> -1 when done; -2 when quats is
+ * None and a joint is not a rotation within ``tolerance`` (the caller passes the polar
+ * rotations' quaternions); v >= 0 when vertex v's center is neither finite nor all NaN (nothing
+ * is written in either case). ``slot`` (V,) int32: the group cache slot of each vertex's weight
+ * row in [0, slots), or -1 (any value is safe: the kernel shares only rows it finds equal). */
 static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
 {
     (void)self;
     static const Extra extra[] = {{16, 'j', sizeof(double), "xforms", 0}, {4, 'j', sizeof(double), "quats", 1},
                                   {1, 'e', sizeof(int32_t), "pair", 0}, {2, 'n', sizeof(int32_t), "pairs", 0},
-                                  {9, 'j', 0, "normal_mats", 1}, {3, 'v', sizeof(double), "centers", 0}};
-    const void *d[6];
-    Py_ssize_t units[6] = {0};
+                                  {9, 'j', 0, "normal_mats", 1}, {3, 'v', sizeof(double), "centers", 0},
+                                  {1, 'v', sizeof(int32_t), "slot", 1}};
+    const void *d[7];
+    Py_ssize_t units[7] = {0};
     Blend k = {.b = {.count = 0}};
-    int ok = take_blend_inputs(args, extra, 6, 2, &k, d, units);
+    int ok = take_blend_inputs(args, extra, 7, 3, &k, d, units);
+    const int slots = int_argument(args, 3, &ok);
     const double tolerance = ok ? PyFloat_AsDouble(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 2)) : 0;
-    const int threads = ok ? (int)PyLong_AsLong(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 1)) : 1;
     if (ok && PyErr_Occurred()) ok = 0;
+    const int threads = int_argument(args, 1, &ok);
     if (ok && k.x.n != NULL && d[4] == NULL) {
         PyErr_SetString(PyExc_ValueError, "_skin: normals need normal_mats");
         ok = 0;
     }
     const Joints joints = {.xforms = d[0], .quats = d[1], .pair = d[2], .pairs = d[3], .count = units[3],
-                           .tolerance = tolerance};
+                           .tolerance = tolerance, .width = 4};
     if (ok && !check_pairs(&k.in, &joints)) ok = 0;
     if (!ok) {
         release(&k.b);
@@ -957,16 +1183,76 @@ static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
     status = first_bad_center(d[5], k.in.vertices);
     if (status == -1) {
         if (k.is_double)
-            status = center_of_rotation_double(&k.in, &joints, d[4], d[5], k.x.p, k.x.pstride, k.x.n, k.x.nstride,
-                                               k.x.o, k.x.on, threads);
+            status = center_of_rotation_double(&k.in, &joints, d[4], d[5], d[6], slots, k.x.p, k.x.pstride, k.x.n,
+                                               k.x.nstride, k.x.o, k.x.on, threads);
         else
-            status = center_of_rotation_float(&k.in, &joints, d[4], d[5], k.x.p, k.x.pstride, k.x.n, k.x.nstride,
-                                              k.x.o, k.x.on, threads);
+            status = center_of_rotation_float(&k.in, &joints, d[4], d[5], d[6], slots, k.x.p, k.x.pstride, k.x.n,
+                                              k.x.nstride, k.x.o, k.x.on, threads);
     }
     Py_END_ALLOW_THREADS
     release(&k.b);
     if (status == -3) return PyErr_NoMemory();
     return PyLong_FromSsize_t(status);
+}
+
+/* rigid_dual_quaternion(<shared>, xforms, pair, pairs, tolerance, threads) -> -1 when done, -2
+ * when a joint is not a rotation within ``tolerance`` (nothing written: the caller prepares the
+ * stretch and calls dual_quaternion). */
+static PyObject *py_rigid_dual_quaternion(PyObject *self, PyObject *args)
+{
+    (void)self;
+    static const Extra extra[] = {{16, 'j', sizeof(double), "xforms", 0}, {1, 'e', sizeof(int32_t), "pair", 0},
+                                  {2, 'n', sizeof(int32_t), "pairs", 0}};
+    const void *d[3];
+    Py_ssize_t units[3] = {0};
+    Blend k = {.b = {.count = 0}};
+    int ok = take_blend_inputs(args, extra, 3, 2, &k, d, units);
+    const double tolerance = ok ? PyFloat_AsDouble(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 2)) : 0;
+    if (ok && PyErr_Occurred()) ok = 0;
+    const int threads = int_argument(args, 1, &ok);
+    const Joints joints = {.xforms = d[0], .pair = d[1], .pairs = d[2], .count = units[2], .tolerance = tolerance,
+                           .width = 8};
+    if (ok && !check_pairs(&k.in, &joints)) ok = 0;
+    if (!ok) {
+        release(&k.b);
+        return NULL;
+    }
+    Py_ssize_t status;
+    Py_BEGIN_ALLOW_THREADS
+    if (k.is_double)
+        status = rigid_dual_quaternion_call_double(&k.in, &joints, k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o,
+                                                   k.x.on, threads);
+    else
+        status = rigid_dual_quaternion_call_float(&k.in, &joints, k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o,
+                                                  k.x.on, threads);
+    Py_END_ALLOW_THREADS
+    release(&k.b);
+    if (status == -3) return PyErr_NoMemory();
+    return PyLong_FromSsize_t(status);
+}
+
+/* simd([name]) -> the kernels' instruction set, "avx2" or "baseline"; with a name, switches to it
+ * first (ValueError for "avx2" on a CPU without it). For tests: both give the same bits. */
+static PyObject *py_simd(PyObject *self, PyObject *args)
+{
+    (void)self;
+    const char *name = NULL;
+    if (!PyArg_ParseTuple(args, "|s", &name)) return NULL;
+    if (name != NULL) {
+        if (strcmp(name, "avx2") == 0) {
+            if (!__builtin_cpu_supports("avx2")) {
+                PyErr_SetString(PyExc_ValueError, "_skin: this CPU has no AVX2");
+                return NULL;
+            }
+            use_avx2 = 1;
+        } else if (strcmp(name, "baseline") == 0) {
+            use_avx2 = 0;
+        } else {
+            PyErr_Format(PyExc_ValueError, "_skin: unknown instruction set %s (expected avx2 or baseline)", name);
+            return NULL;
+        }
+    }
+    return PyUnicode_FromString(use_avx2 ? "avx2" : "baseline");
 }
 
 static PyMethodDef methods[] = {
@@ -978,10 +1264,19 @@ static PyMethodDef methods[] = {
      "out_n, is_double, dq, rigid, stretch, threads) -> False if a blended stretch is singular"},
     {"center_of_rotation", py_center_of_rotation, METH_VARARGS,
      "center_of_rotation(start, joint, weight, pivot, V, J, F, points, per_frame, normals, per_frame_normals, "
-     "out, out_n, is_double, mats, quats, pair, pairs, normal_mats, centers, tolerance, threads)"},
+     "out, out_n, is_double, mats, quats, pair, pairs, normal_mats, centers, slot, slots, tolerance, threads)"},
+    {"rigid_dual_quaternion", py_rigid_dual_quaternion, METH_VARARGS,
+     "rigid_dual_quaternion(start, joint, weight, pivot, V, J, F, points, per_frame, normals, per_frame_normals, "
+     "out, out_n, is_double, mats, pair, pairs, tolerance, threads) -> -1, or -2 if a joint is not a rotation"},
+    {"simd", py_simd, METH_VARARGS, "simd([name]) -> 'avx2' or 'baseline' (switched to name first)"},
     {NULL, NULL, 0, NULL},
 };
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, .m_name = "_skin", .m_size = -1, .m_methods = methods};
 
-PyMODINIT_FUNC PyInit__skin(void) { return PyModule_Create(&module); }
+PyMODINIT_FUNC PyInit__skin(void)
+{
+    __builtin_cpu_init();
+    use_avx2 = __builtin_cpu_supports("avx2") != 0;
+    return PyModule_Create(&module);
+}

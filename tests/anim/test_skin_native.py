@@ -72,7 +72,11 @@ def test_compiled_float32_stays_within_float32_round_off_of_the_float64_referenc
     # ~30 float32 operations (blend of <= 4 influences, the rotation) on terms of magnitude
     # <= 20 (points ~4, translations ~4, scales <= 2, |weights| summed <= 4), each rounding by
     # at most 2^-24 relative: 30 * 20 * 6e-8 = 3.6e-5, bounded at 4e-5. Unit normals: the same
-    # 30 roundings of 6e-8, amplified at most 4x by a stretch's inverse (scales 0.5-2): 1e-5.
+    # 30 roundings of 6e-8, amplified at most 4x by a stretch's inverse (scales 0.5-2): 1e-5 —
+    # for a blended normal of about the input's length. Renormalizing a blend that nearly
+    # cancels (negative weights: LBS's inverse transposes, also CoR's LBS vertices) divides
+    # that absolute error by its length |b| / |n| (seed 4828: |b| / |n| = 0.0014, error
+    # 1.3e-5), so the bound there is 1e-5 |n| / |b|.
     points, normals, indices, weights, xforms, centers = _rig(seed, scale=scale, per_frame=per_frame)
     if method == "dqs" and scale:
         weights = np.abs(weights)  # a blend of stretches that cancels has no inverse (tested below)
@@ -81,7 +85,21 @@ def test_compiled_float32_stays_within_float32_round_off_of_the_float64_referenc
     want_p, want_n = _reference(method, *args)
     assert got_p.dtype == got_n.dtype == np.float32
     np.testing.assert_allclose(got_p, want_p, rtol=0, atol=4e-5)
-    np.testing.assert_allclose(got_n, want_n, rtol=0, atol=1e-5)
+    tolerance = 1e-5
+    if method != "dqs":
+        shrink = _linear_normal_shrink(indices, weights, xforms, normals)
+        tolerance = np.where(shrink > 0, 1e-5 * np.maximum(1, 1 / np.maximum(shrink, 1e-300)), 0)[..., None]
+    assert (np.abs(got_n - want_n) <= tolerance).all(), np.abs(got_n - want_n).max()
+
+
+def _linear_normal_shrink(indices, weights, xforms, normals):
+    """|Σ_k w_k N_k n| / |n| (F, V) in float64, N the joints' inverse transposes: how much the
+    linear blend of a normal shrinks it before it is renormalized."""
+    n = normals.astype(np.float64)
+    nm = xform.normal_matrix(xforms.astype(np.float64))[:, indices]  # (F, V, k, 3, 3)
+    blend = np.einsum("vk,fvkij->fvij", weights.astype(np.float64), nm)
+    b = np.einsum("fvij,fvj->fvi" if n.ndim == 3 else "fvij,vj->fvi", blend, n)
+    return np.linalg.norm(b, axis=-1) / np.linalg.norm(n, axis=-1)
 
 
 @pytest.mark.parametrize("method", ["lbs", "dqs", "cor"])
@@ -222,7 +240,7 @@ def test_cor_kernel_rejects_pairs_out_of_range():
     def call(pair, pairs):
         return skinning._native.center_of_rotation(*skinning._kernel_args(plan, m, np.float32), points, False, None,
                                                    False, out, None, False, m, None, pair, pairs, None, centers,
-                                                   skinning.RIGID_TOLERANCE, 1)
+                                                   *plan.row_slots, skinning.RIGID_TOLERANCE, 1)
 
     assert call(pair, pairs) == -1  # the right arrays pass
     bad_pair = pair.copy()
