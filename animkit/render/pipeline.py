@@ -174,7 +174,7 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
     # What shading reads does not depend on the raster setup: with threads, made meanwhile.
     pending = _pool(1).submit(_Surface, *surface_args) if parallel else None
     tris = raster.prepare(clip, f, width, height, zero_to_one=zero_to_one, depth=depth, far=far,
-                          cull_backfaces=cull_backfaces)
+                          cull_backfaces=cull_backfaces, pool=_pool(1) if parallel else None)
     surface = pending.result() if pending is not None else None
     if not tris.count:
         surface = None  # nothing to shade

@@ -259,11 +259,12 @@ class Triangles:
 
 
 def prepare(clip, faces, width, height, *, zero_to_one=False, depth="standard", far=None,
-            cull_backfaces=False):
+            cull_backfaces=False, pool=None):
     """The per-frame, per-vertex part of rasterization: outcodes, culling of triangles outside
     the view volume or with a non-finite corner, clipping of those crossing a clip plane, and
     the window transform. A :class:`Triangles` (arguments as :func:`rasterize`; ``clip`` may
-    also be its four columns x, y, z, w as 1-D arrays, which are faster to read)."""
+    also be its four columns x, y, z, w as 1-D arrays, which are faster to read). With an
+    executor ``pool``, the window transform runs there while the triangles are classified."""
     width, height = int(width), int(height)
     if isinstance(clip, (list, tuple)):
         comps = [np.asarray(c, dtype=np.float64) for c in clip]
@@ -277,6 +278,7 @@ def prepare(clip, faces, width, height, *, zero_to_one=False, depth="standard", 
     # Guard band: |window coordinate| ≤ 2^20 pixels keeps edge functions (2^28)² below 2^63.
     guard = float(2 ** 21) / max(width, height) - 1.0
     planes = _clip_planes(z_low, guard)
+    window = None if pool is None else pool.submit(_to_window, comps, width, height, zero_to_one)
     # Classify vertices once, triangles by their corners' outcodes: all outside one plane →
     # culled; some outside a clip plane → clipped; NaN anywhere → skipped.
     code = _outcodes(comps, planes)
@@ -287,8 +289,8 @@ def prepare(clip, faces, width, height, *, zero_to_one=False, depth="standard", 
     crossing = live & ((either & ((1 << _N_CLIP) - 1)) != 0)
     direct = np.flatnonzero(live & ~crossing)
 
-    X, Y, zw, inv_w = _to_window(comps, width, height, zero_to_one)
     ids = tuple(c[direct] for c in corner_ids)
+    X, Y, zw, inv_w = _to_window(comps, width, height, zero_to_one) if window is None else window.result()
     parent, clip_weights = direct, None
     if crossing.any():
         idx = np.flatnonzero(crossing)
