@@ -4,7 +4,10 @@ The order of work is what keeps it fast and what makes it match OpenGL: transfor
 rasterize and resolve visibility first (:mod:`animkit.render.raster`), then shade each visible
 pixel exactly once (:mod:`animkit.render.shading`) with only the lights that can reach the
 mesh. Matrices follow ``data_formats/README.md``: column vectors, float64; the clip-space
-product is formed as float32(P @ V @ M) in float64, as the reference images were made.
+product is formed as float32(P @ V @ M) in float64, as the reference images were made. With
+threads, the image is drawn in bands of rows in parallel, each band rasterized, resolved and
+shaded on its own (NumPy releases the GIL inside its loops); the result does not depend on the
+number of threads.
 """
 
 import concurrent.futures

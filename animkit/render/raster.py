@@ -20,6 +20,12 @@ What it reproduces (and why each choice):
   pass per window shape. Visibility is one ``np.minimum.at`` over int64 keys that
   pack the float32 depth above the triangle index: smallest depth wins and, on equal depth, the
   triangle drawn first, as GL's LESS test.
+- Work is split as llvmpipe splits it: :func:`prepare` does the per-vertex part once per frame,
+  then :func:`rasterize_band` draws one band of rows (:func:`split_rows`), so bands can run on
+  threads. Planes are anchored where the whole image's box puts them and per-pixel weights come
+  from exact integer edge functions, so a pixel's result never depends on its band.
+- Within a band front faces are drawn first, and back faces that a hierarchical z test proves
+  hidden behind them are dropped before any per-pixel work (most of a closed mesh's).
 """
 
 import dataclasses
