@@ -998,18 +998,20 @@ class _Flat:
     def world(self, path):
         """``XformCache.GetLocalToWorldTransform`` of prim ``path`` at the default time (row
         vectors, Gf): the product of each Xformable ancestor's one constant ``xformOp:transform``
-        (an ancestor without ``xformOpOrder`` adds nothing); other ops are refused."""
+        (an ancestor without ``xformOpOrder`` adds nothing, nor does one that is not Xformable:
+        USD gives it no transform); other ops are refused."""
         chain = []
         while path is not None:
             chain.append(path)
             path = self.nodes[path][1]
         world = None
         for p in reversed(chain):
-            kinds = self.nodes[p][2]
+            if not self.nodes[p][2][4]:
+                continue
             order = self.value(p, "xformOpOrder")
             if order is None or not len(order):
                 continue
-            if not kinds[4] or list(order) != ["xformOp:transform"]:
+            if list(order) != ["xformOp:transform"]:
                 raise _NotFlat
             local = self.value(p, "xformOp:transform")
             if not isinstance(local, Gf.Matrix4d):

@@ -366,3 +366,19 @@ def test_channels_keyed_at_different_codes_merge_their_keys(tmp_path, monkeypatc
     with pytest.raises(usd._NotFlat):
         _flat(path)
     _same(usd._read_scene(path, geometry=False), _composed(path, monkeypatch))
+
+
+def test_transform_ops_on_a_prim_that_is_not_xformable_move_nothing(tmp_path, monkeypatch):
+    # USD gives a Scope (not Xformable) no transform even when it authors ops: neither does the
+    # flat reader.
+    stage = Usd.Stage.CreateNew(str(tmp_path / "scope.usda"))
+    scope = UsdGeom.Scope.Define(stage, "/Group").GetPrim()
+    scope.CreateAttribute("xformOp:transform", Sdf.ValueTypeNames.Matrix4d).Set(Gf.Matrix4d(1).SetTranslate(Gf.Vec3d(5, 0, 0)))
+    scope.CreateAttribute("xformOpOrder", Sdf.ValueTypeNames.TokenArray).Set(["xformOp:transform"])
+    mesh = UsdGeom.Mesh.Define(stage, "/Group/Tri")
+    mesh.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0), Gf.Vec3f(1, 0, 0), Gf.Vec3f(0, 1, 0)]))
+    stage.GetRootLayer().Save()
+    path = tmp_path / "scope.usda"
+    scene = _flat(path)
+    np.testing.assert_array_equal(scene.meshes[0].local_to_world.matrices[0], np.eye(4))
+    _same(scene, _composed(path, monkeypatch))
