@@ -26,6 +26,8 @@
 #include <pthread.h>
 #include <stdint.h>
 #include <stdlib.h>
+#include <sched.h>
+#include <stdatomic.h>
 #include <string.h>
 
 #include "parallel.h"
@@ -830,9 +832,15 @@ typedef struct {
     double *x;
     i64 *y, *keyframe, *e0, *tmp;
     i64 *sums;                /* rigid mode: the motion sums (3, V, n - 1), given or computed */
-    int compute_sums;         /* whether the anchor pass computes them */
+    int compute_sums;         /* whether the frames pass computes them */
     double *scratch;
     int status[MAX_THREADS];  /* per worker: 0, or 2 when a decoded index left the grid */
+    /* A rigid group split between threads (rigid_split): worker 0 takes the ranks' anchors in
+     * its pass and publishes how many ranks are anchored; the others wait for each rank's. */
+    int pipelined;
+    _Alignas(64) atomic_long anchored;  /* own cache line: the other fields are read all along */
+    atomic_int failed;
+    char pad[64 - sizeof(atomic_long) - sizeof(atomic_int)];
 } GroupJob;
 
 /* Linear modes, step 1: the spatial step of frames t0..t1-1 (Y of the motion frames). */
@@ -903,23 +911,6 @@ static void motion_sum_ranks(const Planes *s, const int *orders, Py_ssize_t r0, 
                            sums + (a * V + r) * m);
 }
 
-/* Rigid mode, frame 0 of ranks r0..r1-1: their motion sums (unless given), coefficients, then
- * E_0 = X_0 - pred_0, which reads only the keyframe and the rank's own coefficients. */
-static void rigid_anchor(void *ctx, Py_ssize_t r0, Py_ssize_t r1, int worker)
-{
-    GroupJob *j = ctx;
-    const Py_ssize_t n = j->s->n;
-    double *scratch = j->scratch + 6 * n * worker;
-    i64 *ipred = j->tmp + 9 * n * worker;
-    if (j->compute_sums) motion_sum_ranks(j->s, j->orders, r0, r1, j->sums);
-    rigid_coefficients(j->x, n, j->L, (Rigid *)j->R, r0, r1);
-    for (Py_ssize_t r = r0; r < r1; r++) {
-        const double *pred = rigid_predict(j->x, n, j->L, j->R, r, 0, 1, scratch, scratch + 3 * n, ipred);
-        for (int a = 0; a < 3; a++)
-            j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], pred ? (i64)pred[a] : ipred[a]);
-    }
-}
-
 /* The keyframe (V, 3) of a rigid group from its residuals (value r of each axis's planes) by
  * the key modes: spatial_pass for one frame, without its per-width loops (this pass is serial). */
 static void keyframe_pass(const Planes *s, const Lists *L, const int *key, i64 *kf)
@@ -985,12 +976,26 @@ static u64 place_frames(const double *pred, const i64 *sum, i64 e0, double *xr, 
     return bad;
 }
 
+#define ANCHOR_BATCH 64
+
+/* Whether rank r's anchor is ready (rigid_split): 0 when worker 0 failed, and so stopped. The
+ * wait is short (worker 0 runs ahead, its frames are fewer) unless the machine took its core:
+ * then this thread gives its own up. */
+static int wait_anchored(GroupJob *j, Py_ssize_t r)
+{
+    for (unsigned spins = 0; atomic_load_explicit(&j->anchored, memory_order_acquire) <= r; spins++) {
+        if (atomic_load_explicit(&j->failed, memory_order_acquire)) return 0;
+        if (spins > 64) sched_yield();
+    }
+    return 1;
+}
+
 /* Rigid mode, frames t0..t1-1 of every rank, level order: the predictions read those frames of
  * earlier ranks; X = pred + E_t with E_t = E_0 + the motion sum (orders 1, 2) or the sum itself
- * (order 0), checked, kept for later ranks and written out. From t0 = 0 (one thread for all
- * frames) each rank's anchor is taken on the way: its motion sums (unless given),
- * coefficients and E_0 from the prediction of frame 0, computed with the others (so no second
- * pass over the ranks, and an even frame count); from t0 >= 1, rigid_anchor took them. */
+ * (order 0), checked, kept for later ranks and written out. From t0 = 0 each rank's anchor is
+ * taken on the way: its motion sums (unless given), coefficients and E_0 from the prediction of
+ * frame 0, computed with the others (no pass over the ranks of its own); from t0 >= 1 the
+ * anchors are worker 0's (rigid_split). */
 static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
     GroupJob *j = ctx;
@@ -1001,6 +1006,7 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
     double *scratch = j->scratch + 6 * n * worker;
     i64 *ipred = j->tmp + 9 * n * worker;
     for (Py_ssize_t r = 0; r < V; r++) {
+        if (j->pipelined && !anchored && !wait_anchored(j, r)) return;
         if (anchored) {
             if (j->compute_sums) motion_sum_ranks(j->s, j->orders, r, r + 1, j->sums);
             rigid_coefficients(j->x, n, j->L, (Rigid *)j->R, r, r + 1);
@@ -1011,8 +1017,12 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
             for (Py_ssize_t i = 0; i < 3 * w; i++) converted[i] = (double)ipred[i];
             pred = converted;
         }
-        if (anchored)
+        if (anchored) {
             for (int a = 0; a < 3; a++) j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], (i64)pred[a * w]);
+            /* published every ANCHOR_BATCH ranks: each store moves the line to the other core */
+            if (j->pipelined && ((r + 1) % ANCHOR_BATCH == 0 || r + 1 == V))
+                atomic_store_explicit(&j->anchored, (long)r + 1, memory_order_release);
+        }
         float *dst = o->out + o->order[r] * 3 + first * stride;
         u64 bad = 0;
         for (int a = 0; a < 3; a++)
@@ -1021,9 +1031,24 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
                                 t1 - first, stride, o->lo[a], o->step, o->top);
         if (bad) {
             j->status[worker] = 2;
+            if (j->pipelined) atomic_store_explicit(&j->failed, 1, memory_order_release);
             return;
         }
     }
+}
+
+/* A rigid group's frames -ANCHOR_FRAMES..n-1 split evenly between threads: worker 0's slice
+ * starts at frame 0 and takes the anchors (about ANCHOR_FRAMES frames' work) on the way, the
+ * others wait for them rank by rank; so no thread makes a pass of its own over the ranks for
+ * them, and worker 0 takes fewer frames. */
+#define ANCHOR_FRAMES 4
+
+static void rigid_split(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
+{
+    if (worker == 0)
+        rigid_frames(ctx, 0, t1 > 1 ? t1 : 1, 0);
+    else if (t1 > (t0 > 1 ? t0 : 1))
+        rigid_frames(ctx, t0 > 1 ? t0 : 1, t1, worker);
 }
 
 /* A welded file's duplicates in frames t0..t1-1: each a copy of its representative's row. */
@@ -1056,11 +1081,14 @@ static int decode_group(GroupJob *j, int threads)
                 dst[a] = (float)(o->lo[a] + (double)value * o->step);
             }
         }
-        if (threads_for(threads, n - 1) == 1) {
+        const int split = threads_for(threads, n - 1);
+        if (split == 1) {
             rigid_frames(j, 0, n, 0);
         } else {
-            parallel_for(rigid_anchor, j, 0, V, threads);
-            parallel_for(rigid_frames, j, 1, n, threads);
+            j->pipelined = 1;
+            atomic_init(&j->anchored, 0);
+            atomic_init(&j->failed, 0);
+            parallel_slices(rigid_split, j, -ANCHOR_FRAMES, n, split);
         }
     } else {
         /* The spatial step on every frame (Y of the motion frames, which later ranks predict

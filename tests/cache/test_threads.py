@@ -96,12 +96,15 @@ def test_threaded_decode_equals_the_reference_on_a_real_submesh(tmp_path):
 
 
 @compiled
-def test_threaded_decoder_rejects_corrupt_residuals_as_the_serial_one_does(tmp_path):
-    # The x residual of the last frame of every rank forged to +(2^(8P-1) - 1) >= 32767 grid
-    # steps (P >= 2 planes: the seeds' keyframe residuals need them on a 16-bit grid), so the
-    # vertices past the middle of the box leave 0..65535 in that frame only. Only the thread
-    # holding the last frame meets it; every thread count must raise FormatError as the serial
-    # decoder and the NumPy path do.
+@pytest.mark.parametrize("motion_frame", [0, -1])
+def test_threaded_decoder_rejects_corrupt_residuals_as_the_serial_one_does(tmp_path, motion_frame):
+    # The x residual of the first or last motion frame of every rank forged to +(2^(8P-1) - 1)
+    # >= 32767 grid steps (P >= 2 planes: the seeds' keyframe residuals need them on a 16-bit
+    # grid), so the vertices past the middle of the box leave 0..65535 in that frame (previous
+    # frame order: and the ones after it, for the first). The last frame is met by the last
+    # thread only; the first by the thread that takes the ranks' anchors, which the others wait
+    # for (they must stop, not wait for ever). Every thread count must raise FormatError as the
+    # serial decoder and the NumPy path do.
     positions, faces = collapsed_keyframe_wave(9)
     path = tmp_path / "c.akc"
     cache.encode(path, positions, faces, keyframe_interval=0, spatial="rigid", temporal="previous", bits=16)
@@ -111,7 +114,7 @@ def test_threaded_decoder_rejects_corrupt_residuals_as_the_serial_one_does(tmp_p
     assert planes >= 2
     raw = bytearray(entropy.decompress(payload[stream_at:], 3 * planes * n * v, "test"))
     for rank in range(v):
-        at = v + rank * (n - 1) + (n - 2)  # axis x, after the V keyframe values, vertex-major motion
+        at = v + rank * (n - 1) + (n - 1 + motion_frame) % (n - 1)  # axis x, after the keyframe, vertex-major
         for plane in range(planes):
             raw[plane * n * v + at] = 0xFE if plane == 0 else 0xFF
     stream = entropy.compress(bytes(raw), 3)
