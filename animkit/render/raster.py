@@ -625,8 +625,15 @@ def _fragment_keys(tris, band, s):
     fy = np.concatenate(frag_y)
     if s.below is not None:
         fy += s.below[tri]  # rows from the plane's anchor
-    pix = s.base[tri] + fx - fy * width
-    val = s.v0[tri] + fx * s.vx[tri] + fy * s.vy[tri]
+    # (base + fx) − fy·width and (v0 + fx·vx) + fy·vy, in place with take() gathers.
+    pix = s.base.take(tri)
+    pix += fx
+    pix -= fy * width
+    val = s.v0.take(tri)
+    step = s.vx.take(tri)
+    val += np.multiply(step, fx, out=step)
+    step = s.vy.take(tri, out=step)
+    val += np.multiply(step, fy, out=step)
 
     if tris.depth == "log":
         fc = 2.0 / np.log2(tris.far + 1.0)
@@ -634,12 +641,14 @@ def _fragment_keys(tris, band, s):
         z = np.log2(np.maximum(1e-6, 1.0 + 1.0 / val)) * (fc / 2.0)
     else:
         z = val
-    z32 = np.clip(z, 0.0, 1.0).astype(np.float32)
-    bits = z32.view(np.int32).astype(np.int64)
+    z32 = np.clip(z, 0.0, 1.0, out=z).astype(np.float32)
+    key = z32.view(np.int32).astype(np.int64)
     if tris.depth == "reversed":
-        bits = 0x7FFFFFFF - bits  # GREATER: the largest depth gets the smallest key
+        np.subtract(0x7FFFFFFF, key, out=key)  # GREATER: the largest depth gets the smallest key
     # Low bits: the triangle's draw order, so equal depths keep the first drawn (GL's LESS).
-    return pix, (bits << 32) | s.draw[tri]
+    key <<= 32
+    key |= s.draw.take(tri)
+    return pix, key
 
 
 def _resolve(tris, band, zbuf, drawn):
@@ -666,14 +675,17 @@ def _resolve(tris, band, zbuf, drawn):
     rank = np.empty(int(draw.max()) + 1, dtype=np.int64)
     rank[draw] = np.arange(draw.size)
     r = rank[orig]
-    col = pixels % width - i0[r]
-    row = (hi - pixels // width) - j0s[r]
+    col = pixels % width - i0.take(r)
+    row = (hi - pixels // width) - j0s.take(r)
     persp = np.empty((3, pixels.size))
+    e, term = np.empty(pixels.size, dtype=np.int64), np.empty(pixels.size, dtype=np.int64)
     for k in range(3):
         # int64 is exact; float64 is exact while |E| < 2⁵³ (all but guard-band-sized
         # triangles, which round at 1e-16 relative: far below what the weights need).
-        e = e_exact[k][r] + col * step_x[k][r] + row * step_y[k][r]
-        persp[k] = e.astype(np.float64) * inv_w[k][r]
+        e_exact[k].take(r, out=e)
+        e += np.multiply(step_x[k].take(r, out=term), col, out=term)
+        e += np.multiply(step_y[k].take(r, out=term), row, out=term)
+        np.multiply(e, inv_w[k].take(r), out=persp[k])
     persp /= persp.sum(0)
     persp = persp.T
     if tris.clip_weights is not None:
