@@ -121,9 +121,12 @@ def _sphere_distance(center, radius, point):
 def _towards(position, p):
     """d = p_light − p, r² and l = d / r (eq. 5.10) for (3, n) points."""
     d = position.astype(p.dtype)[:, None] - p
-    r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    r2 = d[0] * d[0]
+    r2 += d[1] * d[1]
+    r2 += d[2] * d[2]
     inv_r = 1.0 / np.sqrt(r2)
-    return d * inv_r, r2
+    d *= inv_r  # in place: l = d / r
+    return d, r2
 
 
 # ---------------------------------------------------------------------------------------------

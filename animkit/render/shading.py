@@ -147,7 +147,9 @@ def shade(p, n, eye, lights, material):
     summed = np.zeros((3, m), dtype=np.float32) if model.constant_lit else out
     for light in lights:
         l, c_light = light.evaluate(p)
-        n_dot_l = l[0] * n[0] + l[1] * n[1] + l[2] * n[2]
+        n_dot_l = l[0] * n[0]
+        n_dot_l += l[1] * n[1]
+        n_dot_l += l[2] * n[2]
         weight = c_light * np.clip(n_dot_l, 0.0, 1.0)
         if model.constant_lit:
             summed += weight
