@@ -19,6 +19,31 @@ from animkit.math.mesh import vertex_normals
 from . import codec, container, predict, quantize, traversal
 from .faces import decode_faces
 
+#: Worker threads shared by every reader of the process, started once: a new thread costs
+#: 0.1-4 ms before it runs (the more so the busier the machine), as much as a small file's
+#: whole decode. "read" reads and parses groups ahead, "decode" decodes the second group of a
+#: pair; a reader waits for its own tasks when it closes.
+_WORKERS = {}
+_WORKERS_LOCK = threading.Lock()
+
+
+def _worker(name):
+    with _WORKERS_LOCK:
+        pool = _WORKERS.get(name)
+        if pool is None:
+            pool = _WORKERS[name] = ThreadPoolExecutor(1, thread_name_prefix=f"akc-{name}")
+        return pool
+
+
+def _forget_workers():
+    # A forked child has none of the parent's threads: it starts its own.
+    global _WORKERS_LOCK
+    _WORKERS.clear()
+    _WORKERS_LOCK = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_workers)
+
 
 class CacheReader:
     """``len(r)`` frames; ``r[i]`` → (V, 3), ``r[a:b]`` / ``r[[i, j]]`` → (k, V, 3) float32.
@@ -38,8 +63,6 @@ class CacheReader:
         self.path = os.fspath(path)
         self._handle = open(self.path, "rb")
         self._io = threading.Lock()  # the handle's position, shared with the prefetching thread
-        self._pool = None            # reads groups ahead
-        self._decoder = None         # decodes the second group of a pair (_group_pair)
         self._parsed = {}            # group index -> Future of its codec.ParsedGroup
         self._cached = None
         try:
@@ -173,9 +196,7 @@ class CacheReader:
         self._cached = None
         decode = functools.partial(codec.reconstruct_group, header=self.header, tables=self._tables, threads=1,
                                    normal_order=self._normal_order)
-        if self._decoder is None:
-            self._decoder = ThreadPoolExecutor(1, thread_name_prefix="akc-decode")
-        second = self._decoder.submit(decode, parsed[1], out=out_b)
+        second = _worker("decode").submit(decode, parsed[1], out=out_b)
         try:
             decode(parsed[0], out=out_a)
         finally:
@@ -195,9 +216,7 @@ class CacheReader:
         or the error it raised, which is the error a direct read would raise."""
         if self.threads < 2 or i in self._parsed or (self._cached is not None and self._cached[0] == i):
             return
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(1, thread_name_prefix="akc-read")
-        self._parsed[i] = self._pool.submit(self._parse, i)
+        self._parsed[i] = _worker("read").submit(self._parse, i)
 
     def _groups_of(self, idx):
         return np.searchsorted(self._starts, idx, side="right") - 1
@@ -280,12 +299,11 @@ class CacheReader:
             yield first, self._group(i).positions()
 
     def close(self):
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)  # it may be using the handle
-            self._pool = None
-        if self._decoder is not None:
-            self._decoder.shutdown(wait=True)
-            self._decoder = None
+        for pending in self._parsed.values():
+            pending.cancel()
+        for pending in self._parsed.values():
+            if not pending.cancelled():
+                pending.exception()  # waits: a running read may be using the handle
         self._parsed.clear()
         self._handle.close()
 
