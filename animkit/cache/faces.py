@@ -84,7 +84,8 @@ def _decode_cache_payload(payload, t, v):
     faces, code, where = cache_decode(symbols, residuals, v)
     if code:
         raise FormatError(f"FACE: corner {where} (triangle {where // 3}): {ERRORS[code]}")
-    return faces.reshape(t, 3).astype(np.int32)
+    # The same bits as astype(np.int32) (indices < V < 2^32 wrap the same way), without a copy.
+    return faces.reshape(t, 3).view(np.int32)
 
 
 def cache_encode(faces, vertex_count, *, use_native=True):

@@ -23,24 +23,32 @@
 typedef int32_t i32;
 typedef int64_t i64;
 
-/* Corner k of triangle t is named 4t + k (its triangle and position are a shift and a mask);
- * per-corner arrays have 4 slots per triangle. */
+/* Corner k of triangle t is named 4t + k (its triangle and position are a shift and a mask).
+ * Per triangle, one 32-byte record holds its corners' vertices (slots 0..2) and across each
+ * corner's edge the opposite vertex (slots 4..6): what completing a triangle reads, together. */
 #define CORNER(t, k) (4 * (t) + (k))
 #define TRI(c) ((c) >> 2)
-static const int NEXT[3] = {1, 2, 0}, PREV[3] = {2, 0, 1};
+#define VERTEX(c) ((c) + ((c) & ~3))     /* slot of corner c's vertex: 8t + k */
+#define OPPOSITE(c) (VERTEX(c) + 4)      /* slot of its opposite vertex */
+static const int NEXT[3] = {1, 2, 0};
 
-/* A corner (v, a, b) as listed under v. */
+/* A corner (v, a, b) as listed under v, and across its edge {a, b} the opposite vertex o. */
 typedef struct {
-    i32 a, b, id;
+    i32 a, b, o;
 } Corner;
+
+/* An edge {lo, hi} as listed under lo, and the corner opposite it. */
+typedef struct {
+    i32 hi, corner;
+} Edge;
 
 /* A parallelogram (a, b, c) of one vertex, in rank space. */
 typedef struct {
     i32 a, b, c;
 } Triple;
 
-/* opp[corner] when no other triangle has the corner's opposite edge; values <= OPP_GROUP name
- * the edge's group (OPP_GROUP - g) when three or more triangles share it. */
+/* An opposite vertex when no other triangle has the edge; values <= OPP_GROUP name the edge's
+ * group (OPP_GROUP - g) when three or more triangles share it. */
 #define OPP_NONE (-1)
 #define OPP_GROUP (-2)
 
@@ -50,13 +58,14 @@ typedef struct {
 
 typedef struct {
     Py_ssize_t V, T;
-    i32 *f;               /* 4T: the corners' vertices */
+    i32 *tri;             /* 8T: per triangle its vertices and opposite vertices (see VERTEX) */
     unsigned char *hits;  /* T: corners of the triangle visited so far; starts at 4 when the
                              triangle repeats a vertex, so it never reaches 3 (no parallelograms) */
     i32 *vptr;            /* corners by vertex: vc[vptr[v]..vptr[v + 1]], in triangle order */
     Corner *vc;
-    i32 *opp;             /* 4T: across the edge opposite each corner, the other triangle's
-                             opposite vertex, or OPP_NONE, or a group (non-manifold edges) */
+    i32 *vtri;            /* the triangle of each vc entry */
+    i32 *eptr;            /* edges by smaller end (distinct-corner triangles, with repeats) */
+    Edge *edges;
     i32 *gptr, *grp;      /* per group, the opposite vertices of all its triangles */
     i32 *level, *log, *order, *rank, *level_starts;
     Py_ssize_t levels;
@@ -84,17 +93,19 @@ static void shifted_prefix(i32 *ptr, Py_ssize_t n)
 static int carve(Build *b)
 {
     const size_t V = (size_t)b->V, T = (size_t)b->T, S = (V > 3 * T ? V : 3 * T) + 2;
-    const size_t ints = 4 * T + (V + 2) + 9 * T + 4 * T + 3 * T + 5 * V + 2 + (V + 1) + 6 * T + 3 * S;
-    char *p = malloc((V + 1) * sizeof(i64) + ints * sizeof(i32) + T + V + 16);
+    const size_t ints = 8 * T + 2 * (V + 2) + 9 * T + 3 * T + 6 * T + 3 * T + 5 * V + 2 + (V + 1) + 6 * T + 3 * S;
+    char *p = malloc((V + 1) * sizeof(i64) + ints * sizeof(i32) + T + V + 64);
     if (!p) return -1;
     b->block = p;
     b->par_ptr = (i64 *)p;
-    i32 *q = (i32 *)(p + (V + 1) * sizeof(i64));
+    i32 *q = (i32 *)(p + (((V + 1) * sizeof(i64) + 31) & ~(size_t)31));  /* records on 32 bytes */
 #define TAKE(field, count) (b->field = (void *)q, q += (count))
-    TAKE(f, 4 * T);
+    TAKE(tri, 8 * T);
     TAKE(vptr, V + 2);
+    TAKE(eptr, V + 2);
     TAKE(vc, 3 * 3 * T);
-    TAKE(opp, 4 * T);
+    TAKE(vtri, 3 * T);
+    TAKE(edges, 2 * 3 * T);
     TAKE(grp, 3 * T);
     TAKE(level, V);
     TAKE(log, V + 1);
@@ -112,30 +123,45 @@ static int carve(Build *b)
     return 0;
 }
 
-/* 1. Corners by vertex (a counting sort); -2 if a face index is outside 0..V-1. */
+/* 1. Corners by vertex and edges by smaller end (counting sorts); -2 if a face index is outside
+ * 0..V-1. */
 static int corners_by_vertex(Build *b, const i64 *faces)
 {
     const Py_ssize_t T = b->T, V = b->V;
-    i32 *f = b->f, *vptr = b->vptr;
+    i32 *tri = b->tri, *vptr = b->vptr, *eptr = b->eptr;
     memset(vptr, 0, (size_t)(V + 2) * sizeof(i32));
+    memset(eptr, 0, (size_t)(V + 2) * sizeof(i32));
     for (Py_ssize_t t = 0; t < T; t++) {
         const i64 x = faces[3 * t], y = faces[3 * t + 1], z = faces[3 * t + 2];
         if (((uint64_t)x >= (uint64_t)V) | ((uint64_t)y >= (uint64_t)V) | ((uint64_t)z >= (uint64_t)V)) return -2;
-        f[4 * t] = (i32)x;
-        f[4 * t + 1] = (i32)y;
-        f[4 * t + 2] = (i32)z;
-        b->hits[t] = (x != y && y != z && z != x) ? 0 : 4;
+        const int good = x != y && y != z && z != x;
+        tri[8 * t] = (i32)x;
+        tri[8 * t + 1] = (i32)y;
+        tri[8 * t + 2] = (i32)z;
+        b->hits[t] = good ? 0 : 4;
         vptr[x + 2]++;
         vptr[y + 2]++;
         vptr[z + 2]++;
+        /* the edges opposite corners 0, 1, 2 under their smaller ends (none when not good) */
+        eptr[(y < z ? y : z) + 2] += good;
+        eptr[(z < x ? z : x) + 2] += good;
+        eptr[(x < y ? x : y) + 2] += good;
     }
     shifted_prefix(vptr, V);
+    shifted_prefix(eptr, V);
     Corner *vc = b->vc;
     for (i32 t = 0; t < (i32)T; t++) {
-        const i32 x = f[4 * t], y = f[4 * t + 1], z = f[4 * t + 2];
-        vc[vptr[x + 1]++] = (Corner){y, z, CORNER(t, 0)};
-        vc[vptr[y + 1]++] = (Corner){z, x, CORNER(t, 1)};
-        vc[vptr[z + 1]++] = (Corner){x, y, CORNER(t, 2)};
+        const i32 x = tri[8 * t], y = tri[8 * t + 1], z = tri[8 * t + 2];
+        i32 e;
+        e = vptr[x + 1]++; vc[e] = (Corner){y, z, CORNER(t, 0)}; b->vtri[e] = t;
+        e = vptr[y + 1]++; vc[e] = (Corner){z, x, CORNER(t, 1)}; b->vtri[e] = t;
+        e = vptr[z + 1]++; vc[e] = (Corner){x, y, CORNER(t, 2)}; b->vtri[e] = t;
+        if (b->hits[t]) continue;
+        const i32 ends[3][2] = {{y, z}, {z, x}, {x, y}};
+        for (int k = 0; k < 3; k++) {
+            const i32 lo = ends[k][0] < ends[k][1] ? ends[k][0] : ends[k][1];
+            b->edges[eptr[lo + 1]++] = (Edge){ends[k][0] ^ ends[k][1] ^ lo, CORNER(t, k)};
+        }
     }
     return 0;
 }
@@ -159,85 +185,72 @@ static void unite(i32 *parent, i32 u, i32 w)
     else parent[u] = w;
 }
 
-/* 2. Components, and the edges of the triangles with three distinct corners with, across each,
- * the opposite corners. Visiting u = 0, 1, ... through its corners (u, a, b), the edges {u, a}
- * and {u, b} with a, b > u are new exactly when the stamp table has not seen their other end
- * since u began: each edge is named once, by its smaller end. An edge keeps its corner count
+/* 2. Edges of the triangles with three distinct corners and, across each, the opposite
+ * vertices; components. Visiting u = 0, 1, ... through the edges listed under it, an edge
+ * {u, w} is new exactly when the stamp table has not seen w since u began: each edge gets its
+ * group without sorting or searching (and without branches). A group keeps its corner count
  * and the XOR of its corners, which for the usual two corners gives either one from the other. */
 static void opposites(Build *b)
 {
     const i32 V = (i32)b->V, T = (i32)b->T;
-    const i32 *f = b->f, *vptr = b->vptr;
-    const Corner *vc = b->vc;
+    const i32 *eptr = b->eptr;
+    const Edge *edges = b->edges;
     const unsigned char *hits = b->hits;
-    i32 *stamp = b->s0, *gid = b->s1, *count = b->s2, *parent = b->level;  /* level: parents first */
-    i32 *edge_of = b->opp, *xor = b->grp;  /* opp holds edge ids first; grp is filled afterwards */
+    i32 *tri = b->tri, *stamp = b->s0, *gid = b->s1, *count = b->s2, *parent = b->level;  /* level: parents first */
+    i32 *xor = b->grp, *lo_of = b->nbr_other, *hi_of = b->nbr_other + 3 * T;  /* free until later */
     for (i32 v = 0; v < V; v++) {
         stamp[v] = -1;
+        gid[v] = 0;  /* read (and discarded) before a vertex is first stamped */
         parent[v] = v;
     }
     i32 G = 0;
-    /* Edge {u, w} (if w > u), opposite corner `across`: named if new, then counted. */
-#define EDGE(w, across)                                                                           \
-    do {                                                                                        \
-        const i32 w_ = (w), x_ = (across);                                                      \
-        if (w_ > u) {                                                                           \
-            if (stamp[w_] != u) {                                                               \
-                stamp[w_] = u;                                                                  \
-                gid[w_] = G;                                                                    \
-                count[G] = 0;                                                                   \
-                xor[G] = 0;                                                                     \
-                G++;                                                                            \
-                unite(parent, u, w_);                                                           \
-            }                                                                                   \
-            const i32 g_ = gid[w_];                                                             \
-            edge_of[x_] = g_;                                                                   \
-            count[g_]++;                                                                        \
-            xor[g_] ^= x_;                                                                      \
-        }                                                                                       \
-    } while (0)
     for (i32 u = 0; u < V; u++)
-        for (i32 e = vptr[u]; e < vptr[u + 1]; e++) {
-            const Corner c = vc[e];
-            const i32 t = TRI(c.id), k = c.id & 3;
-            if (hits[t]) {  /* a repeated corner: its edges only connect */
-                if (c.a > u) unite(parent, u, c.a);
-                if (c.b > u) unite(parent, u, c.b);
-                continue;
-            }
-            /* edge {u, a} is opposite corner PREV[k], {u, b} opposite NEXT[k] */
-            const i32 base = c.id - k;
-            EDGE(c.a, base + PREV[k]);
-            EDGE(c.b, base + NEXT[k]);
+        for (i32 e = eptr[u]; e < eptr[u + 1]; e++) {
+            const i32 w = edges[e].hi, x = edges[e].corner, fresh = stamp[w] != u;
+            const i32 g = fresh ? G : gid[w];
+            stamp[w] = u;
+            gid[w] = g;
+            const i32 n = fresh ? 0 : count[g], acc = fresh ? 0 : xor[g];
+            count[g] = n + 1;
+            xor[g] = acc ^ x;
+            lo_of[G] = u;  /* kept when the edge is new */
+            hi_of[G] = w;
+            G += fresh;
+            tri[OPPOSITE(x)] = g;  /* the group, for now */
         }
-#undef EDGE
+    for (i32 g = 0; g < G; g++) unite(parent, lo_of[g], hi_of[g]);
     int non_manifold = 0;
     for (i32 t = 0; t < T; t++) {
-        if (hits[t]) {  /* a repeated corner: in no parallelogram */
-            b->opp[CORNER(t, 0)] = b->opp[CORNER(t, 1)] = b->opp[CORNER(t, 2)] = OPP_NONE;
+        i32 *r = tri + 8 * t;
+        if (hits[t]) {  /* a repeated corner: its edges only connect, no parallelogram */
+            for (int k = 0; k < 3; k++)
+                if (r[k] != r[NEXT[k]]) unite(parent, r[k], r[NEXT[k]]);
+            r[4] = r[5] = r[6] = OPP_NONE;
             continue;
         }
         for (int k = 0; k < 3; k++) {
-            const i32 i = CORNER(t, k), g = edge_of[i], n = count[g];
+            const i32 i = CORNER(t, k), g = r[4 + k], n = count[g];
             non_manifold |= n > 2;
-            b->opp[i] = n == 2 ? f[xor[g] ^ i] : n == 1 ? OPP_NONE : OPP_GROUP - g;
+            r[4 + k] = n == 2 ? tri[VERTEX(xor[g] ^ i)] : n == 1 ? OPP_NONE : OPP_GROUP - g;
         }
     }
+    /* Each corner entry gets its opposite vertex (the lists read it with the corner). */
+    for (Py_ssize_t e = 0; e < 3 * (Py_ssize_t)T; e++) b->vc[e].o = tri[OPPOSITE(b->vc[e].o)];
     if (!non_manifold) return;
     /* Edges of three or more triangles: their opposite vertices by edge (CSR in gptr = s2). */
     i32 *gptr = b->s2;
     memset(gptr, 0, (size_t)(G + 2) * sizeof(i32));
     for (i32 t = 0; t < T; t++)
-        for (int k = 0; k < 3 && !hits[t]; k++)
-            if (b->opp[CORNER(t, k)] <= OPP_GROUP) gptr[OPP_GROUP - b->opp[CORNER(t, k)] + 2]++;
+        for (int k = 0; k < 3; k++)
+            if (tri[8 * t + 4 + k] <= OPP_GROUP) gptr[OPP_GROUP - tri[8 * t + 4 + k] + 2]++;
     shifted_prefix(gptr, G);
     for (i32 t = 0; t < T; t++)
-        for (int k = 0; k < 3 && !hits[t]; k++)
-            if (b->opp[CORNER(t, k)] <= OPP_GROUP) b->grp[gptr[OPP_GROUP - b->opp[CORNER(t, k)] + 1]++] = f[CORNER(t, k)];
+        for (int k = 0; k < 3; k++)
+            if (tri[8 * t + 4 + k] <= OPP_GROUP) b->grp[gptr[OPP_GROUP - tri[8 * t + 4 + k] + 1]++] = tri[8 * t + k];
     b->gptr = gptr;
 }
 
-/* The vertices opposite corner i's edge in the other triangles of a non-manifold edge. */
+/* The vertices opposite an edge in all the triangles of a non-manifold edge (group o). */
 #define FOR_GROUP(b, o, w, body)                                                                  \
     do {                                                                                        \
         const i32 g_ = OPP_GROUP - (o);                                                         \
@@ -268,7 +281,7 @@ static void opposites(Build *b)
 static int levels(Build *b)
 {
     const i32 V = (i32)b->V;
-    const i32 *f = b->f, *vptr = b->vptr, *opp = b->opp;
+    const i32 *tri = b->tri, *vptr = b->vptr, *vtri = b->vtri;
     const Corner *vc = b->vc;
     i32 *level = b->level, *log = b->log;
     unsigned char *flags = b->flags, *hits = b->hits;
@@ -285,10 +298,11 @@ static int levels(Build *b)
         for (i32 i = cur; i < top; i++) {
             const i32 u = log[i];
             for (i32 e = vptr[u]; e < vptr[u + 1]; e++) {
-                const i32 t = TRI(vc[e].id);
+                const i32 t = vtri[e];
                 if (++hits[t] != 3) continue;
+                const i32 *r = tri + 8 * t;
                 for (int k = 0; k < 3; k++) {
-                    const i32 o = opp[CORNER(t, k)], c = f[CORNER(t, k)];
+                    const i32 o = r[4 + k], c = r[k];
                     if (o >= 0) OFFER(o, o != c);
                     else if (o <= OPP_GROUP) FOR_GROUP(b, o, w, OFFER(w, w != c));
                 }
@@ -398,9 +412,8 @@ static int reserve(Build *b, Py_ssize_t more)
 static int predictor_lists(Build *b)
 {
     const i32 V = (i32)b->V;
-    const i32 *vptr = b->vptr, *opp = b->opp, *level = b->level, *rank = b->rank, *order = b->order;
+    const i32 *vptr = b->vptr, *level = b->level, *rank = b->rank, *order = b->order;
     const Corner *vc = b->vc;
-    const unsigned char *hits = b->hits;
     i32 *other = b->nbr_other, *stamp = b->s0, *nbr_ptr = b->nbr_ptr, nc = 0;
     i64 *par_ptr = b->par_ptr;
     Py_ssize_t pc = 0;  /* b->par_count, kept in a register: stores through pointers may alias b */
@@ -425,8 +438,7 @@ static int predictor_lists(Build *b)
             stamp[c.b] = take_b ? r : sb;
             other[nc] = rb;
             nc += take_b;
-            const i32 ab = (la < lv) & (lb < lv) & (hits[TRI(c.id)] <= 3);  /* distinct corners only */
-            const i32 o = opp[c.id];
+            const i32 ab = (la < lv) & (lb < lv), o = c.o;  /* o < 0 for a repeated corner */
             if (o >= 0) {
                 const Triple q = {ra, rb, rank[o]};
                 par[pc] = q;
