@@ -421,17 +421,18 @@ class _Boxes:
 def _boxes(tris, band, ids):
     width, lo, hi = tris.width, band.lo, band.hi
     b = _Boxes()
-    X0, X1, X2 = b.X = [tris.X[c] for c in ids]
-    Y0, Y1, Y2 = b.Y = [tris.Y[c] for c in ids]
+    X0, X1, X2 = b.X = [tris.X.take(c) for c in ids]  # take(): faster than [] for 1-D gathers
+    Y0, Y1, Y2 = b.Y = [tris.Y.take(c) for c in ids]
     b.area = np.multiply(X1 - X0, Y2 - Y0, dtype=np.int64) - np.multiply(X2 - X0, Y1 - Y0, dtype=np.int64)
     # Counter-clockwise in window coordinates (y up) is front-facing (GL_CCW).
     keep = b.area > 0 if tris.cull_backfaces else b.area != 0
     # Bounding box of the pixel centres (256 i + 128) the triangle can cover, then clamped to
     # the screen (i0, j0s: where the planes are anchored) and to the band.
-    ib0 = (np.minimum(np.minimum(X0, X1), X2) - HALF + ONE - 1) // ONE
-    ib1 = (np.maximum(np.maximum(X0, X1), X2) - HALF) // ONE
-    jb0 = (np.minimum(np.minimum(Y0, Y1), Y2) - HALF + ONE - 1) // ONE
-    jb1 = (np.maximum(np.maximum(Y0, Y1), Y2) - HALF) // ONE
+    # (The arithmetic shift is the floor division by ONE = 2⁸, negative values included.)
+    ib0 = (np.minimum(np.minimum(X0, X1), X2) - HALF + ONE - 1) >> SUBPIXEL_BITS
+    ib1 = (np.maximum(np.maximum(X0, X1), X2) - HALF) >> SUBPIXEL_BITS
+    jb0 = (np.minimum(np.minimum(Y0, Y1), Y2) - HALF + ONE - 1) >> SUBPIXEL_BITS
+    jb1 = (np.maximum(np.maximum(Y0, Y1), Y2) - HALF) >> SUBPIXEL_BITS
     # Boxes under TILE pixels before any clamping keep every edge function within int32
     # (|E| ≤ 2 ((TILE + 1)·256)² < 2³¹); a box the screen or band clamped small can still
     # belong to a large triangle, whose edge functions need int64 (the tiled path).
@@ -555,12 +556,12 @@ def _setup(tris, band, box, ids, subset):
     s.counts = counts if not promote.size else np.bincount(key, minlength=n_bins * n_bins)
     s.needs_box = np.bincount(key, weights=box.clamped[subset], minlength=n_bins * n_bins) > 0
     s.draw = sel if band.triangles is None else band.triangles[sel]  # index in draw order
-    ids = [c[sel] for c in ids]
-    X = [a[sel] for a in box.X]
-    Y = [a[sel] for a in box.Y]
-    value = [tris.value[c] for c in ids]
-    s.inv_w = [tris.inv_w[c] for c in ids]
-    area, s.i0, j0, s.j0s, s.nx, s.ny = (a[sel] for a in (box.area, box.i0, box.j0, box.j0s, box.nx, box.ny))
+    ids = [c.take(sel) for c in ids]
+    X = [a.take(sel) for a in box.X]
+    Y = [a.take(sel) for a in box.Y]
+    value = [tris.value.take(c) for c in ids]
+    s.inv_w = [tris.inv_w.take(c) for c in ids]
+    area, s.i0, j0, s.j0s, s.nx, s.ny = (a.take(sel) for a in (box.area, box.i0, box.j0, box.j0s, box.nx, box.ny))
     # Rows the band cut off the bottom of the box (all zero when the band is the screen).
     s.below = j0 - s.j0s if lo > 0 else None
     # A clockwise (back-facing) triangle has all edge functions negative inside: reversing its
