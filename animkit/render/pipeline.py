@@ -175,14 +175,14 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
     parallel = threads > 1 and f.shape[0] + width * height // 4 >= _MIN_PARALLEL_WORK
     surface_args = (v64, f, normals, model, view, lights, material, shading)
     # What shading reads does not depend on the raster setup: with threads, made meanwhile.
-    pending = _pool(1).submit(_Surface, *surface_args) if parallel else None
+    # It is used only once a pixel is covered (a degenerate model matrix draws nothing and
+    # must not fail for want of a normal matrix).
+    if parallel:
+        surface = _Once(_pool(1).submit(_Surface, *surface_args).result)
+    else:
+        surface = _Once(lambda: _Surface(*surface_args))
     tris = raster.prepare(clip, f, width, height, zero_to_one=zero_to_one, depth=depth, far=far,
                           cull_backfaces=cull_backfaces, pool=_pool(1) if parallel else None)
-    surface = pending.result() if pending is not None else None
-    if not tris.count:
-        surface = None  # nothing to shade
-    elif surface is None:
-        surface = _Surface(*surface_args)
 
     color = np.empty((height * width, 3), dtype=np.float32)
     depth_img = np.empty(height * width, dtype=np.float32)
@@ -197,7 +197,7 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
         depth_img[rows] = 0.0 if depth == "reversed" else 1.0
         tri_img[rows] = -1
         mask[rows] = False
-        if surface is None:
+        if not tris.count:
             return
         frags = raster.rasterize_band(tris, band)
         if frags.pixels.size == 0:
@@ -205,7 +205,7 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
         depth_img[frags.pixels] = frags.depth
         tri_img[frags.pixels] = frags.triangle
         mask[frags.pixels] = True
-        shaded = surface.shade(frags)
+        shaded = surface.get().shade(frags)
         flat, at = color.reshape(-1), frags.pixels * 3
         for c in range(3):  # three 1-D scatters: faster than one (n, 3) row scatter
             flat[at + c] = shaded[c]
@@ -249,6 +249,19 @@ def _run(fn, items):
     finally:
         for future in futures:
             future.result()
+
+
+class _Once:
+    """A value made on first use, once, whichever band asks first."""
+
+    def __init__(self, make):
+        self._make, self._lock, self._value = make, threading.Lock(), None
+
+    def get(self):
+        with self._lock:
+            if self._value is None:
+                self._value = self._make()
+            return self._value
 
 
 class _Surface:

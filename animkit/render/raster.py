@@ -329,7 +329,7 @@ def split_rows(tris, n):
     """``n`` bands of rows with about as many triangles each (a triangle spanning two bands is
     drawn in both, clamped to each). Bands come top of the image first."""
     height = tris.height
-    n = max(1, min(int(n), height))
+    n = max(1, min(int(n), height // 8))  # bands of 8 rows at least
     if n == 1 or tris.count == 0:
         return [Band(0, height - 1)]
     # The row of the centre at or below each vertex: a triangle's rows lie between its

@@ -185,3 +185,28 @@ def test_preview_passes_threads_through(always_split):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(InputError, match="threads"):
         render_preview(verts, faces, width=8, height=8, threads=0)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_flattening_model_matrix_draws_the_background_without_error(always_split, threads):
+    # diag(1, 1, 0) squashes a tilted square into a line seen edge-on: nothing is covered, so
+    # no normal matrix (singular here) is ever needed.
+    verts = np.array([[-1, -1, -1], [1, -1, 1], [1, 1, 1], [-1, 1, -1]], np.float32)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    view = pr.look_at((3.0, 0.0, 0.0), (0, 0, 0), (0, 1, 0))
+    res = render(verts, faces, view=view, projection=pr.perspective(np.radians(45), 1.0, 0.1, 10.0),
+                 lights=[KEY], material=Material(), width=32, height=32, model=np.diag([1.0, 1.0, 0.0, 1.0]),
+                 background=(0.1, 0.2, 0.3), threads=threads)
+    assert not res.mask.any()
+    np.testing.assert_array_equal(res.color, np.broadcast_to(np.float32([0.1, 0.2, 0.3]), (32, 32, 3)))
+
+
+def test_huge_thread_counts_are_capped_by_the_rows(spot, always_split):
+    kwargs, _ = reference_scene(64)
+    a = render(spot["positions"], spot["faces"], model=spot["model"], threads=10 ** 6, **kwargs)
+    b = render(spot["positions"], spot["faces"], model=spot["model"], threads=1, **kwargs)
+    _assert_same(a, b)
+    # Bands of at least 8 rows: a 64-row image is split 8 ways at most, whatever was asked.
+    clip = np.array([[-1.0, -1.0, 0.0, 1.0], [1.0, -1.0, 0.0, 1.0], [0.0, 1.0, 0.0, 1.0]])
+    tris = raster.prepare(clip, [(0, 1, 2)], 64, 64)
+    assert len(raster.split_rows(tris, 10 ** 6)) <= 8
