@@ -837,10 +837,11 @@ typedef struct {
     int status[MAX_THREADS];  /* per worker: 0, or 2 when a decoded index left the grid */
     /* A rigid group split between threads (rigid_split): worker 0 takes the ranks' anchors in
      * its pass and publishes how many ranks are anchored; the others wait for each rank's. */
-    int pipelined;
+    int pipelined, split;     /* rigid_split's thread count */
     _Alignas(64) atomic_long anchored;  /* own cache line: the other fields are read all along */
     atomic_int failed;
     char pad[64 - sizeof(atomic_long) - sizeof(atomic_int)];
+    atomic_int claimed[MAX_THREADS];    /* rigid_split: whether a slice's frames are taken */
 } GroupJob;
 
 /* Linear modes, step 1: the spatial step of frames t0..t1-1 (Y of the motion frames). */
@@ -1040,15 +1041,28 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 /* A rigid group's frames -ANCHOR_FRAMES..n-1 split evenly between threads: worker 0's slice
  * starts at frame 0 and takes the anchors (about ANCHOR_FRAMES frames' work) on the way, the
  * others wait for them rank by rank; so no thread makes a pass of its own over the ranks for
- * them, and worker 0 takes fewer frames. */
+ * them, and worker 0 takes fewer frames. A slice whose thread has not started when worker 0
+ * is done (a new thread may wait milliseconds for a core on a busy machine) is worker 0's too,
+ * with that worker's buffers: whoever claims it first decodes it. */
 #define ANCHOR_FRAMES 4
+static void rigid_slice(GroupJob *j, Py_ssize_t t0, Py_ssize_t t1, int worker)
+{
+    if (worker == 0)
+        rigid_frames(j, 0, t1 > 1 ? t1 : 1, 0);
+    else if (t1 > (t0 > 1 ? t0 : 1))
+        rigid_frames(j, t0 > 1 ? t0 : 1, t1, worker);
+}
 
 static void rigid_split(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
-    if (worker == 0)
-        rigid_frames(ctx, 0, t1 > 1 ? t1 : 1, 0);
-    else if (t1 > (t0 > 1 ? t0 : 1))
-        rigid_frames(ctx, t0 > 1 ? t0 : 1, t1, worker);
+    GroupJob *j = ctx;
+    if (atomic_exchange(&j->claimed[worker], 1)) return;
+    rigid_slice(j, t0, t1, worker);
+    if (worker != 0) return;
+    const Py_ssize_t lo = -ANCHOR_FRAMES, hi = j->s->n;
+    for (int k = 1; k < j->split; k++)
+        if (!atomic_exchange(&j->claimed[k], 1))
+            rigid_slice(j, lo + (hi - lo) * k / j->split, lo + (hi - lo) * (k + 1) / j->split, k);
 }
 
 /* A welded file's duplicates in frames t0..t1-1: each a copy of its representative's row. */
@@ -1086,8 +1100,10 @@ static int decode_group(GroupJob *j, int threads)
             rigid_frames(j, 0, n, 0);
         } else {
             j->pipelined = 1;
+            j->split = split;
             atomic_init(&j->anchored, 0);
             atomic_init(&j->failed, 0);
+            for (int k = 0; k < split; k++) atomic_init(&j->claimed[k], 0);
             parallel_slices(rigid_split, j, -ANCHOR_FRAMES, n, split);
         }
     } else {
