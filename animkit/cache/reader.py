@@ -199,10 +199,14 @@ class CacheReader:
         second = _worker("decode").submit(decode, parsed[1], out=out_b)
         try:
             decode(parsed[0], out=out_a)
-        finally:
-            error = second.exception()  # waits: the worker must be done with out_b either way
-        if error is not None:
-            raise error
+        except BaseException:
+            if not second.cancel():
+                second.exception()  # waits: the worker must be done with out_b
+            raise
+        if second.cancel():  # the worker has not started it (a busy machine): this thread does
+            decode(parsed[1], out=out_b)
+        elif second.exception() is not None:
+            raise second.exception()
 
     def _parse(self, i):
         """Group i's chunk read, CRC-checked, parsed and decompressed (no traversal needed)."""
