@@ -128,7 +128,10 @@ static int carve(Build *b)
 static int corners_by_vertex(Build *b, const i64 *faces)
 {
     const Py_ssize_t T = b->T, V = b->V;
-    i32 *tri = b->tri, *vptr = b->vptr, *eptr = b->eptr;
+    /* every array through a local: with -fno-strict-aliasing a store may alias *b */
+    i32 *tri = b->tri, *vptr = b->vptr, *eptr = b->eptr, *vtri = b->vtri;
+    unsigned char *hits = b->hits;
+    Edge *edges = b->edges;
     memset(vptr, 0, (size_t)(V + 2) * sizeof(i32));
     memset(eptr, 0, (size_t)(V + 2) * sizeof(i32));
     for (Py_ssize_t t = 0; t < T; t++) {
@@ -138,7 +141,7 @@ static int corners_by_vertex(Build *b, const i64 *faces)
         tri[8 * t] = (i32)x;
         tri[8 * t + 1] = (i32)y;
         tri[8 * t + 2] = (i32)z;
-        b->hits[t] = good ? 0 : 4;
+        hits[t] = good ? 0 : 4;
         vptr[x + 2]++;
         vptr[y + 2]++;
         vptr[z + 2]++;
@@ -153,14 +156,14 @@ static int corners_by_vertex(Build *b, const i64 *faces)
     for (i32 t = 0; t < (i32)T; t++) {
         const i32 x = tri[8 * t], y = tri[8 * t + 1], z = tri[8 * t + 2];
         i32 e;
-        e = vptr[x + 1]++; vc[e] = (Corner){y, z, CORNER(t, 0)}; b->vtri[e] = t;
-        e = vptr[y + 1]++; vc[e] = (Corner){z, x, CORNER(t, 1)}; b->vtri[e] = t;
-        e = vptr[z + 1]++; vc[e] = (Corner){x, y, CORNER(t, 2)}; b->vtri[e] = t;
-        if (b->hits[t]) continue;
+        e = vptr[x + 1]++; vc[e] = (Corner){y, z, CORNER(t, 0)}; vtri[e] = t;
+        e = vptr[y + 1]++; vc[e] = (Corner){z, x, CORNER(t, 1)}; vtri[e] = t;
+        e = vptr[z + 1]++; vc[e] = (Corner){x, y, CORNER(t, 2)}; vtri[e] = t;
+        if (hits[t]) continue;
         const i32 ends[3][2] = {{y, z}, {z, x}, {x, y}};
         for (int k = 0; k < 3; k++) {
             const i32 lo = ends[k][0] < ends[k][1] ? ends[k][0] : ends[k][1];
-            b->edges[eptr[lo + 1]++] = (Edge){ends[k][0] ^ ends[k][1] ^ lo, CORNER(t, k)};
+            edges[eptr[lo + 1]++] = (Edge){ends[k][0] ^ ends[k][1] ^ lo, CORNER(t, k)};
         }
     }
     return 0;
@@ -235,7 +238,8 @@ static void opposites(Build *b)
         }
     }
     /* Each corner entry gets its opposite vertex (the lists read it with the corner). */
-    for (Py_ssize_t e = 0; e < 3 * (Py_ssize_t)T; e++) b->vc[e].o = tri[OPPOSITE(b->vc[e].o)];
+    Corner *vc = b->vc;
+    for (Py_ssize_t e = 0; e < 3 * (Py_ssize_t)T; e++) vc[e].o = tri[OPPOSITE(vc[e].o)];
     if (!non_manifold) return;
     /* Edges of three or more triangles: their opposite vertices by edge (CSR in gptr = s2). */
     i32 *gptr = b->s2;
@@ -246,7 +250,7 @@ static void opposites(Build *b)
     shifted_prefix(gptr, G);
     for (i32 t = 0; t < T; t++)
         for (int k = 0; k < 3; k++)
-            if (tri[8 * t + 4 + k] <= OPP_GROUP) b->grp[gptr[OPP_GROUP - tri[8 * t + 4 + k] + 1]++] = tri[8 * t + k];
+            if (tri[8 * t + 4 + k] <= OPP_GROUP) xor[gptr[OPP_GROUP - tri[8 * t + 4 + k] + 1]++] = tri[8 * t + k];
     b->gptr = gptr;
 }
 

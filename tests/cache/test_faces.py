@@ -219,3 +219,57 @@ def test_files_are_written_as_version_2(tmp_path):
     with cache.CacheReader(tmp_path / "a.akc") as reader:
         assert reader.header.version == (2, 0) == VERSION
         np.testing.assert_array_equal(reader.faces, faces)
+
+
+def fan_then_revisits(spokes):
+    """A fan of `spokes` triangles around vertex 0, then triangles going back to its earlier
+    spokes: vertex 0's adjacency outgrows the 16-entry window, so near(0) must forget old spokes."""
+    fan = [[0, i, i + 1] for i in range(1, spokes + 1)]
+    back = [[0, spokes + 1 - i, 1 + (7 * i) % spokes] for i in range(spokes)]
+    return np.array(fan + back, np.int64), spokes + 2
+
+
+@pytest.mark.parametrize("use_native", PATHS)
+@pytest.mark.parametrize("spokes", [7, 8, 9, 17, 40])
+def test_neighbour_window_past_sixteen_entries_round_trips(use_native, spokes):
+    faces, v = fan_then_revisits(spokes)
+    np.testing.assert_array_equal(round_trip(faces, v, use_native), faces)
+
+
+@needs_native
+@pytest.mark.parametrize("spokes", [9, 17, 40])
+def test_kernel_equals_twin_on_every_neighbour_symbol_after_the_window_wraps(spokes):
+    # After the fan, corner 1 of a triangle (0, x, .) may name any of near(0)'s 16 slots: the
+    # kernel's ring must hold exactly the twin's last 16 entries, deduplicated newest first.
+    faces, v = fan_then_revisits(spokes)
+    symbols, residuals = F.cache_encode(faces[:spokes], v)
+    for slot in range(F.WINDOW):
+        probe = np.concatenate([symbols, [3, F.SYM_NEAR_PREV + slot, 0]]).astype(np.uint8)  # cache[2] = 0
+        ours = F.cache_decode(probe, residuals, v + 1)
+        twin = F.cache_decode(probe, residuals, v + 1, use_native=False)
+        assert ours[1:] == twin[1:]
+        stop = probe.size if ours[1] == 0 else ours[2]
+        np.testing.assert_array_equal(ours[0][:stop], twin[0][:stop])
+
+
+@needs_native
+@pytest.mark.parametrize("name", ["horse_gallop.npz", "samba.npz"])
+def test_kernel_equals_twin_on_the_shared_meshes(name):
+    # The first 3000 triangles: every symbol kind occurs (see the round trip above for all).
+    faces = np.load(shared_file("caches", name))["faces"][:3000].astype(np.int64)
+    v = int(faces.max()) + 1
+    ours, twin = F.cache_encode(faces, v), F.cache_encode(faces, v, use_native=False)
+    np.testing.assert_array_equal(ours[0], twin[0])
+    np.testing.assert_array_equal(ours[1], twin[1])
+    assert len(set(ours[0].tolist()) & {F.SYM_NEW, F.SYM_CACHE, F.SYM_NEAR_PREV, F.SYM_EXPLICIT}) == 4
+    decoded, twin_decoded = F.cache_decode(*ours, v), F.cache_decode(*ours, v, use_native=False)
+    assert decoded[1:] == twin_decoded[1:] == (0, -1)
+    np.testing.assert_array_equal(decoded[0], twin_decoded[0])
+
+
+def test_decoded_faces_are_a_writable_int32_array():
+    _, faces = grid_mesh(4)
+    out = F.decode_faces(F.encode_faces(faces, 3), header(len(faces), 16))
+    assert out.dtype == np.int32 and out.shape == (len(faces), 3)
+    assert out.flags.c_contiguous and out.flags.writeable
+    np.testing.assert_array_equal(out, faces)
