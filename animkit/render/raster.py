@@ -29,6 +29,7 @@ What it reproduces (and why each choice):
 """
 
 import dataclasses
+import sys
 
 import numpy as np
 
@@ -410,6 +411,7 @@ def rasterize_band(tris, band):
 
 #: The hierarchical z test's window (pixels per axis); smaller boxes are tested.
 _HIZ = 4
+_HIGH_WORD = 1 if sys.byteorder == "little" else 0  # of an int64 seen as two int32
 #: Fewer back faces than this are drawn without the test (it would cost more than it saves).
 _HIZ_MIN_BACK = 2000
 
@@ -484,14 +486,15 @@ def _occluded(tris, band, box, ids, zbuf, cand):
         bound = np.maximum(far_end, 0.0).astype(np.float32).view(np.int32)
     # Largest key depth over each _HIZ² window (band rows top down, as zbuf), by two doublings
     # per axis; windows are anchored so they stay inside the band.
-    top = (zbuf >> 32).astype(np.int32).reshape(rows, width)
+    # The keys' high 32-bit words, read in place (zbuf >> 32 without the two passes).
+    top = zbuf.view(np.int32).reshape(rows, width, 2)[:, :, _HIGH_WORD]
     for step in (1, 2):
         top = np.maximum(top[:-step], top[step:])
     for step in (1, 2):
         top = np.maximum(top[:, :-step], top[:, step:])
     row0 = np.minimum(band.hi - (box.j0[cand] + box.ny[cand] - 1), rows - s)
     col0 = np.minimum(box.i0[cand], width - s)
-    hidden = (far_end > 0.0) & (bound > top[row0, col0])
+    hidden = (far_end > 0.0) & (bound > top.reshape(-1).take(row0 * top.shape[1] + col0))
     out = np.zeros(fits.size, dtype=bool)
     out[np.flatnonzero(fits)[hidden]] = True
     return out
