@@ -290,8 +290,11 @@ def decode_group(payload, header, tables, expected_first, expected_count, *, thr
                              threads=threads, normal_order=normal_order)
 
 
-def parse_group(payload, header, expected_first, expected_count):
-    """The first half of decode_group: header fields checked, streams decompressed (ParsedGroup)."""
+def parse_group(payload, header, expected_first, expected_count, *, motion_sums=True):
+    """The first half of decode_group: header fields checked, streams decompressed (ParsedGroup).
+    ``motion_sums``: also take a rigid group's motion sums for the compiled decoder, which then
+    splits that work with its threads when it splits the group's frames (False: a group decoded
+    on one thread, which takes each rank's sums as it decodes it, in its caches)."""
     what = f"GRUP at frame {expected_first}"
     if len(payload) < GROUP_HEAD.size:
         raise FormatError(f"{what}: chunk too short")
@@ -330,7 +333,7 @@ def parse_group(payload, header, expected_first, expected_count):
         raise FormatError(f"{what}: {len(payload) - at} unexpected bytes after the streams")
     sizes["group header"] = GROUP_HEAD.size
     sums = None
-    if _native is not None and n > 1 and spatial[0] == predict.SPATIAL_RIGID:
+    if motion_sums and _native is not None and n > 1 and spatial[0] == predict.SPATIAL_RIGID:
         sums = np.empty((3, v, n - 1), dtype=np.int64)
         _native.motion_sums(raw, planes, n, orders, sums)
     return ParsedGroup(first, n, GroupChoice(key, tuple(orders), tuple(spatial)), planes, raw, normals, sizes, sums)

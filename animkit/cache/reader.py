@@ -75,8 +75,9 @@ class CacheReader:
             if prefetch is not None:
                 # The first two groups read: the traversal takes long enough to parse both, so
                 # the first decode does not share the cores with the second group's parse.
-                for g in np.unique(self._groups_of(self._frames_index(prefetch)))[:2]:
-                    self._prefetch(int(g))
+                touched = np.unique(self._groups_of(self._frames_index(prefetch)))
+                for g in touched[:2]:
+                    self._prefetch(int(g), split=touched.size == 1)
             self.faces = decode_faces(self._layout.faces_payload, h)
             self._tables = predict.SpatialTables(traversal.build(self.faces, h.vertex_count) if h.weld is None else
                                                  traversal.build(h.weld.coded_faces(self.faces), h.weld.coded_count))
@@ -191,8 +192,8 @@ class CacheReader:
         (and which waits for the slower one at every step when the machine is busy)."""
         pending = [self._parsed.pop(i, None) for i in (a, b)]
         if then is not None:
-            self._prefetch(then)
-        parsed = [p.result() if p is not None else self._parse(i) for p, i in zip(pending, (a, b))]
+            self._prefetch(then, split=False)
+        parsed = [p.result() if p is not None else self._parse(i, split=False) for p, i in zip(pending, (a, b))]
         self._cached = None
         decode = functools.partial(codec.reconstruct_group, header=self.header, tables=self._tables, threads=1,
                                    normal_order=self._normal_order)
@@ -208,19 +209,21 @@ class CacheReader:
         elif second.exception() is not None:
             raise second.exception()
 
-    def _parse(self, i):
-        """Group i's chunk read, CRC-checked, parsed and decompressed (no traversal needed)."""
+    def _parse(self, i, split=None):
+        """Group i's chunk read, CRC-checked, parsed and decompressed (no traversal needed);
+        ``split``: whether its frames will be split between threads (None: when threads > 1)."""
         offset, first, count = self._layout.groups[i]
         with self._io:
             payload, _ = container.read_chunk(self._handle, offset, self._file_size, b"GRUP")
-        return codec.parse_group(payload, self.header, first, count)
+        return codec.parse_group(payload, self.header, first, count,
+                                 motion_sums=self.threads > 1 if split is None else split)
 
-    def _prefetch(self, i):
-        """Start _parse(i) on the worker thread (threads > 1 only); _group(i) takes its result,
-        or the error it raised, which is the error a direct read would raise."""
+    def _prefetch(self, i, split=None):
+        """Start _parse(i, split) on the worker thread (threads > 1 only); _group(i) takes its
+        result, or the error it raised, which is the error a direct read would raise."""
         if self.threads < 2 or i in self._parsed or (self._cached is not None and self._cached[0] == i):
             return
-        self._parsed[i] = _worker("read").submit(self._parse, i)
+        self._parsed[i] = _worker("read").submit(self._parse, i, split)
 
     def _groups_of(self, idx):
         return np.searchsorted(self._starts, idx, side="right") - 1

@@ -1006,12 +1006,21 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
     const Py_ssize_t first = anchored ? 1 : t0;  /* the first frame placed */
     double *scratch = j->scratch + 6 * n * worker;
     i64 *ipred = j->tmp + 9 * n * worker;
+    /* Motion sums computed here by one thread stay rank-sized (3 (n - 1), next to ipred); with
+     * several threads worker 0 writes them to j->sums for the others. */
+    const int own_sums = anchored && j->compute_sums && !j->pipelined;
+    i64 *rank_sums = j->tmp + 9 * n * worker + 3 * n;
     for (Py_ssize_t r = 0; r < V; r++) {
         if (j->pipelined && !anchored && !wait_anchored(j, r)) return;
-        if (anchored) {
-            if (j->compute_sums) motion_sum_ranks(j->s, j->orders, r, r + 1, j->sums);
-            rigid_coefficients(j->x, n, j->L, (Rigid *)j->R, r, r + 1);
+        if (own_sums) {
+            const Planes *ps = j->s;
+            for (int a = 0; a < 3; a++)
+                motion_row_any(ps->raw + (Py_ssize_t)a * ps->P * ps->N + V + r * (n - 1), ps->N, ps->P, j->orders[a],
+                               n - 1, rank_sums + a * (n - 1));
+        } else if (anchored && j->compute_sums) {
+            motion_sum_ranks(j->s, j->orders, r, r + 1, j->sums);
         }
+        if (anchored) rigid_coefficients(j->x, n, j->L, (Rigid *)j->R, r, r + 1);
         const double *pred = rigid_predict(j->x, n, j->L, j->R, r, t0, t1, scratch, scratch + 3 * n, ipred);
         if (!pred) {  /* no usable triangle (rare): the int64 predictions as binary64 (grid-sized) */
             double *converted = scratch + 3 * n;
@@ -1027,7 +1036,8 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
         float *dst = o->out + o->order[r] * 3 + first * stride;
         u64 bad = 0;
         for (int a = 0; a < 3; a++)
-            bad |= place_frames(pred + a * w + first - t0, j->sums + (a * V + r) * (n - 1) + first - 1,
+            bad |= place_frames(pred + a * w + first - t0,
+                                (own_sums ? rank_sums + a * (n - 1) : j->sums + (a * V + r) * (n - 1)) + first - 1,
                                 j->orders[a] ? j->e0[3 * r + a] : 0, XAT(j->x, n, r, a) + first, dst + a,
                                 t1 - first, stride, o->lo[a], o->step, o->top);
         if (bad) {
@@ -1189,7 +1199,8 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
     threads = threads_for(threads, MAX_THREADS);
     /* x (or y) (V, n, 3), then the keyframe and E_0 (V, 3) each, then the rigid mode's motion
      * sums (3, V, n - 1) when they are not given */
-    const size_t sums_size = rigid && !given.buf ? (size_t)V * (n - 1) * 3 : 0;
+    /* (one thread keeps each rank's sums in its own buffer while it decodes that rank) */
+    const size_t sums_size = rigid && !given.buf && threads_for(threads, n - 1) > 1 ? (size_t)V * (n - 1) * 3 : 0;
     work = work_take(((size_t)V * (n + 2) * 3 + sums_size) * sizeof(i64));
     tmp = malloc((size_t)threads * 3 * n * 3 * sizeof(i64));
     scratch = malloc((size_t)threads * 6 * n * sizeof(double));

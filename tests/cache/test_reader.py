@@ -27,9 +27,9 @@ def count_group_decodes(monkeypatch):
     calls = []
     original = codec.parse_group
 
-    def counting(payload, header, first, count):
+    def counting(payload, header, first, count, **options):
         calls.append(first)
-        return original(payload, header, first, count)
+        return original(payload, header, first, count, **options)
 
     monkeypatch.setattr(codec, "parse_group", counting)
     return calls
