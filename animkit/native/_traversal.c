@@ -141,6 +141,7 @@ static int corners_by_vertex(Build *b, const i64 *faces)
         tri[8 * t] = (i32)x;
         tri[8 * t + 1] = (i32)y;
         tri[8 * t + 2] = (i32)z;
+        tri[8 * t + 4] = tri[8 * t + 5] = tri[8 * t + 6] = OPP_NONE;  /* good ones get their edge */
         hits[t] = good ? 0 : 4;
         vptr[x + 2]++;
         vptr[y + 2]++;
@@ -222,24 +223,26 @@ static void opposites(Build *b)
             tri[OPPOSITE(x)] = g;  /* the group, for now */
         }
     for (i32 g = 0; g < G; g++) unite(parent, lo_of[g], hi_of[g]);
-    int non_manifold = 0;
     for (i32 t = 0; t < T; t++) {
-        i32 *r = tri + 8 * t;
-        if (hits[t]) {  /* a repeated corner: its edges only connect, no parallelogram */
+        const i32 *r = tri + 8 * t;
+        if (hits[t])  /* a repeated corner: its edges only connect (its opposites are OPP_NONE) */
             for (int k = 0; k < 3; k++)
                 if (r[k] != r[NEXT[k]]) unite(parent, r[k], r[NEXT[k]]);
-            r[4] = r[5] = r[6] = OPP_NONE;
-            continue;
-        }
-        for (int k = 0; k < 3; k++) {
-            const i32 i = CORNER(t, k), g = r[4 + k], n = count[g];
-            non_manifold |= n > 2;
-            r[4 + k] = n == 2 ? tri[VERTEX(xor[g] ^ i)] : n == 1 ? OPP_NONE : OPP_GROUP - g;
-        }
     }
-    /* Each corner entry gets its opposite vertex (the lists read it with the corner). */
+    /* Each corner's opposite vertex, into its triangle's record and its corner entry (the lists
+     * read it with the corner), in one pass over the corner entries (each corner is one). */
     Corner *vc = b->vc;
-    for (Py_ssize_t e = 0; e < 3 * (Py_ssize_t)T; e++) vc[e].o = tri[OPPOSITE(vc[e].o)];
+    int non_manifold = 0;
+    for (Py_ssize_t e = 0; e < 3 * (Py_ssize_t)T; e++) {
+        const i32 i = vc[e].o, g = tri[OPPOSITE(i)];
+        i32 o = OPP_NONE;
+        if (g >= 0) {
+            const i32 n = count[g];
+            non_manifold |= n > 2;
+            o = n == 2 ? tri[VERTEX(xor[g] ^ i)] : n == 1 ? OPP_NONE : OPP_GROUP - g;
+        }
+        vc[e].o = tri[OPPOSITE(i)] = o;
+    }
     if (!non_manifold) return;
     /* Edges of three or more triangles: their opposite vertices by edge (CSR in gptr = s2). */
     i32 *gptr = b->s2;
