@@ -3,7 +3,8 @@
 Opening a file reads only its fixed parts (header, faces, index) and validates them against the
 file size; frames are decoded group by group on demand, and only the most recent group is kept,
 so memory stays at one group however the file is read (a read of several groups, which returns
-them all, has the next group's chunk read and decompressed ahead, on a worker thread).
+them all, has the next group's chunk read and decompressed ahead, on a worker thread, and on
+several threads decodes two whole groups at a time, one per thread).
 """
 
 import functools

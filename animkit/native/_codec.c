@@ -16,9 +16,10 @@
  *
  * Threads (decode_group, rigid_predict_all): a group's frames are split between threads after
  * the keyframe pass (akc.md §Rigid motion: frame t's prediction reads only frame t), so each
- * thread runs every level for its frames with no synchronisation until the join. Every value is
- * computed by the same operations whichever thread computes it, so the result does not depend
- * on the thread count.
+ * thread runs every level for its frames; in the decoder the only synchronisation before the
+ * join is on the ranks' anchors (coefficients, E_0), which the thread holding frame 0 computes
+ * and the others wait for (rigid_split). Every value is computed by the same operations
+ * whichever thread computes it, so the result does not depend on the thread count.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
