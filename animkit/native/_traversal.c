@@ -371,33 +371,26 @@ static inline int triple_less(const Triple *x, const Triple *y)
 
 static int cmp_triple(const void *x, const void *y) { return triple_less(y, x) - triple_less(x, y); }
 
-static void sort_ranks(i32 *v, i32 n)
-{
-    if (n > 32) {
-        qsort(v, (size_t)n, sizeof(i32), cmp_i32);
-        return;
-    }
-    for (i32 i = 1; i < n; i++) {
-        const i32 x = v[i];
-        i32 j = i - 1;
-        for (; j >= 0 && v[j] > x; j--) v[j + 1] = v[j];
-        v[j + 1] = x;
-    }
-}
+static inline int rank_less(const i32 *x, const i32 *y) { return *x < *y; }
 
-static void sort_triples(Triple *v, Py_ssize_t n)
-{
-    if (n > 16) {
-        qsort(v, (size_t)n, sizeof(Triple), cmp_triple);
-        return;
+/* sort_<name>(v, n): insertion sort up to `cutoff` entries (the usual handful), qsort beyond. */
+#define DEFINE_SORT(name, T, less, cmp, cutoff)                                                    \
+    static void sort_##name(T *v, Py_ssize_t n)                                                 \
+    {                                                                                           \
+        if (n > (cutoff)) {                                                                     \
+            qsort(v, (size_t)n, sizeof(T), cmp);                                                \
+            return;                                                                             \
+        }                                                                                       \
+        for (Py_ssize_t i = 1; i < n; i++) {                                                    \
+            const T x = v[i];                                                                   \
+            Py_ssize_t j = i - 1;                                                               \
+            for (; j >= 0 && less(&x, &v[j]); j--) v[j + 1] = v[j];                             \
+            v[j + 1] = x;                                                                       \
+        }                                                                                       \
     }
-    for (Py_ssize_t i = 1; i < n; i++) {
-        const Triple x = v[i];
-        Py_ssize_t j = i - 1;
-        for (; j >= 0 && triple_less(&x, &v[j]); j--) v[j + 1] = v[j];
-        v[j + 1] = x;
-    }
-}
+
+DEFINE_SORT(ranks, i32, rank_less, cmp_i32, 32)
+DEFINE_SORT(triples, Triple, triple_less, cmp_triple, 16)
 
 /* Room for `more` parallelograms; -1 when out of memory. */
 static int reserve(Build *b, Py_ssize_t more)

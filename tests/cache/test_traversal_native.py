@@ -99,6 +99,26 @@ def test_equals_the_numpy_build_on_edge_cases(faces, v):
     assert_builds_equal(np.asarray(faces, np.int64).reshape(-1, 3), v)
 
 
+def double_cone(ring):
+    """Apex 0 and apex ring + 1 over a cycle 1..ring: the second apex comes last, with `ring`
+    earlier neighbours and `ring` parallelograms (lists long enough for the kernel's qsort)."""
+    r = np.arange(ring) + 1
+    nxt = np.roll(r, -1)
+    return np.concatenate([np.stack([r, nxt, np.zeros(ring, np.int64)], 1),
+                           np.stack([nxt, r, np.full(ring, ring + 1)], 1)]), ring + 2
+
+
+@pytest.mark.parametrize("ring", [3, 16, 17, 33, 40])
+def test_equals_the_numpy_build_on_long_predictor_lists(ring):
+    faces, v = double_cone(ring)
+    built = assert_builds_equal(faces, v)
+    last = built.order[-1]
+    assert last == ring + 1 and np.diff(built.par_ptr)[-1] == ring == np.diff(built.nbr_ptr)[-1]
+    # Renamed at random, so the long lists are sorted from a scrambled order.
+    names = np.random.default_rng(ring).permutation(v)
+    assert_builds_equal(names[faces], v)
+
+
 def test_kernel_refuses_bad_arguments():
     good = np.array([[0, 1, 2]], np.int64)
     with pytest.raises(ValueError):
