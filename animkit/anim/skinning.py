@@ -912,7 +912,8 @@ def _compiled_dqs(plan, p, m, n, threads):
     out_n = None if n is None else np.empty(shape, p.dtype)
     head = (*_kernel_args(plan, m, p.dtype), src, points_per_frame, nsrc, normals_per_frame, out, out_n,
             p.dtype == np.float64)
-    if _native.rigid_dual_quaternion(*head, np.ascontiguousarray(m), *plan.pairs, RIGID_TOLERANCE, threads) == -1:
+    if _native.rigid_dual_quaternion(*head, np.ascontiguousarray(m), None, *plan.pairs, RIGID_TOLERANCE,
+                                     threads) == -1:
         return out, out_n
     # a joint scales or shears (or reflects: quat.from_matrix names it)
     rot, stretch = _joint_rotations(m)

@@ -136,7 +136,7 @@ def run(*, data_dir, quick, report):
     throughput.notes.append(
         "Same work and threads: both sides skin float32 bind-pose points only (no normals) with the same "
         "float64 transforms and influences (USD gets all k slots and skips zero weights itself); animkit "
-        f"runs {'its compiled kernels (animkit/native/_skin.c)' if skinning._native is not None else 'its NumPy path'} "
+        f"runs {_kernels_name()} "
         "on one thread (no threads of its own, no BLAS product), so the goals are read against USD serial; "
         "USD threaded (WorkParallelForN over the machine's cores) is shown beside it.")
 
@@ -145,6 +145,13 @@ def run(*, data_dir, quick, report):
     _kernel_table(report, rigs, repeat)
     _quality_table(report, rigs, repeat)
     _precompute_table(report, rigs, quick)
+
+
+def _kernels_name():
+    """What animkit's side runs: the compiled kernels and their instruction set, or NumPy."""
+    if skinning._native is None:
+        return "its NumPy path"
+    return f"its compiled kernels (animkit/native/_skin.c, {skinning._native.simd()} copies)"
 
 
 class _numpy_path:

@@ -298,6 +298,19 @@ static inline void zero_##T(T *restrict a, int components)                      
 {                                                                                                                       \
     for (int i = 0; i < components * FB; i++) a[i] = 0;                                                                 \
 }                                                                                                                       \
+                                                                                                                        \
+/* A one-influence vertex moved by its joint's [R t] rows ``r`` (row stride ``stride``), weight 1:             \
+ * y = R x + t, and ny = R nx unless ``nx`` is NULL (DQS: UsdSkel moves such vertices rigidly). */                     \
+static inline void move_rigidly_##T(T *restrict y, T *restrict ny, const T *restrict r, Py_ssize_t stride,              \
+                                    const T *restrict x, const T *restrict nx, int fb)                                  \
+{                                                                                                                       \
+    zero_##T(y, 3);                                                                                                     \
+    add_affine_##T(y, r, stride, 1, x, fb);                                                                             \
+    if (nx != NULL) {                                                                                                   \
+        zero_##T(ny, 3);                                                                                                \
+        add_linear_##T(ny, r, stride, 4, 1, nx, fb);                                                                    \
+    }                                                                                                                   \
+}                                                                                                                       \
                                                                                                                         
 
 MATH(float)
@@ -321,6 +334,17 @@ MATH(double)
     if (n != NULL) {                                                                                \
         unit_##T(ny, fb);                                                                           \
         STORE(tile_n, ny);                                                                          \
+    }
+
+/* DQS: vertex v's points (and normals) of the block into x (nx); a vertex without influences stays
+ * where it is, as in UsdSkel (normal renormalized), and the loop goes on to the next. */
+#define LOAD_KEEPING_WEIGHTLESS(T)                                                                  \
+    LOAD(x, p, pstride);                                                                            \
+    if (n != NULL) { LOAD(nx, n, nstride); }                                                        \
+    if (last == first) {                                                                            \
+        STORE(tile, x);                                                                             \
+        if (n != NULL) { unit_##T(nx, fb); STORE(tile_n, nx); }                                     \
+        continue;                                                                                   \
     }
 
 /* Vertices per tile: results go to a (FB, VB, 3) tile first and then to the (F, V, 3) output
@@ -451,6 +475,8 @@ typedef struct {
 /* Blocks of FB frames (the last one padded) of joint data prepared by blocks (prepare_joints),
  * and joint j's entries (C per joint) of the current block f0. */
 #define BLOCKS(F) (((F) + FB - 1) / FB)
+#define JOINT_ROWS(width) ((width) == 4 ? 16 : 12)
+#define PAIR_ROWS(width) ((width) == 4 ? 1 : 8)
 #define BLOCK(data, C, j) ((data) + ((Py_ssize_t)(j) * NB + f0 / FB) * (C) * FB)
 
 /* A joint's entries at frame f0 (``C`` entries per joint). */
@@ -513,13 +539,7 @@ typedef struct {
         int regular = 1;                                                                            \
         const T *wt = in->weight;                                                                   \
         FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, 0, {                                                         \
-            LOAD(x, p, pstride);                                                                    \
-            if (n != NULL) { LOAD(nx, n, nstride); }                                                \
-            if (last == first) {                                                                    \
-                STORE(tile, x);                                                                   \
-                if (n != NULL) { unit_##T(nx, fb); STORE(tile_n, nx); }                               \
-                continue;                                                                           \
-            }                                                                                       \
+            LOAD_KEEPING_WEIGHTLESS(T);                                                             \
             const T *src = x, *nsrc = nx;                                                      \
             if (stretch != NULL) {                                                                  \
                 zero_##T(s, 3);                                                                         \
@@ -538,13 +558,7 @@ typedef struct {
                 }                                                                                   \
             }                                                                                       \
             if (last - first == 1) {                                                                \
-                const T *r = JOINT(rigid, 12, in->joint[first]);                               \
-                zero_##T(y, 3);                                                                         \
-                add_affine_##T(y, r, F, 1, src, fb);                                                    \
-                if (n != NULL) {                                                                    \
-                    zero_##T(ny, 3);                                                                    \
-                    add_linear_##T(ny, r, F, 4, 1, nsrc, fb);                                           \
-                }                                                                                   \
+                move_rigidly_##T(y, ny, JOINT(rigid, 12, in->joint[first]), F, src, n ? nsrc : NULL, fb); \
             } else {                                                                                \
                 const T *pivot = JOINT(dq, 8, in->pivot[v]);                                   \
                 zero_##T(b, 8);                                                                         \
@@ -664,10 +678,14 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
     return 1;
 }
 
-/* Into ``m`` (J, NB, 12, FB) the [A t] rows and into ``aligned`` (count, NB, width, FB) the pairs'
- * aligned quaternions (width 4) or dual quaternions (width 8: (q, ½ (t, 0) q), dualquat.from_rigid's
- * formula), in T, by blocks of FB frames (NB = BLOCKS(F), the last one padded with zeros): the
- * entries a vertex reads in a block are then at constant offsets from one pointer; ``rot`` is work space
+/* Joint data by blocks of FB frames (NB = BLOCKS(F), the last one padded with zeros), in T: the
+ * entries a vertex reads in a block are at constant offsets from one pointer per influence.
+ * Width 4 (CoR): ``m`` (J, NB, 16, FB) holds each joint's [A t] rows and its rotation quaternion,
+ * ``aligned`` (count, NB, 1, FB) each pair's sign (-1 where the joint's quaternion lies in the
+ * other hemisphere than its pivot's): a vertex reads its joints' 1 KB blocks and a sign row per
+ * influence, where per-pair aligned quaternions took 2.4x the joints' data (CesiumMan: 91 pairs of
+ * 19 joints). Width 8 (DQS): ``m`` (J, NB, 12, FB) the [A t] rows, ``aligned`` (count, NB, 8, FB)
+ * the pairs' aligned dual quaternions (q, ½ (t, 0) q) (dualquat.from_rigid's formula). ``rot`` is work space
  * (J, width, F) in double. Returns 0 if a quaternion is to be computed here and a joint is not a
  * rotation (with width 8: any joint). */
 #define PREPARE_JOINTS(T)                                                                           \
@@ -676,12 +694,14 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
     {                                                                                               \
         const Py_ssize_t NB = BLOCKS(F);                                                            \
         const int width = jd->width, every = width == 8;                                            \
-        memset(m, 0, sizeof(T) * (size_t)(J * 12 * NB * FB));                                       \
-        memset(aligned, 0, sizeof(T) * (size_t)(jd->count * width * NB * FB));                      \
+        const int rows = JOINT_ROWS(width), per_pair = PAIR_ROWS(width);                            \
+        memset(m, 0, sizeof(T) * (size_t)(J * rows * NB * FB));                                     \
+        memset(aligned, 0, sizeof(T) * (size_t)(jd->count * per_pair * NB * FB));                   \
         for (Py_ssize_t f = 0; f < F; f++)                                                          \
             for (Py_ssize_t j = 0; j < J; j++) {                                                    \
                 const double *a = jd->xforms + (f * J + j) * 16;                                    \
-                for (int c = 0; c < 12; c++) m[((j * NB + f / FB) * 12 + c) * FB + f % FB] = (T)a[c]; \
+                T *mj = m + (j * NB + f / FB) * rows * FB + f % FB;                                 \
+                for (int c = 0; c < 12; c++) mj[c * FB] = (T)a[c];                                  \
                 double q[8] = {0, 0, 0, 0, 0, 0, 0, 0};                                             \
                 if (jd->quats != NULL) {                                                            \
                     for (int c = 0; c < 4; c++) q[c] = jd->quats[(f * J + j) * 4 + c];              \
@@ -696,15 +716,19 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
                     q[7] = 0.5 * -(tx * q[0] + ty * q[1] + tz * q[2]);                              \
                 }                                                                                   \
                 for (int c = 0; c < width && jd->count; c++) rot[(j * width + c) * F + f] = q[c];   \
+                for (int c = 0; c < 4 && rows == 16; c++) mj[(12 + c) * FB] = (T)q[c];              \
             }                                                                                       \
         for (Py_ssize_t p = 0; p < jd->count; p++) {                                                \
             const double *q = rot + jd->pairs[2 * p] * width * F, *r = rot + jd->pairs[2 * p + 1] * width * F; \
-            T *out = aligned + p * NB * width * FB;                                                 \
+            T *out = aligned + p * NB * per_pair * FB;                                              \
             for (Py_ssize_t f = 0; f < F; f++) {                                                    \
                 const double side = q[f] * r[f] + q[F + f] * r[F + f] + q[2 * F + f] * r[2 * F + f] + \
                                     q[3 * F + f] * r[3 * F + f];                                    \
                 const double s = q != r && side < 0 ? -1 : 1;                                       \
-                for (int c = 0; c < width; c++) out[(f / FB * width + c) * FB + f % FB] = (T)(s * q[c * F + f]); \
+                if (per_pair == 1) /* the sign only: the quaternion is the joint's (in m) */        \
+                    out[f / FB * FB + f % FB] = (T)s;                                               \
+                for (int c = 0; c < width && per_pair > 1; c++)                                     \
+                    out[(f / FB * width + c) * FB + f % FB] = (T)(s * q[c * F + f]);                \
             }                                                                                       \
         }                                                                                           \
         return 1;                                                                                   \
@@ -727,9 +751,10 @@ static int same_row(const Influences *in, const int32_t *pair, const double *cen
  * to LBS(p*) + R(q)(v - p*), q the pivot-aligned blend of the joints' rotation quaternions
  * (one pass over the influences blends both), and its normal rotates by R(q); every other vertex
  * is skinned by LBS (normals by the blended inverse transposes). Normals are renormalized.
- * ``m`` (J, NB, 12, FB) [A t] and ``aligned`` (P, NB, 4, FB) come from prepare_joints: influence e
- * blends the quaternion of its (joint, pivot) pair ``pair[e]``, already in the pivot's
- * hemisphere, so the blend is 4 multiply-adds per influence and frame. R(q) is formed as a
+ * ``m`` (J, NB, 16, FB) [A t] and quaternions and ``aligned`` (P, NB, 1, FB) signs come from
+ * prepare_joints (width 4): influence e blends its joint's quaternion times the sign of its
+ * (joint, pivot) pair ``pair[e]``, which puts it in the pivot's hemisphere, so the blend is 4
+ * multiply-adds per influence and frame and no vertex-frame tests a hemisphere. R(q) is formed as a
  * matrix from the unnormalized blend scaled by 2/|q|^2 (exact for any non-zero q, no square
  * root; a q below the smallest normal number, a blend whose weights cancel, gives R = I, as in
  * the NumPy path). LBS(p*) and R depend only on the vertex's influences and center, so vertices
@@ -794,7 +819,7 @@ static int same_row(const Influences *in, const int32_t *pair, const double *cen
                         V q0 = {0}, q1 = {0}, q2 = {0}, q3 = {0};                                   \
                         for (int64_t e = first; e < last; e++) {                                    \
                             const T w = wt[e], x0 = w * c[0], x1 = w * c[1], x2 = w * c[2];         \
-                            const T *r = BLOCK(m, 12, in->joint[e]) + i;                            \
+                            const T *r = BLOCK(m, 16, in->joint[e]) + i;                            \
                             VLOAD(r0, r), VLOAD(r1, r + FB), VLOAD(r2, r + 2 * FB), VLOAD(r3, r + 3 * FB); \
                             y0 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
                             VLOAD(r0, r + 4 * FB), VLOAD(r1, r + 5 * FB), VLOAD(r2, r + 6 * FB);    \
@@ -803,9 +828,12 @@ static int same_row(const Influences *in, const int32_t *pair, const double *cen
                             VLOAD(r0, r + 8 * FB), VLOAD(r1, r + 9 * FB), VLOAD(r2, r + 10 * FB);   \
                             VLOAD(r3, r + 11 * FB);                                                 \
                             y2 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
-                            const T *a = BLOCK(aligned, 4, pair[e]) + i;                            \
-                            VLOAD(r0, a), VLOAD(r1, a + FB), VLOAD(r2, a + 2 * FB), VLOAD(r3, a + 3 * FB); \
-                            q0 += w * r0, q1 += w * r1, q2 += w * r2, q3 += w * r3;                 \
+                            V ws;                                                                   \
+                            VLOAD(ws, BLOCK(aligned, 1, pair[e]) + i);                              \
+                            ws *= w; /* the weight, negated where the pair's hemispheres differ */  \
+                            VLOAD(r0, r + 12 * FB), VLOAD(r1, r + 13 * FB), VLOAD(r2, r + 14 * FB); \
+                            VLOAD(r3, r + 15 * FB);                                                 \
+                            q0 += ws * r0, q1 += ws * r1, q2 += ws * r2, q3 += ws * r3;             \
                         }                                                                           \
                         const V n2 = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3;                         \
                         const V sc = 2 / (n2 - __builtin_convertvector(n2 < tiny, V)); /* n2 + 1 if tiny */ \
@@ -840,11 +868,11 @@ static int same_row(const Influences *in, const int32_t *pair, const double *cen
                 if (pstride == 0) {                                                                 \
                     const T at[3] = {p[3 * v], p[3 * v + 1], p[3 * v + 2]};                         \
                     for (int64_t e = first; e < last; e++)                                          \
-                        add_affine_at_##T(y, BLOCK(m, 12, in->joint[e]), FB, wt[e], at, lanes);     \
+                        add_affine_at_##T(y, BLOCK(m, 16, in->joint[e]), FB, wt[e], at, lanes);     \
                 } else {                                                                            \
                     LOAD(x, p, pstride);                                                            \
                     for (int64_t e = first; e < last; e++)                                          \
-                        add_affine_##T(y, BLOCK(m, 12, in->joint[e]), FB, wt[e], x, lanes);         \
+                        add_affine_##T(y, BLOCK(m, 16, in->joint[e]), FB, wt[e], x, lanes);         \
                 }                                                                                   \
                 if (n != NULL) {                                                                    \
                     zero_##T(ny, 3);                                                                \
@@ -872,33 +900,6 @@ static int same_row(const Influences *in, const int32_t *pair, const double *cen
         (use_avx2 ? cor_vertices_##T##_avx2 : cor_vertices_##T)(j, cache, owner, slots, vlo, vhi);  \
         free(cache);                                                                                \
         free(owner);                                                                                \
-    }                                                                                               \
-                                                                                                    \
-    /* The whole call: joints prepared (-2 if a quaternion is to be computed and a joint is not a   \
-     * rotation), then the vertices (-1); -3 when out of memory. */                                 \
-    static Py_ssize_t center_of_rotation_##T(const Influences *in, const Joints *jd, const T *normal_m, \
-                                             const double *centers, const int32_t *slot,            \
-                                             Py_ssize_t slots, const T *p, Py_ssize_t pstride,      \
-                                             const T *n, Py_ssize_t nstride, T *out, T *out_n,      \
-                                             int threads)                                           \
-    {                                                                                               \
-        const Py_ssize_t J = in->joints, F = in->frames, rows = J * 12 * BLOCKS(F) * FB;            \
-        T *m = malloc(sizeof(T) * (size_t)(rows + jd->count * jd->width * BLOCKS(F) * FB) + 1);     \
-        double *rot = malloc(sizeof(double) * (size_t)(J * jd->width * F) + 1);                     \
-        Py_ssize_t status = -3;                                                                     \
-        if (m != NULL && rot != NULL) {                                                             \
-            status = -2;                                                                            \
-            if (prepare_joints_##T(jd, J, F, m, m + rows, rot)) {                                   \
-                Job job = {.in = in, .pair = jd->pair, .m = m, .aligned = m + rows, .normal_m = normal_m, \
-                           .centers = centers, .slot = slot, .slots = slots, .p = p, .pstride = pstride, \
-                           .n = n, .nstride = nstride, .out = out, .out_n = out_n};                 \
-                parallel_tiles(cor_share_##T, &job, in, threads);                                   \
-                status = -1;                                                                        \
-            }                                                                                       \
-        }                                                                                           \
-        free(m);                                                                                    \
-        free(rot);                                                                                  \
-        return status;                                                                              \
     }
 
 /* DQS of rigid joints with the joint data prepared here (prepare_joints, width 8): influence e
@@ -918,21 +919,9 @@ static int same_row(const Influences *in, const int32_t *pair, const double *cen
         const T *wt = in->weight;                                                                   \
         const Py_ssize_t NB = BLOCKS(in->frames);                                                   \
         FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, 1, {                                       \
-            LOAD(x, p, pstride);                                                                    \
-            if (n != NULL) { LOAD(nx, n, nstride); }                                                \
-            if (last == first) {                                                                    \
-                STORE(tile, x);                                                                     \
-                if (n != NULL) { unit_##T(nx, fb); STORE(tile_n, nx); }                             \
-                continue;                                                                           \
-            }                                                                                       \
+            LOAD_KEEPING_WEIGHTLESS(T);                                                             \
             if (last - first == 1) {                                                                \
-                const T *r = BLOCK(m, 12, in->joint[first]);                                        \
-                zero_##T(y, 3);                                                                     \
-                add_affine_##T(y, r, FB, 1, x, lanes);                                              \
-                if (n != NULL) {                                                                    \
-                    zero_##T(ny, 3);                                                                \
-                    add_linear_##T(ny, r, FB, 4, 1, nx, lanes);                                     \
-                }                                                                                   \
+                move_rigidly_##T(y, ny, BLOCK(m, 12, in->joint[first]), FB, x, n ? nx : NULL, lanes); \
             } else {                                                                                \
                 zero_##T(b, 8);                                                                     \
                 for (int64_t e = first; e < last; e++)                                              \
@@ -949,29 +938,6 @@ static int same_row(const Influences *in, const int32_t *pair, const double *cen
     {                                                                                               \
         (void)worker;                                                                               \
         (use_avx2 ? rigid_dual_quaternion_##T##_avx2 : rigid_dual_quaternion_##T)(job, vlo, vhi);   \
-    }                                                                                               \
-                                                                                                    \
-    /* The whole call: -2 if a joint is not a rotation (nothing written), -3 out of memory, else -1. */ \
-    static Py_ssize_t rigid_dual_quaternion_call_##T(const Influences *in, const Joints *jd, const T *p, \
-                                                     Py_ssize_t pstride, const T *n, Py_ssize_t nstride, \
-                                                     T *out, T *out_n, int threads)                 \
-    {                                                                                               \
-        const Py_ssize_t J = in->joints, F = in->frames, rows = J * 12 * BLOCKS(F) * FB;            \
-        T *m = malloc(sizeof(T) * (size_t)(rows + jd->count * 8 * BLOCKS(F) * FB) + 1);             \
-        double *rot = malloc(sizeof(double) * (size_t)(J * 8 * F) + 1);                             \
-        Py_ssize_t status = -3;                                                                     \
-        if (m != NULL && rot != NULL) {                                                             \
-            status = -2;                                                                            \
-            if (prepare_joints_##T(jd, J, F, m, m + rows, rot)) {                                   \
-                Job job = {.in = in, .pair = jd->pair, .m = m, .aligned = m + rows, .p = p,         \
-                           .pstride = pstride, .n = n, .nstride = nstride, .out = out, .out_n = out_n}; \
-                parallel_tiles(rigid_dual_quaternion_share_##T, &job, in, threads);                 \
-                status = -1;                                                                        \
-            }                                                                                       \
-        }                                                                                           \
-        free(m);                                                                                    \
-        free(rot);                                                                                  \
-        return status;                                                                              \
     }
 
 #define KERNELS(T)                                                                                  \
@@ -991,6 +957,32 @@ static int same_row(const Influences *in, const int32_t *pair, const double *cen
 
 KERNELS(float)
 KERNELS(double)
+
+/* A kernel that prepares its own joint data (CoR, rigid DQS): prepare_joints into job->m and
+ * job->aligned, then ``share`` over the vertices. -1 when done; -2 when a quaternion is to be
+ * computed and a joint is not a rotation (nothing written); -3 when out of memory. */
+static Py_ssize_t prepared_call(const Influences *in, const Joints *jd, Job *job, ShareFn share, int threads,
+                                int is_double)
+{
+    const Py_ssize_t J = in->joints, F = in->frames, item = is_double ? sizeof(double) : sizeof(float);
+    const Py_ssize_t rows = J * JOINT_ROWS(jd->width) * BLOCKS(F) * FB;
+    char *m = malloc((size_t)(item * (rows + jd->count * PAIR_ROWS(jd->width) * BLOCKS(F) * FB)) + 1);
+    double *rot = malloc(sizeof(double) * (size_t)(J * jd->width * F) + 1);
+    Py_ssize_t status = -3;
+    if (m != NULL && rot != NULL) {
+        char *aligned = m + item * rows;
+        status = -2;
+        if (is_double ? prepare_joints_double(jd, J, F, (double *)m, (double *)aligned, rot)
+                      : prepare_joints_float(jd, J, F, (float *)m, (float *)aligned, rot)) {
+            job->pair = jd->pair, job->m = m, job->aligned = aligned;
+            parallel_tiles(share, job, in, threads);
+            status = -1;
+        }
+    }
+    free(m);
+    free(rot);
+    return status;
+}
 
 /* ----- Python entry points ----------------------------------------------------------------- */
 
@@ -1146,6 +1138,34 @@ static int int_argument(PyObject *args, Py_ssize_t from_end, int *ok)
     return value > INT_MAX ? INT_MAX : value < INT_MIN ? INT_MIN : (int)value;
 }
 
+/* The arguments of a kernel that prepares its joints: the shared ones (take_blend_inputs), then
+ * ``count`` buffers starting with xforms, quats or None, pair, pairs (into ``data``), then ``tail``
+ * values ending with tolerance and threads; the pairs checked. Returns 0 with an exception set. */
+static int take_joint_inputs(PyObject *args, const Extra *extra, Py_ssize_t count, Py_ssize_t tail, Blend *k,
+                             const void **data, Joints *joints, int width, int *threads)
+{
+    Py_ssize_t units[8] = {0};
+    int ok = take_blend_inputs(args, extra, count, tail, k, data, units);
+    const double tolerance = ok ? PyFloat_AsDouble(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 2)) : 0;
+    if (ok && PyErr_Occurred()) ok = 0;
+    *threads = int_argument(args, 1, &ok);
+    *joints = (Joints){.xforms = data[0], .quats = data[1], .pair = data[2], .pairs = data[3], .count = units[3],
+                       .tolerance = tolerance, .width = width};
+    return ok && check_pairs(&k->in, joints);
+}
+
+/* The end of a joint-preparing kernel's call: its buffers released, its status (-3: no memory). */
+static PyObject *status_result(Blend *k, Py_ssize_t status)
+{
+    release(&k->b);
+    if (status == -3) return PyErr_NoMemory();
+    return PyLong_FromSsize_t(status);
+}
+
+#define JOINT_EXTRAS                                                                                \
+    {16, 'j', sizeof(double), "xforms", 0}, {4, 'j', sizeof(double), "quats", 1},                   \
+    {1, 'e', sizeof(int32_t), "pair", 0}, {2, 'n', sizeof(int32_t), "pairs", 0}
+
 /* center_of_rotation(<shared>, xforms, quats or None, pair, pairs, normal_mats (None without
  * normals), centers, slot or None, slots, tolerance, threads) -> -1 when done; -2 when quats is
  * None and a joint is not a rotation within ``tolerance`` (the caller passes the polar
@@ -1155,80 +1175,59 @@ static int int_argument(PyObject *args, Py_ssize_t from_end, int *ok)
 static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
 {
     (void)self;
-    static const Extra extra[] = {{16, 'j', sizeof(double), "xforms", 0}, {4, 'j', sizeof(double), "quats", 1},
-                                  {1, 'e', sizeof(int32_t), "pair", 0}, {2, 'n', sizeof(int32_t), "pairs", 0},
-                                  {9, 'j', 0, "normal_mats", 1}, {3, 'v', sizeof(double), "centers", 0},
+    static const Extra extra[] = {JOINT_EXTRAS, {9, 'j', 0, "normal_mats", 1}, {3, 'v', sizeof(double), "centers", 0},
                                   {1, 'v', sizeof(int32_t), "slot", 1}};
     const void *d[7];
-    Py_ssize_t units[7] = {0};
     Blend k = {.b = {.count = 0}};
-    int ok = take_blend_inputs(args, extra, 7, 3, &k, d, units);
+    Joints joints;
+    int threads = 1;
+    int ok = take_joint_inputs(args, extra, 7, 3, &k, d, &joints, 4, &threads);
     const int slots = int_argument(args, 3, &ok);
-    const double tolerance = ok ? PyFloat_AsDouble(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 2)) : 0;
-    if (ok && PyErr_Occurred()) ok = 0;
-    const int threads = int_argument(args, 1, &ok);
     if (ok && k.x.n != NULL && d[4] == NULL) {
         PyErr_SetString(PyExc_ValueError, "_skin: normals need normal_mats");
         ok = 0;
     }
-    const Joints joints = {.xforms = d[0], .quats = d[1], .pair = d[2], .pairs = d[3], .count = units[3],
-                           .tolerance = tolerance, .width = 4};
-    if (ok && !check_pairs(&k.in, &joints)) ok = 0;
     if (!ok) {
         release(&k.b);
         return NULL;
     }
+    Job job = {.in = &k.in, .normal_m = d[4], .centers = d[5], .slot = d[6], .slots = slots, .p = k.x.p,
+               .pstride = k.x.pstride, .n = k.x.n, .nstride = k.x.nstride, .out = k.x.o, .out_n = k.x.on};
     Py_ssize_t status;
     Py_BEGIN_ALLOW_THREADS
     status = first_bad_center(d[5], k.in.vertices);
-    if (status == -1) {
-        if (k.is_double)
-            status = center_of_rotation_double(&k.in, &joints, d[4], d[5], d[6], slots, k.x.p, k.x.pstride, k.x.n,
-                                               k.x.nstride, k.x.o, k.x.on, threads);
-        else
-            status = center_of_rotation_float(&k.in, &joints, d[4], d[5], d[6], slots, k.x.p, k.x.pstride, k.x.n,
-                                              k.x.nstride, k.x.o, k.x.on, threads);
-    }
+    if (status == -1)
+        status = prepared_call(&k.in, &joints, &job, k.is_double ? cor_share_double : cor_share_float, threads,
+                               k.is_double);
     Py_END_ALLOW_THREADS
-    release(&k.b);
-    if (status == -3) return PyErr_NoMemory();
-    return PyLong_FromSsize_t(status);
+    return status_result(&k, status);
 }
 
-/* rigid_dual_quaternion(<shared>, xforms, pair, pairs, tolerance, threads) -> -1 when done, -2
- * when a joint is not a rotation within ``tolerance`` (nothing written: the caller prepares the
- * stretch and calls dual_quaternion). */
+/* rigid_dual_quaternion(<shared>, xforms, None, pair, pairs, tolerance, threads) -> -1 when done,
+ * -2 when a joint is not a rotation within ``tolerance`` (nothing written: the caller prepares
+ * the stretch and calls dual_quaternion). */
 static PyObject *py_rigid_dual_quaternion(PyObject *self, PyObject *args)
 {
     (void)self;
-    static const Extra extra[] = {{16, 'j', sizeof(double), "xforms", 0}, {1, 'e', sizeof(int32_t), "pair", 0},
-                                  {2, 'n', sizeof(int32_t), "pairs", 0}};
-    const void *d[3];
-    Py_ssize_t units[3] = {0};
+    static const Extra extra[] = {JOINT_EXTRAS};
+    const void *d[4];
     Blend k = {.b = {.count = 0}};
-    int ok = take_blend_inputs(args, extra, 3, 2, &k, d, units);
-    const double tolerance = ok ? PyFloat_AsDouble(PyTuple_GET_ITEM(args, PyTuple_GET_SIZE(args) - 2)) : 0;
-    if (ok && PyErr_Occurred()) ok = 0;
-    const int threads = int_argument(args, 1, &ok);
-    const Joints joints = {.xforms = d[0], .pair = d[1], .pairs = d[2], .count = units[2], .tolerance = tolerance,
-                           .width = 8};
-    if (ok && !check_pairs(&k.in, &joints)) ok = 0;
-    if (!ok) {
+    Joints joints;
+    int threads = 1;
+    if (!take_joint_inputs(args, extra, 4, 2, &k, d, &joints, 8, &threads) ||
+        (joints.quats != NULL && (PyErr_SetString(PyExc_ValueError, "_skin: rigid DQS makes its own quaternions"), 1))) {
         release(&k.b);
         return NULL;
     }
+    Job job = {.in = &k.in, .p = k.x.p, .pstride = k.x.pstride, .n = k.x.n, .nstride = k.x.nstride, .out = k.x.o,
+               .out_n = k.x.on};
     Py_ssize_t status;
     Py_BEGIN_ALLOW_THREADS
-    if (k.is_double)
-        status = rigid_dual_quaternion_call_double(&k.in, &joints, k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o,
-                                                   k.x.on, threads);
-    else
-        status = rigid_dual_quaternion_call_float(&k.in, &joints, k.x.p, k.x.pstride, k.x.n, k.x.nstride, k.x.o,
-                                                  k.x.on, threads);
+    status = prepared_call(&k.in, &joints, &job,
+                           k.is_double ? rigid_dual_quaternion_share_double : rigid_dual_quaternion_share_float,
+                           threads, k.is_double);
     Py_END_ALLOW_THREADS
-    release(&k.b);
-    if (status == -3) return PyErr_NoMemory();
-    return PyLong_FromSsize_t(status);
+    return status_result(&k, status);
 }
 
 /* simd([name]) -> the kernels' instruction set, "avx2" or "baseline"; with a name, switches to it
@@ -1267,7 +1266,7 @@ static PyMethodDef methods[] = {
      "out, out_n, is_double, mats, quats, pair, pairs, normal_mats, centers, slot, slots, tolerance, threads)"},
     {"rigid_dual_quaternion", py_rigid_dual_quaternion, METH_VARARGS,
      "rigid_dual_quaternion(start, joint, weight, pivot, V, J, F, points, per_frame, normals, per_frame_normals, "
-     "out, out_n, is_double, mats, pair, pairs, tolerance, threads) -> -1, or -2 if a joint is not a rotation"},
+     "out, out_n, is_double, mats, None, pair, pairs, tolerance, threads) -> -1, or -2 if a joint is not a rotation"},
     {"simd", py_simd, METH_VARARGS, "simd([name]) -> 'avx2' or 'baseline' (switched to name first)"},
     {NULL, NULL, 0, NULL},
 };
