@@ -43,6 +43,8 @@ def simd():
 
 
 def _has_avx2():
+    if skinning._native is None:
+        return False
     saved = skinning._native.simd()
     try:
         skinning._native.simd("avx2")
