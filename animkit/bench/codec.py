@@ -301,10 +301,11 @@ def run(*, data_dir, quick, report):
                     f"animkit threads: {threads} (codec.default_threads(), os.cpu_count() = {os.cpu_count()}) in "
                     "every table, except the '1 thread' columns (threads=1); zstd's decompression (anchor) is "
                     "single-threaded",
-                    "with threads, decode reads, checks and decompresses each group (and takes a rigid group's "
-                    "motion sums) on a worker thread ahead of its reconstruction, the first group beside the FACE "
-                    "decode and traversal, and splits a group's motion frames between the threads after a serial "
-                    "keyframe pass; single-threaded still: the FACE decode, the traversal and each keyframe",
+                    "with threads, decode reads, checks and decompresses groups on a worker thread ahead of their "
+                    "reconstruction (the first two beside the FACE decode and traversal), reconstructs whole groups "
+                    "two at a time, one per thread (samba-48, cesium-48: 32 + 16 frames), and splits the frames of "
+                    "a group read alone (horse-24) between the threads after a serial keyframe pass; "
+                    "single-threaded still: the FACE decode, the traversal and each keyframe",
                     "with threads, encode compresses a group's positions stream (about 55% of its CPU) in zstd's "
                     "multi-threaded mode (jobs of >= 512 KiB cut by size alone: a stream of over 512 KiB on both "
                     "threads, e.g. horse-24's 1.8 MB as two equal jobs), codes the FACE chunk beside the "
