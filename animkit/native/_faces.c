@@ -110,11 +110,26 @@ static int tables_init(Tables *s, Py_ssize_t vertices, Py_ssize_t triangles)
 /* After a triangle: its edges (i0 i1), (i1 i2), (i2 i0), skipping degenerate ones, both ways;
  * r[k] is the ring of corner k's vertex. */
 #define PUSH(r, y) (s.ring[(size_t)(r) * WINDOW + s.count[r]++ % WINDOW] = (y))
+/* Both entries a vertex gets from a triangle of three distinct corners, in the order above. */
+#define PUSH2(r, y, z)                                                                            \
+    do {                                                                                        \
+        uint32_t *line_ = s.ring + (size_t)(r) * WINDOW;                                        \
+        const uint32_t n_ = s.count[r];                                                         \
+        line_[n_ % WINDOW] = (y);                                                               \
+        line_[(n_ + 1) % WINDOW] = (z);                                                         \
+        s.count[r] = n_ + 2;                                                                    \
+    } while (0)
 #define ADD_EDGES(t, r)                                                                           \
     do {                                                                                        \
-        if (t[0] != t[1]) { PUSH(r[0], t[1]); PUSH(r[1], t[0]); }                               \
-        if (t[1] != t[2]) { PUSH(r[1], t[2]); PUSH(r[2], t[1]); }                               \
-        if (t[2] != t[0]) { PUSH(r[2], t[0]); PUSH(r[0], t[2]); }                               \
+        if (t[0] != t[1] && t[1] != t[2] && t[2] != t[0]) {                                     \
+            PUSH2(r[0], t[1], t[2]);                                                            \
+            PUSH2(r[1], t[0], t[2]);                                                            \
+            PUSH2(r[2], t[1], t[0]);                                                            \
+        } else {                                                                                \
+            if (t[0] != t[1]) { PUSH(r[0], t[1]); PUSH(r[1], t[0]); }                           \
+            if (t[1] != t[2]) { PUSH(r[1], t[2]); PUSH(r[2], t[1]); }                           \
+            if (t[2] != t[0]) { PUSH(r[2], t[0]); PUSH(r[0], t[2]); }                           \
+        }                                                                                       \
     } while (0)
 
 static int find(const uint32_t *list, int count, uint32_t v)
