@@ -336,13 +336,14 @@ class _Xforms:
 
 
 def _token_list(tokens):
-    """A VtTokenArray (or None) as a list of str. Its text ``[a, b, c]`` is split at ", " when
-    that gives one piece per token, which proves no token holds ", " (each one would add a
-    piece); made ~6x faster than iterating, which has pxr make one Python str per token."""
+    """A VtTokenArray (or None, or another sequence of str) as a list of str. A VtTokenArray's
+    text ``[a, b, c]`` is split at ", " when that gives one piece per token, which proves no
+    token holds ", " (each one would add a piece); ~5x faster than iterating, which has pxr make
+    a Python str per token and end in a C++ exception."""
     if tokens is None:
         return []
     count = len(tokens)
-    if count:
+    if count and isinstance(tokens, Vt.TokenArray):
         text = str(tokens)
         pieces = text[1:-1].split(", ")
         if len(pieces) == count:
@@ -469,8 +470,8 @@ def _clip_from(name, tokens, shapes, channel, resolve, skeleton, tcps, skeleton_
     (``_channel_samples``), ``resolve(field, codes)`` → its values resolved at ``codes``."""
     same = tokens is not None and skeleton_joints is not None and len(tokens) and tokens == skeleton_joints
     # The same joints in the same order: the skeleton's names in its input order, no new list.
-    joints = [skeleton.names[i] for i in skeleton.input_to_sorted.tolist()] if same else list(tokens or [])
-    shapes = list(shapes or [])
+    joints = [skeleton.names[i] for i in skeleton.input_to_sorted.tolist()] if same else _token_list(tokens)
+    shapes = _token_list(shapes)
     needed = (["translations", "rotations"] if joints else []) + (["blendShapeWeights"] if shapes else [])
     if not needed:
         return None  # an animation that drives nothing: the rest pose
@@ -709,7 +710,7 @@ def _read_blend_shapes(prim, count):
     names_attr = binding.GetBlendShapesAttr()
     if not names_attr.HasAuthoredValue():
         return ()
-    names = list(names_attr.Get(_FIRST) or [])
+    names = _token_list(names_attr.Get(_FIRST))
     targets = binding.GetBlendShapeTargetsRel().GetForwardedTargets()
     if len(targets) != len(names):
         raise FormatError(
@@ -849,7 +850,7 @@ def _skin_from(name, count, skeleton, element_sizes, indices, weights, interp, o
         raise FormatError(f"mesh {name}: jointIndices interpolation {interp!r}, expected 'vertex' or 'constant'")
 
     if own_joints is not None:
-        own = list(own_joints)
+        own = _token_list(own_joints)
         missing = [j for j in own if j not in skeleton.names]
         if missing:
             raise FormatError(f"mesh {name}: 'skel:joints' names {missing[0]!r}, which is not a joint of the bound skeleton")
@@ -932,18 +933,22 @@ class _Flat:
             raise _NotFlat
         self.layer = layer
         self.nodes, self.meshes = {}, []
-        stack = [("/" + n, c, None) for n, c in reversed(list(layer.pseudoRoot.nameChildren.items()))]
+        # Children by their names' field and one lookup each: iterating pxr's children views
+        # ends in a C++ exception per view (~13 us each, more than the rest of a prim's checks).
+        root = Sdf.Path.absoluteRootPath
+        stack = [("/" + n, root.AppendChild(n), None) for n in reversed(layer.pseudoRoot.GetInfo("primChildren"))]
         while stack:
-            path, spec, parent = stack.pop()
+            path, sdf_path, parent = stack.pop()
+            spec = layer.GetPrimAtPath(sdf_path)
             if not _FLAT_PRIM_FIELDS.issuperset(spec.ListInfoKeys()) or spec.specifier != Sdf.SpecifierDef:
                 raise _NotFlat
             kinds = _kinds(spec.typeName)
             self.nodes[path] = (spec, parent, kinds)
             if kinds[0]:
                 self.meshes.append(path)
-            children = spec.nameChildren
-            if len(children):
-                stack.extend((path + "/" + n, c, path) for n, c in reversed(list(children.items())))
+            names = spec.GetInfo("primChildren")
+            if names:
+                stack.extend((path + "/" + n, sdf_path.AppendChild(n), path) for n in reversed(names))
 
     def spec(self, path, name):
         """The attribute spec ``name`` of prim ``path``, or None. (No spline can be among an
@@ -1011,7 +1016,7 @@ class _Flat:
             order = self.value(p, "xformOpOrder")
             if order is None or not len(order):
                 continue
-            if list(order) != ["xformOp:transform"]:
+            if len(order) != 1 or order[0] != "xformOp:transform":
                 raise _NotFlat
             local = self.value(p, "xformOp:transform")
             if not isinstance(local, Gf.Matrix4d):
@@ -1037,7 +1042,7 @@ class _Flat:
             return None
         attrs, skeleton = {}, None
         for level, (p, spec) in enumerate(chain[:outermost + 1]):
-            names = set(spec.properties.keys())
+            names = set(spec.GetInfo("properties"))  # the names' field: no children view to iterate
             if not level and "skel:blendShapes" in names:
                 raise _NotFlat  # blend shapes: read by USD's path
             for n in _INHERITED:

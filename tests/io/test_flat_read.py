@@ -325,6 +325,13 @@ def test_joint_tokens_and_parents_are_usdskels(names):
         assert parents == list(topology.GetParentIndices())
 
 
+def test_token_lists_of_other_sequences_are_their_items():
+    # Only a VtTokenArray's text is split: a list's or a VtStringArray's text quotes its items.
+    assert usd._token_list(["a", "b, c"]) == ["a", "b, c"]
+    assert usd._token_list(Vt.StringArray(["a", "b"])) == ["a", "b"]
+    assert usd._token_list(None) == [] and usd._token_list(Vt.TokenArray()) == []
+
+
 def test_joint_parents_decline_what_usdskel_must_explain():
     assert usd._joint_parents(["a/b", "a"]) is None  # mis-ordered
     assert usd._joint_parents(["a", "a"]) is None  # duplicate
