@@ -180,3 +180,22 @@ def test_residual_stream_compression_is_the_same_frame_for_any_thread_count():
     assert frames[0] == frames[1] == frames[2]
     assert entropy._job_size(len(data)) < len(data)
     assert entropy.decompress(frames[0], len(data), "test") == data
+
+
+@pytest.mark.parametrize("frames, interval", [(9, 6), (12, 6), (9, 3), (17, 4)])  # 2, 2, 3 and 5 groups
+@pytest.mark.parametrize("welded", [False, True])
+def test_groups_read_two_at_a_time_equal_the_one_thread_read(tmp_path, frames, interval, welded):
+    # A whole read on two threads decodes whole groups in pairs, one per thread, the last one
+    # alone when their count is odd: every frame must be the one-thread read's, bit for bit.
+    positions, faces = collapsed_keyframe_wave(frames)
+    if welded:  # copies of the first triangles' corners as a component of their own: a 3.0 file
+        corners = np.unique(faces[:6])
+        faces = np.concatenate([faces, np.searchsorted(corners, faces[:6]) + positions.shape[1]])
+        positions = np.concatenate([positions, positions[:, corners]], axis=1)
+    path = tmp_path / "pairs.akc"
+    cache.encode(path, positions, faces, keyframe_interval=interval, spatial="rigid", bits=16)
+    with cache.CacheReader(path) as reader:
+        assert (reader.header.weld is not None) == welded
+    one = cache.decode(path, threads=1)
+    np.testing.assert_array_equal(cache.decode(path, threads=2).view(np.uint32), one.view(np.uint32))
+    np.testing.assert_array_equal(one, expected_reconstruction(path, positions))
