@@ -920,8 +920,9 @@ class _Flat:
     (``_FLAT_*_FIELDS``). Each prim of the stage is then one spec of the layer at its own path,
     and an attribute's value its spec's default or time samples, keyed in stage time (the root
     layer's own). Reading the specs skips composing, traversing and tearing down a stage
-    (CesiumMan's points-only read: median ~2.6 → ~2.0 ms). ``nodes``: prim path → ``(spec, parent path, _kinds)``; ``meshes``:
-    Mesh prim paths in the stage's traversal order (depth first, children in authored order).
+    (CesiumMan's points-only read: median ~2.6 → ~2.0 ms). ``nodes``: prim path → ``(spec,
+    parent path, _kinds)``; ``meshes``: Mesh prim paths in the stage's traversal order (depth
+    first, children in authored order).
 
     Only the common case is read here; whatever else a file holds (blend shapes, point caches,
     indexed or animated binding primvars, transform ops other than one constant matrix,
