@@ -238,14 +238,26 @@ def _pool(workers):
 
 
 def _run(fn, items):
-    """fn(item) for every item: the first on the calling thread, the others on a shared pool
-    (NumPy releases the GIL inside its loops, so the bands run in parallel)."""
+    """fn(item) for every item, on the calling thread and a shared pool (NumPy releases the
+    GIL inside its loops, so the bands run in parallel). Each thread takes the next item not
+    yet taken: on a busy machine a pool thread that has not started by the time the caller is
+    free leaves its item to the caller instead of holding the frame up."""
     if len(items) == 1:
         fn(items[0])
         return
-    futures = [_pool(len(items) - 1).submit(fn, item) for item in items[1:]]
+    queue, lock = list(reversed(items)), threading.Lock()
+
+    def work():
+        while True:
+            with lock:
+                if not queue:
+                    return
+                item = queue.pop()
+            fn(item)
+
+    futures = [_pool(len(items) - 1).submit(work) for _ in items[1:]]
     try:
-        fn(items[0])
+        work()
     finally:
         for future in futures:
             future.result()
