@@ -626,6 +626,7 @@ static int check_pairs(const Influences *in, const Joints *j)
 static Py_ssize_t first_bad_center(const double *c, Py_ssize_t vertices)
 {
     for (Py_ssize_t v = 0; v < vertices; v++) {
+        if (isfinite(c[3 * v] + c[3 * v + 1] + c[3 * v + 2])) continue; /* all three finite: the usual case */
         const int nans = isnan(c[3 * v]) + isnan(c[3 * v + 1]) + isnan(c[3 * v + 2]);
         if ((nans != 0 && nans != 3) || isinf(c[3 * v]) || isinf(c[3 * v + 1]) || isinf(c[3 * v + 2])) return v;
     }
@@ -673,8 +674,8 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
     } else {
         q[0] = wx, q[1] = wy, q[2] = wz, q[3] = one + trace;
     }
-    const double norm = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
-    for (int c = 0; c < 4; c++) q[c] /= norm;
+    const double inverse = 1 / sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    for (int c = 0; c < 4; c++) q[c] *= inverse;
     return 1;
 }
 
@@ -734,18 +735,26 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
         return 1;                                                                                   \
     }
 
-/* Vertices u and v have the same influences (joints, weights, pairs) and the same center, so
- * the same LBS(p*) and rotation (the CoR group cache's test: a wrong slot only costs sharing). */
-static int same_row(const Influences *in, const int32_t *pair, const double *centers, Py_ssize_t u,
-                    Py_ssize_t v, size_t item)
-{
-    const int64_t a = in->start[u], b = in->start[v], k = in->start[u + 1] - a;
-    if (in->start[v + 1] - b != k) return 0;
-    return !memcmp(in->joint + a, in->joint + b, (size_t)k * sizeof(int32_t)) &&
-           !memcmp(pair + a, pair + b, (size_t)k * sizeof(int32_t)) &&
-           !memcmp((const char *)in->weight + a * item, (const char *)in->weight + b * item, (size_t)k * item) &&
-           !memcmp(centers + 3 * u, centers + 3 * v, 3 * sizeof(double));
-}
+/* Vertices u and v have the same influences (joints, pairs, weights: non-zero and finite, so ==
+ * is identity) and the same center (finite), so the same LBS(p*) and rotation: the CoR group
+ * cache's test, which makes any slot value safe (a wrong one only costs sharing). Plain loops:
+ * rows have a few entries, and four memcmp calls per vertex-block cost more than the test. */
+#define SAME_ROW(T)                                                                                 \
+    static inline int same_row_##T(const Influences *in, const int32_t *pair, const double *centers, \
+                                   Py_ssize_t u, Py_ssize_t v)                                      \
+    {                                                                                               \
+        const int64_t a = in->start[u], b = in->start[v], k = in->start[u + 1] - a;                 \
+        const T *w = in->weight;                                                                    \
+        if (in->start[v + 1] - b != k) return 0;                                                    \
+        for (int64_t e = 0; e < k; e++)                                                             \
+            if (in->joint[a + e] != in->joint[b + e] || pair[a + e] != pair[b + e] || w[a + e] != w[b + e]) \
+                return 0;                                                                           \
+        return centers[3 * u] == centers[3 * v] && centers[3 * u + 1] == centers[3 * v + 1] &&      \
+               centers[3 * u + 2] == centers[3 * v + 2];                                            \
+    }
+
+SAME_ROW(float)
+SAME_ROW(double)
 
 /* CoR (Le & Hodgins 2016): a vertex with two or more influences and a center p* (not NaN) moves
  * to LBS(p*) + R(q)(v - p*), q the pivot-aligned blend of the joints' rotation quaternions
@@ -802,7 +811,7 @@ static int same_row(const Influences *in, const int32_t *pair, const double *cen
                     if (o[0] != f0 + 1) { /* the first of its row in this block: fills the slot */  \
                         o[0] = f0 + 1, o[1] = v;                                                    \
                         slot_rows = cache + s * 12 * FB;                                            \
-                    } else if (same_row(in, pair, centers, o[1], v, sizeof(T))) {                   \
+                    } else if (same_row_##T(in, pair, centers, o[1], v)) {                          \
                         slot_rows = cache + s * 12 * FB;                                            \
                         shared = 1;                                                                 \
                     }                                                                               \
