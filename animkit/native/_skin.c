@@ -147,10 +147,17 @@ static void *take_vertices(Buffers *b, PyObject *obj, int writable, const Influe
 
 #define FB 16
 
+/* The per-vertex helpers are inlined into every kernel that calls them, whatever the compiler's
+ * estimate of their size: each kernel's AVX2 copy then runs them as AVX2 code too. Out of line
+ * they stayed baseline SSE code called from AVX2 code (a call per vertex-block, the vector
+ * registers spilled, SSE/AVX transitions): DQS's apply and normalization ran that way, and a
+ * same-row test with float compares made the CoR kernel 3x slower on the 35k chain. */
+#define HELPER inline __attribute__((always_inline))
+
 #define MATH(T)                                                                                                         \
                                                                                                                         \
 /* acc[c] += w (A x + t)[c] over the frames of the block, ``r`` = joint's 3x4 entries at f0. */                         \
-static inline void add_affine_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, T w,                              \
+static HELPER void add_affine_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, T w,                              \
                               const T *restrict x, int fb)                                                              \
 {                                                                                                                       \
     for (int c = 0; c < 3; c++) {                                                                                       \
@@ -162,7 +169,7 @@ static inline void add_affine_##T(T *restrict acc, const T *restrict r, Py_ssize
                                                                                                                         \
 /* add_affine for a point x that is the same in every frame (bind-pose points, CoR centers):                            \
  * the weighted point is formed once and the loop reads only the joint's entries. */                                    \
-static inline void add_affine_at_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, T w,                           \
+static HELPER void add_affine_at_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, T w,                           \
                                  const T x[3], int fb)                                                                  \
 {                                                                                                                       \
     const T x0 = w * x[0], x1 = w * x[1], x2 = w * x[2];                                                                \
@@ -174,7 +181,7 @@ static inline void add_affine_at_##T(T *restrict acc, const T *restrict r, Py_ss
 }                                                                                                                       \
                                                                                                                         \
 /* add_linear for an x that is the same in every frame. */                                                              \
-static inline void add_linear_at_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, int row, T w,                  \
+static HELPER void add_linear_at_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, int row, T w,                  \
                                  const T x[3], int fb)                                                                  \
 {                                                                                                                       \
     const T x0 = w * x[0], x1 = w * x[1], x2 = w * x[2];                                                                \
@@ -187,7 +194,7 @@ static inline void add_linear_at_##T(T *restrict acc, const T *restrict r, Py_ss
                                                                                                                         \
 /* acc[c] += w (A x)[c] for the 3x3 A whose row c starts at entry ``row * c`` (row = 3 for a                            \
  * 3x3, 4 for the linear part of a 3x4). */                                                                             \
-static inline void add_linear_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, int row, T w,                     \
+static HELPER void add_linear_##T(T *restrict acc, const T *restrict r, Py_ssize_t F, int row, T w,                     \
                               const T *restrict x, int fb)                                                              \
 {                                                                                                                       \
     for (int c = 0; c < 3; c++) {                                                                                       \
@@ -200,7 +207,7 @@ static inline void add_linear_##T(T *restrict acc, const T *restrict r, Py_ssize
 /* acc[c] += w s Q[c] for ``width`` components, s = -1 in the frames where the joint's                                  \
  * quaternion (its first 4 components) lies in the other hemisphere than the pivot's ``p``                              \
  * (q and -q are one rotation; Kavan et al.'s antipodality rule). */                                                    \
-static inline void add_aligned_##T(T *restrict acc, int width, const T *restrict r, const T *restrict p,                \
+static HELPER void add_aligned_##T(T *restrict acc, int width, const T *restrict r, const T *restrict p,                \
                                Py_ssize_t F, T w, int fb)                                                               \
 {                                                                                                                       \
     T sw[FB];                                                                                                           \
@@ -220,7 +227,7 @@ static inline void add_aligned_##T(T *restrict acc, int width, const T *restrict
  * R(q) p + t, t the vector part of 2 d q* / |q|^2. With e = q_v × p + d_v:                                             \
  * p' = p + s (w e + q_v × e - d_w q_v), s = 2/|q|^2 (a zero q, a blend whose weights                                   \
  * cancel, leaves p where it is). ``d`` holds 4 rows FB apart. */                                                       \
-static inline void dual_quaternion_apply_##T(const T *restrict q, const T *restrict d, const T *restrict p,             \
+static HELPER void dual_quaternion_apply_##T(const T *restrict q, const T *restrict d, const T *restrict p,             \
                                              T *restrict out, int fb)                                                   \
 {                                                                                                                       \
     for (int i = 0; i < fb; i++) {                                                                                      \
@@ -245,13 +252,13 @@ static const T no_translation_##T[4 * FB];                                      
                                                                                                                         \
 /* out = v rotated by the (not necessarily unit) quaternions q: the motion with d = 0,                                  \
  * v + s (w c + q_v × c), c = q_v × v (animkit.math.quat.rotate). */                                                    \
-static inline void rotate_##T(const T *restrict q, const T *restrict v, T *restrict out, int fb)                        \
+static HELPER void rotate_##T(const T *restrict q, const T *restrict v, T *restrict out, int fb)                        \
 {                                                                                                                       \
     dual_quaternion_apply_##T(q, no_translation_##T, v, out, fb);                                                       \
 }                                                                                                                       \
                                                                                                                         \
 /* acc[c] += w r[c] for ``width`` components over the frames of the block. */                                       \
-static inline void add_scaled_##T(T *restrict acc, int width, const T *restrict r, Py_ssize_t F, T w, int fb)          \
+static HELPER void add_scaled_##T(T *restrict acc, int width, const T *restrict r, Py_ssize_t F, T w, int fb)          \
 {                                                                                                                       \
     for (int c = 0; c < width; c++)                                                                                     \
         for (int i = 0; i < fb; i++) acc[c * FB + i] += w * r[c * F + i];                                               \
@@ -260,7 +267,7 @@ static inline void add_scaled_##T(T *restrict acc, int width, const T *restrict 
 /* n through the inverse transpose of the 3x3 matrices a (9, FB) (cofactors / det). Returns 0                           \
  * if one is singular by animkit.math.xform's test (|det| <= 1e-14 max|a|^3, det finite): the                           \
  * caller then reports the error through the NumPy path. */                                                             \
-static inline int inverse_transpose_apply_##T(const T *restrict a, const T *restrict n, T *restrict out,                \
+static HELPER int inverse_transpose_apply_##T(const T *restrict a, const T *restrict n, T *restrict out,                \
                                           int fb)                                                                       \
 {                                                                                                                       \
     int regular = 1;                                                                                                    \
@@ -283,7 +290,7 @@ static inline int inverse_transpose_apply_##T(const T *restrict a, const T *rest
     return regular;                                                                                                     \
 }                                                                                                                       \
                                                                                                                         \
-static inline void unit_##T(T *restrict n, int fb)                                                                      \
+static HELPER void unit_##T(T *restrict n, int fb)                                                                      \
 {                                                                                                                       \
     for (int i = 0; i < fb; i++) {                                                                                      \
         const T length = sqrt(n[i] * n[i] + n[FB + i] * n[FB + i] + n[2 * FB + i] * n[2 * FB + i]);                     \
@@ -294,14 +301,14 @@ static inline void unit_##T(T *restrict n, int fb)                              
     }                                                                                                                   \
 }                                                                                                                       \
                                                                                                                         \
-static inline void zero_##T(T *restrict a, int components)                                                              \
+static HELPER void zero_##T(T *restrict a, int components)                                                              \
 {                                                                                                                       \
     for (int i = 0; i < components * FB; i++) a[i] = 0;                                                                 \
 }                                                                                                                       \
                                                                                                                         \
 /* A one-influence vertex moved by its joint's [R t] rows ``r`` (row stride ``stride``), weight 1:             \
  * y = R x + t, and ny = R nx unless ``nx`` is NULL (DQS: UsdSkel moves such vertices rigidly). */                     \
-static inline void move_rigidly_##T(T *restrict y, T *restrict ny, const T *restrict r, Py_ssize_t stride,              \
+static HELPER void move_rigidly_##T(T *restrict y, T *restrict ny, const T *restrict r, Py_ssize_t stride,              \
                                     const T *restrict x, const T *restrict nx, int fb)                                  \
 {                                                                                                                       \
     zero_##T(y, 3);                                                                                                     \
@@ -740,7 +747,7 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
  * cache's test, which makes any slot value safe (a wrong one only costs sharing). Plain loops:
  * rows have a few entries, and four memcmp calls per vertex-block cost more than the test. */
 #define SAME_ROW(T)                                                                                 \
-    static inline int same_row_##T(const Influences *in, const int32_t *pair, const double *centers, \
+    static HELPER int same_row_##T(const Influences *in, const int32_t *pair, const double *centers, \
                                    Py_ssize_t u, Py_ssize_t v)                                      \
     {                                                                                               \
         const int64_t a = in->start[u], b = in->start[v], k = in->start[u + 1] - a;                 \
