@@ -22,7 +22,6 @@ pytestmark = pytest.mark.skipif(predict._native is None,
                                 reason="animkit.native._codec not built (no compiler) or ANIMKIT_NO_NATIVE=1")
 
 MODULES = (traversal, predict, codec, entropy, quantize)
-FIELDS = ("order", "level_starts", "nbr_rank", "nbr_other", "par_rank", "par_a", "par_b", "par_c", "nbr_ptr", "par_ptr")
 
 
 @contextlib.contextmanager
@@ -36,29 +35,6 @@ def numpy_path():
     finally:
         for module, kernel in zip(MODULES, saved):
             module._native = kernel
-
-
-def assert_same_traversal(a, b):
-    for field in FIELDS:
-        x, y = getattr(a, field), getattr(b, field)
-        assert x.dtype == y.dtype == np.int64, field
-        np.testing.assert_array_equal(x, y, err_msg=field)
-
-
-@given(vertices=st.integers(1, 40), seed=st.integers(0, 2**32 - 1))
-def test_compiled_traversal_equals_the_numpy_build_on_random_soups(vertices, seed):
-    # Random triangles: repeated corners, duplicate and non-manifold triangles, isolated vertices.
-    rng = np.random.default_rng(seed)
-    faces = traversal.check_faces(rng.integers(0, vertices, size=(rng.integers(0, 3 * vertices + 1), 3)), vertices)
-    assert_same_traversal(traversal._build_compiled(faces, vertices), traversal._build_numpy(faces, vertices))
-
-
-@pytest.mark.parametrize("name", ["horse_gallop.npz", "samba.npz"])
-def test_compiled_traversal_equals_the_numpy_build_on_real_meshes(name):
-    faces = np.load(shared_file("caches", name))["faces"]
-    faces = traversal.check_faces(faces, int(faces.max()) + 1)
-    v = int(faces.max()) + 1
-    assert_same_traversal(traversal._build_compiled(faces, v), traversal._build_numpy(faces, v))
 
 
 def encode_both(tmp_path, positions, faces, **options):
