@@ -179,7 +179,9 @@ def _light_culling(report, meshes, common, repeat):
                              ["case", "CPU ms", "vs baseline"]))
     name = "bunny" if "bunny" in meshes else next(iter(meshes))
     m = meshes[name]
-    kw = dict(common, width=512, height=512, model=m["model"], normals=m["vertex_normals"])
+    # One thread: the CPU time of the work itself (with two, how much the bands overlap moves
+    # the CPU time by ~20%, more than the effects measured here).
+    kw = dict(common, width=512, height=512, model=m["model"], normals=m["vertex_normals"], threads=1)
     far_lights = [PointLight((50.0 + i, 40.0, -30.0), (5.0, 5.0, 5.0),
                              InverseSquare(epsilon=1.0, r_max=5.0) if i % 2 else Smooth(5.0)) for i in range(100)]
     cases = {
@@ -199,7 +201,7 @@ def _light_culling(report, meshes, common, repeat):
         base = base or t
         table.add(f"{name}: {case}", t * 1e3, t / base)
     table.notes.append("claim: 100 out-of-range lights cost < 10% over none (they are culled against the "
-                       "mesh's bounding sphere before shading)")
+                       "mesh's bounding sphere before shading); one thread")
 
 
 def _left_half(projection):
