@@ -401,21 +401,28 @@ MATH(double)
 
 /* ----- SIMD ---------------------------------------------------------------------------------
  *
- * Every kernel exists twice: compiled for the baseline x86-64 (SSE2, 4 float lanes) and, as its
- * *_avx2 copy (``target("avx2")``), for AVX2 (8 float lanes); ``use_avx2`` picks one at run time
- * (set at import from __builtin_cpu_supports, switchable by simd() for tests). The arithmetic
- * per lane is the same in both (no FMA: -ffp-contract=off, and AVX2 alone does not enable it),
- * so the two copies give bit-identical results. The CoR kernel's hot path uses GCC's vector
- * extensions (32-byte vectors: 8 floats or 4 doubles, two SSE2 operations each in the
- * baseline copy) to keep its seven blend sums in registers across the influences. */
-#define VBYTES 32
-typedef float vec_float __attribute__((vector_size(VBYTES)));
-typedef double vec_double __attribute__((vector_size(VBYTES)));
+ * Every kernel exists three times: compiled for the baseline x86-64 (SSE2, 4 float lanes), as
+ * its *_avx2 copy (``target("avx2")``, 8 float lanes) and as its *_avx512 copy (AVX-512 F, DQ,
+ * BW, VL: 16 float lanes, 32 vector registers); ``simd_level`` picks one at run time (the
+ * highest the CPU has, from __builtin_cpu_supports at import; switchable by simd() for tests).
+ * The arithmetic per lane is the same in all (no FMA: -ffp-contract=off, and neither target
+ * enables it), so the copies give bit-identical results. The CoR kernel's hot path uses GCC's
+ * vector extensions to keep its seven blend sums in registers across the influences: 32-byte
+ * vectors (8 floats or 4 doubles; two SSE2 operations each in the baseline copy), 64-byte ones
+ * in the AVX-512 copy (a block's 16 float frames in one register). CesiumMan, float32, one
+ * thread, ms a call, AVX2 -> AVX-512 copies: LBS 1.22 -> 1.01, CoR 1.82 -> 1.60, DQS 1.81 -> 1.73. */
 #define VLOAD(dst, src) memcpy(&(dst), (src), sizeof(dst))
 #define VSTORE(dst, src) memcpy((dst), &(src), sizeof(src))
 #define AVX2_TARGET __attribute__((target("avx2")))
+#define AVX512_TARGET __attribute__((target("avx512f,avx512dq,avx512bw,avx512vl")))
 
-static int use_avx2 = 0;
+/* The instruction set the kernels run: a level, each one's CPU having the ones below it. */
+enum { BASELINE, AVX2, AVX512 };
+static const char *const level_names[] = {"baseline", "avx2", "avx512"};
+static int simd_level = BASELINE;
+
+/* Kernel ``name``'s copy for the current level. */
+#define PICK(name) (simd_level == AVX512 ? name##_avx512 : simd_level == AVX2 ? name##_avx2 : name)
 
 /* ----- threads ------------------------------------------------------------------------------
  *
@@ -526,7 +533,7 @@ typedef struct {
     {                                                                                               \
         const Job *j = job;                                                                         \
         (void)worker;                                                                               \
-        (use_avx2 ? linear_##T##_avx2 : linear_##T)(j->in, j->m, j->translate, j->p, j->pstride, j->out, \
+        PICK(linear_##T)(j->in, j->m, j->translate, j->p, j->pstride, j->out, \
                                                     j->normalize, vlo, vhi);                        \
     }
 
@@ -583,7 +590,7 @@ typedef struct {
     static void dual_quaternion_share_##T(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker)    \
     {                                                                                               \
         Job *j = job;                                                                               \
-        j->regular[worker] = (use_avx2 ? dual_quaternion_##T##_avx2 : dual_quaternion_##T)(         \
+        j->regular[worker] = PICK(dual_quaternion_##T)(         \
             j->in, j->dq, j->m, j->stretch, j->p, j->pstride, j->n, j->nstride, j->out, j->out_n, vlo, vhi); \
     }
 
@@ -778,12 +785,12 @@ SAME_ROW(double)
  * first one of a frame block computes them into the per-share ``cache``, the others apply them
  * (owner: block and vertex that filled each slot). The padded rows let every block compute a
  * constant number of lanes, a whole number of vectors. */
-#define COR_VERTICES(T, SUF, ATTR)                                                                  \
+#define COR_VERTICES(T, SUF, ATTR, BYTES)                                                           \
     static ATTR void cor_vertices_##T##SUF(const Job *j, T *cache, int64_t *owner, Py_ssize_t slots, \
                                            Py_ssize_t vlo, Py_ssize_t vhi)                          \
     {                                                                                               \
-        typedef vec_##T V;                                                                          \
-        enum { W = VBYTES / sizeof(T) };                                                            \
+        typedef T V __attribute__((vector_size(BYTES)));                                            \
+        enum { W = BYTES / sizeof(T) };                                                             \
         const Influences *in = j->in;                                                               \
         const int32_t *pair = j->pair, *slot = j->slot;                                             \
         const T *m = j->m, *aligned = j->aligned, *normal_m = j->normal_m, *p = j->p, *n = j->n;    \
@@ -913,7 +920,7 @@ SAME_ROW(double)
         T *cache = slots > 0 ? malloc(sizeof(T) * (size_t)slots * 12 * FB) : NULL;                  \
         int64_t *owner = slots > 0 ? calloc((size_t)slots * 2, sizeof(int64_t)) : NULL;            \
         if (cache == NULL || owner == NULL) slots = 0; /* no sharing: the same results, per vertex */ \
-        (use_avx2 ? cor_vertices_##T##_avx2 : cor_vertices_##T)(j, cache, owner, slots, vlo, vhi);  \
+        PICK(cor_vertices_##T)(j, cache, owner, slots, vlo, vhi);  \
         free(cache);                                                                                \
         free(owner);                                                                                \
     }
@@ -953,22 +960,26 @@ SAME_ROW(double)
     static void rigid_dual_quaternion_share_##T(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker) \
     {                                                                                               \
         (void)worker;                                                                               \
-        (use_avx2 ? rigid_dual_quaternion_##T##_avx2 : rigid_dual_quaternion_##T)(job, vlo, vhi);   \
+        PICK(rigid_dual_quaternion_##T)(job, vlo, vhi);   \
     }
 
 #define KERNELS(T)                                                                                  \
     LINEAR(T, , )                                                                                   \
     LINEAR(T, _avx2, AVX2_TARGET)                                                                   \
+    LINEAR(T, _avx512, AVX512_TARGET)                                                                   \
     LINEAR_SHARE(T)                                                                                 \
     DUAL_QUATERNION(T, , )                                                                          \
     DUAL_QUATERNION(T, _avx2, AVX2_TARGET)                                                          \
+    DUAL_QUATERNION(T, _avx512, AVX512_TARGET)                                                          \
     DUAL_QUATERNION_SHARE(T)                                                                        \
     PREPARE_JOINTS(T)                                                                               \
-    COR_VERTICES(T, , )                                                                             \
-    COR_VERTICES(T, _avx2, AVX2_TARGET)                                                             \
+    COR_VERTICES(T, , , 32)                                                                             \
+    COR_VERTICES(T, _avx2, AVX2_TARGET, 32)                                                             \
+    COR_VERTICES(T, _avx512, AVX512_TARGET, 64)                                                             \
     CENTER_OF_ROTATION(T)                                                                           \
     RIGID_DUAL_QUATERNION(T, , )                                                                    \
     RIGID_DUAL_QUATERNION(T, _avx2, AVX2_TARGET)                                                    \
+    RIGID_DUAL_QUATERNION(T, _avx512, AVX512_TARGET)                                                    \
     RIGID_DUAL_QUATERNION_CALL(T)
 
 KERNELS(float)
@@ -1246,28 +1257,36 @@ static PyObject *py_rigid_dual_quaternion(PyObject *self, PyObject *args)
     return status_result(&k, status);
 }
 
-/* simd([name]) -> the kernels' instruction set, "avx2" or "baseline"; with a name, switches to it
- * first (ValueError for "avx2" on a CPU without it). For tests: both give the same bits. */
+/* simd([name]) -> the kernels' instruction set, "baseline", "avx2" or "avx512"; with a name,
+ * switches to it first (ValueError for one this CPU lacks). For tests: all give the same bits. */
+static int cpu_has(int level)
+{
+    return level == BASELINE || (level == AVX2 && __builtin_cpu_supports("avx2")) ||
+           (level == AVX512 && __builtin_cpu_supports("avx2") && __builtin_cpu_supports("avx512f") &&
+            __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512bw") &&
+            __builtin_cpu_supports("avx512vl"));
+}
+
 static PyObject *py_simd(PyObject *self, PyObject *args)
 {
     (void)self;
     const char *name = NULL;
     if (!PyArg_ParseTuple(args, "|s", &name)) return NULL;
     if (name != NULL) {
-        if (strcmp(name, "avx2") == 0) {
-            if (!__builtin_cpu_supports("avx2")) {
-                PyErr_SetString(PyExc_ValueError, "_skin: this CPU has no AVX2");
-                return NULL;
-            }
-            use_avx2 = 1;
-        } else if (strcmp(name, "baseline") == 0) {
-            use_avx2 = 0;
-        } else {
-            PyErr_Format(PyExc_ValueError, "_skin: unknown instruction set %s (expected avx2 or baseline)", name);
+        int level = BASELINE;
+        while (level <= AVX512 && strcmp(name, level_names[level]) != 0) level++;
+        if (level > AVX512) {
+            PyErr_Format(PyExc_ValueError, "_skin: unknown instruction set %s (expected baseline, avx2 or avx512)",
+                         name);
             return NULL;
         }
+        if (!cpu_has(level)) {
+            PyErr_Format(PyExc_ValueError, "_skin: this CPU has no %s", name);
+            return NULL;
+        }
+        simd_level = level;
     }
-    return PyUnicode_FromString(use_avx2 ? "avx2" : "baseline");
+    return PyUnicode_FromString(level_names[simd_level]);
 }
 
 static PyMethodDef methods[] = {
@@ -1283,7 +1302,7 @@ static PyMethodDef methods[] = {
     {"rigid_dual_quaternion", py_rigid_dual_quaternion, METH_VARARGS,
      "rigid_dual_quaternion(start, joint, weight, pivot, V, J, F, points, per_frame, normals, per_frame_normals, "
      "out, out_n, is_double, mats, None, pair, pairs, tolerance, threads) -> -1, or -2 if a joint is not a rotation"},
-    {"simd", py_simd, METH_VARARGS, "simd([name]) -> 'avx2' or 'baseline' (switched to name first)"},
+    {"simd", py_simd, METH_VARARGS, "simd([name]) -> 'baseline', 'avx2' or 'avx512' (switched to name first)"},
     {NULL, NULL, 0, NULL},
 };
 
@@ -1292,6 +1311,6 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, .m_name = "_skin", .m
 PyMODINIT_FUNC PyInit__skin(void)
 {
     __builtin_cpu_init();
-    use_avx2 = __builtin_cpu_supports("avx2") != 0;
+    simd_level = cpu_has(AVX512) ? AVX512 : cpu_has(AVX2) ? AVX2 : BASELINE;
     return PyModule_Create(&module);
 }

@@ -1,5 +1,5 @@
-"""The compiled CoR and rigid-DQS kernels' own paths (animkit/native/_skin.c): the AVX2 copies
-against the baseline ones, CoR's shared weight rows, its rotation matrix from the unnormalized
+"""The compiled CoR and rigid-DQS kernels' own paths (animkit/native/_skin.c): the AVX2 and
+AVX-512 copies of every kernel against the baseline ones, CoR's shared weight rows, its rotation matrix from the unnormalized
 blend (hemisphere alignment, near-zero and cancelling blends) and the vertices it skins by LBS."""
 
 import numpy as np
@@ -42,12 +42,12 @@ def simd():
     skinning._native.simd(saved)
 
 
-def _has_avx2():
+def _cpu_has(level):
     if skinning._native is None:
         return False
     saved = skinning._native.simd()
     try:
-        skinning._native.simd("avx2")
+        skinning._native.simd(level)
         return True
     except ValueError:
         return False
@@ -55,17 +55,20 @@ def _has_avx2():
         skinning._native.simd(saved)
 
 
-@pytest.mark.skipif(not _has_avx2(), reason="this CPU has no AVX2")
+@pytest.mark.parametrize("level", [
+    pytest.param(level, marks=pytest.mark.skipif(not _cpu_has(level), reason=f"this CPU has no {level}"))
+    for level in ("avx2", "avx512")])
 @pytest.mark.parametrize("method", ["lbs", "dqs", "cor"])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 @pytest.mark.parametrize("per_frame", [False, True])
-def test_avx2_kernels_give_the_baseline_kernels_bits(simd, method, dtype, per_frame):
-    # Same arithmetic per lane in both copies (no FMA), only the vector width differs: equal bits.
-    points, normals, indices, weights, xforms, centers = _rig(1, dtype=dtype, per_frame=per_frame)
+@pytest.mark.parametrize("frames", [21, 29])  # a last block of 5 frames (8 lanes computed), of 13 (16 lanes)
+def test_simd_kernels_give_the_baseline_kernels_bits(simd, level, method, dtype, per_frame, frames):
+    # Same arithmetic per lane in every copy (no FMA), only the vector width differs: equal bits.
+    points, normals, indices, weights, xforms, centers = _rig(1, dtype=dtype, per_frame=per_frame, frames=frames)
     extra = (centers,) if method == "cor" else ()
     fn = getattr(skinning, method)
     results = []
-    for name in ("baseline", "avx2"):
+    for name in ("baseline", level):
         simd(name)
         results.append(fn(points, indices, weights, xforms, *extra, normals=normals))
     for got, want in zip(results[1], results[0]):
