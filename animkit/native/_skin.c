@@ -783,10 +783,11 @@ SAME_ROW(double)
  * the NumPy path). LBS(p*) and R depend only on the vertex's influences and center, so vertices
  * with the same weight row (``slot`` >= 0, the plan's groups; same_row confirms) share them: the
  * first one of a frame block computes them into the per-share ``cache``, the others apply them
- * (owner: block and vertex that filled each slot). The padded rows let every block compute a
- * constant number of lanes, a whole number of vectors. */
+ * (``role`` per vertex of the share, found once per call by share_roles, since every block visits
+ * the vertices in the same order). The padded rows let every block compute a constant number of
+ * lanes, a whole number of vectors. */
 #define COR_VERTICES(T, SUF, ATTR, BYTES)                                                           \
-    static ATTR void cor_vertices_##T##SUF(const Job *j, T *cache, int64_t *owner, Py_ssize_t slots, \
+    static ATTR void cor_vertices_##T##SUF(const Job *j, T *cache, const signed char *role,        \
                                            Py_ssize_t vlo, Py_ssize_t vhi)                          \
     {                                                                                               \
         typedef T V __attribute__((vector_size(BYTES)));                                            \
@@ -818,18 +819,8 @@ SAME_ROW(double)
                         for (int i = 0; i < lanes; i++) d[k * FB + i] = x[k * FB + i] - c[k];       \
                 }                                                                                   \
                 T *slot_rows = NULL; /* the shared LBS(p*) (3, FB) then R row-major (9, FB) */      \
-                int shared = 0;                                                                     \
-                const Py_ssize_t s = slot != NULL ? slot[v] : -1;                                   \
-                if (s >= 0 && s < slots) {                                                          \
-                    int64_t *o = owner + 2 * s;                                                     \
-                    if (o[0] != f0 + 1) { /* the first of its row in this block: fills the slot */  \
-                        o[0] = f0 + 1, o[1] = v;                                                    \
-                        slot_rows = cache + s * 12 * FB;                                            \
-                    } else if (same_row_##T(in, pair, centers, o[1], v)) {                          \
-                        slot_rows = cache + s * 12 * FB;                                            \
-                        shared = 1;                                                                 \
-                    }                                                                               \
-                }                                                                                   \
+                const int shared = role != NULL && role[v - vlo] == SHARES;                         \
+                if (role != NULL && role[v - vlo] != ALONE) slot_rows = cache + slot[v] * 12 * FB;  \
                 for (int i = 0; i < lanes; i += W) {                                                \
                     V y0 = {0}, y1 = {0}, y2 = {0}, m0, m1, m2, m3, m4, m5, m6, m7, m8, r0, r1, r2, r3; \
                     T *row = slot_rows != NULL ? slot_rows + i : NULL;                              \
@@ -911,18 +902,48 @@ SAME_ROW(double)
  * rows beyond it are not shared. */
 #define MAX_SLOTS (1 << 13)
 
+/* A CoR vertex's part in its share's group cache: it computes alone, fills its row's slot (the
+ * first vertex of the share with that slot) or applies what the slot holds (same_row confirms). */
+enum { ALONE, FILLS, SHARES };
+
 #define CENTER_OF_ROTATION(T)                                                                       \
+    /* The role of every vertex of [vlo, vhi) (those the kernel blends: two or more influences and \
+     * a center), or 0 without a cache (``first`` is work space, ``slots`` entries). Found once   \
+     * per call (a test per vertex and frame block: the chain's CoR 5-12% slower, CesiumMan 0-3%). */ \
+    static int share_roles_##T(const Job *j, Py_ssize_t slots, Py_ssize_t vlo, Py_ssize_t vhi,     \
+                               signed char *role, Py_ssize_t *first)                               \
+    {                                                                                               \
+        const Influences *in = j->in;                                                               \
+        if (slots <= 0 || role == NULL || first == NULL || j->slot == NULL) return 0;               \
+        for (Py_ssize_t s = 0; s < slots; s++) first[s] = -1;                                       \
+        for (Py_ssize_t v = vlo; v < vhi; v++) {                                                    \
+            const Py_ssize_t s = j->slot[v];                                                        \
+            role[v - vlo] = ALONE;                                                                  \
+            if (in->start[v + 1] - in->start[v] < 2 || isnan(j->centers[3 * v]) || s < 0 || s >= slots) \
+                continue;                                                                           \
+            if (first[s] < 0) {                                                                     \
+                first[s] = v;                                                                       \
+                role[v - vlo] = FILLS;                                                              \
+            } else if (same_row_##T(in, j->pair, j->centers, first[s], v)) {                        \
+                role[v - vlo] = SHARES;                                                             \
+            }                                                                                       \
+        }                                                                                           \
+        return 1;                                                                                   \
+    }                                                                                               \
+                                                                                                    \
     static void cor_share_##T(void *job, Py_ssize_t vlo, Py_ssize_t vhi, int worker)                \
     {                                                                                               \
         const Job *j = job;                                                                         \
         (void)worker;                                                                               \
         Py_ssize_t slots = j->slots < MAX_SLOTS ? j->slots : MAX_SLOTS;                             \
         T *cache = slots > 0 ? malloc(sizeof(T) * (size_t)slots * 12 * FB) : NULL;                  \
-        int64_t *owner = slots > 0 ? calloc((size_t)slots * 2, sizeof(int64_t)) : NULL;            \
-        if (cache == NULL || owner == NULL) slots = 0; /* no sharing: the same results, per vertex */ \
-        PICK(cor_vertices_##T)(j, cache, owner, slots, vlo, vhi);  \
+        Py_ssize_t *first = slots > 0 ? malloc(sizeof(Py_ssize_t) * (size_t)slots) : NULL;         \
+        signed char *role = slots > 0 ? malloc((size_t)(vhi - vlo)) : NULL;                         \
+        const int sharing = cache != NULL && share_roles_##T(j, slots, vlo, vhi, role, first);     \
+        PICK(cor_vertices_##T)(j, cache, sharing ? role : NULL, vlo, vhi); /* else per vertex: the same results */ \
         free(cache);                                                                                \
-        free(owner);                                                                                \
+        free(first);                                                                                \
+        free(role);                                                                                 \
     }
 
 /* DQS of rigid joints with the joint data prepared here (prepare_joints, width 8): influence e
