@@ -339,17 +339,36 @@ def parse_group(payload, header, expected_first, expected_count, *, motion_sums=
     return ParsedGroup(first, n, GroupChoice(key, tuple(orders), tuple(spatial)), planes, raw, normals, sizes, sums)
 
 
-def reconstruct_group(parsed, header, tables, *, threads=1, out=None, normal_order=None):
+def reconstruct_group(parsed, header, tables, *, threads=1, out=None, normal_order=None, steal=None):
     """The second half of decode_group: the positions of a ParsedGroup (DecodedGroup), written
     into ``out`` when given (a C-contiguous (n, V, 3) float32 array, e.g. the caller's slice of a
     whole-file result, which saves a copy of every frame). In a welded file ``tables`` are the
     welded triangles' (V' vertices), the frames are expanded to all V, and ``normal_order`` is the
-    rank order of the caller's triangles, which the normals stream follows (akc.md §WELD)."""
+    rank order of the caller's triangles, which the normals stream follows (akc.md §WELD).
+    ``steal``: a ``steal_slot()`` through which another thread, calling ``steal_help`` with it
+    once free, may take over some of the frames of a rigid group decoded on one thread (the
+    frames do not depend on it)."""
     what = f"GRUP at frame {parsed.first_frame}"
     frames = _decode_positions(parsed.raw, parsed.planes, parsed.frame_count, header, tables, parsed.choice, what,
-                               threads, out, parsed.motion_sums)
+                               threads, out, parsed.motion_sums, steal)
     return DecodedGroup(parsed.first_frame, frames, parsed.normals,
                         tables.t.order if normal_order is None else normal_order, parsed.choice, parsed.stream_bytes)
+
+
+def steal_slot(*, at=None, keep=0, take=True):
+    """A slot for ``reconstruct_group(steal=)`` and ``steal_help``, or None without the compiled
+    decoder. ``at`` (tests): the handoff is forced at rank ``at``, the owner keeping frames
+    1..``keep``, and both calls wait for each other (so each must be made); ``take=False``: the
+    helper leaves what it is handed to the owner (as when the machine took its core)."""
+    if _native is None:
+        return None
+    return _native.steal_slot(-1 if at is None else at, keep, take)
+
+
+def steal_help(slot):
+    """Decode the frames handed over by the group decoding with ``slot``, if it is a rigid group
+    on one thread still early enough to split; returns whether any were."""
+    return slot is not None and _native.steal_help(slot)
 
 
 def _check_out(out, n, v):
@@ -357,7 +376,8 @@ def _check_out(out, n, v):
         raise InputError(f"out: expected a C-contiguous ({n}, {v}, 3) float32 array, got {out.dtype} {out.shape}")
 
 
-def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1, out=None, motion_sums=None):
+def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1, out=None, motion_sums=None,
+                      steal=None):
     """Positions (n, V, 3) float32 in vertex order from a positions stream's bytes ``raw`` (all V
     vertices: a welded file's coded ones expanded, akc.md §WELD)."""
     v, top, weld = header.coded_vertex_count, (1 << header.bits) - 1, header.weld
@@ -383,7 +403,7 @@ def _decode_positions(raw, planes, n, header, tables, choice, what, threads=1, o
     status = _native.decode_group(raw, planes, n, choice.key, choice.orders, choice.spatial, header.bits,
                                   tables.lists, rows[0], np.array(header.lo, dtype=np.float64),
                                   float(header.step), out, predict.kernel_threads(threads, n * v), motion_sums,
-                                  *rows[1:])
+                                  *rows[1:], steal)
     if status == 1:
         raise FormatError(f"{what}: decoded keyframe leaves 0..{top} (corrupt residuals)")
     if status:

@@ -190,7 +190,9 @@ class CacheReader:
         """Groups a and b decoded into ``out_a`` and ``out_b`` at the same time, each on one
         thread (b on the worker), and ``then`` read ahead: on two cores this beats splitting each
         group's frames between threads, whose every pass over the ranks is paid by both threads
-        (and which waits for the slower one at every step when the machine is busy)."""
+        (and which waits for the slower one at every step when the machine is busy). The worker,
+        done with b, takes over some of a's frames if a is still early enough (a rigid group whose
+        frames are more than b's: CesiumMan's 32 + 16 frames)."""
         pending = [self._parsed.pop(i, None) for i in (a, b)]
         if then is not None:
             self._prefetch(then, split=False)
@@ -198,9 +200,15 @@ class CacheReader:
         self._cached = None
         decode = functools.partial(codec.reconstruct_group, header=self.header, tables=self._tables, threads=1,
                                    normal_order=self._normal_order)
-        second = _worker("decode").submit(decode, parsed[1], out=out_b)
+        slot = codec.steal_slot()
+
+        def decode_second():
+            decode(parsed[1], out=out_b)
+            codec.steal_help(slot)
+
+        second = _worker("decode").submit(decode_second)
         try:
-            decode(parsed[0], out=out_a)
+            decode(parsed[0], out=out_a, steal=slot)
         except BaseException:
             if not second.cancel():
                 second.exception()  # waits: the worker must be done with out_b

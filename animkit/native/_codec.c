@@ -18,8 +18,10 @@
  * the keyframe pass (akc.md §Rigid motion: frame t's prediction reads only frame t), so each
  * thread runs every level for its frames; in the decoder the only synchronisation before the
  * join is on the ranks' anchors (coefficients, E_0), which the thread holding frame 0 computes
- * and the others wait for (rigid_split). Every value is computed by the same operations
- * whichever thread computes it, so the result does not depend on the thread count.
+ * and the others wait for (rigid_split). A rigid group decoded on one thread can hand the
+ * later frames of its remaining ranks to a thread that becomes free (late frame stealing, the
+ * Steal slot), on the same anchors. Every value is computed by the same operations whichever
+ * thread computes it, so the result does not depend on the thread count or on the split.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -821,10 +823,35 @@ static void temporal_inverse_row(const i64 *y, i64 *x, Py_ssize_t n, const int *
     }
 }
 
+/* Late frame stealing (a rigid group decoded on one thread while another thread, done with a
+ * group of its own, is free): the free thread asks, and the owner, at its next rank r, keeps
+ * frames 1..keep of ranks r..V-1 and hands frames keep+1..n-1 of them over; every earlier
+ * rank's values of those frames are in x already, and the helper waits for the anchors of
+ * ranks >= r as in rigid_split. Each (rank, frame) is the same arithmetic whoever computes it,
+ * so the frames do not depend on where (or whether) the group was split. The slot lives in a
+ * bytearray (steal_slot) given to both calls; `at` >= 0 (a test hook) forces the handoff at
+ * rank `at` keeping `keep` frames, and then both sides wait for each other. Frames handed over
+ * that the helper has not taken by the time the owner is done with its own (the machine gave
+ * the helper's core away) are the owner's again: whoever claims them first decodes them. */
+enum { STEAL_IDLE, STEAL_OPEN, STEAL_REQUESTED, STEAL_HANDED, STEAL_CLOSED, STEAL_DONE, STEAL_TAKEN };
+/* fewest ranks left worth a handoff: the helper starts up to ANCHOR_BATCH ranks behind */
+#define STEAL_MIN_RANKS 256
+/* ranks the owner goes on with after a handoff before it takes untaken frames back: a helper
+ * that is running takes them at once (it is waiting for them) */
+#define STEAL_PATIENCE 16
+struct GroupJob;
+typedef struct {
+    atomic_int state;
+    Py_ssize_t at, keep;          /* the test hook (-1: by request, keep chosen) */
+    int take;                     /* the test hook: whether the helper takes what it is handed */
+    struct GroupJob *job;         /* the owner's, valid from STEAL_HANDED */
+    Py_ssize_t rank, kept;        /* the handoff: first rank handed over, frames kept */
+} Steal;
+
 /* One group's decoding, shared by its threads. Work memory: the linear modes use y (V, n, 3)
  * int64; the rigid mode x (V, 3, n) binary64 (XAT), the keyframe (V, 3) and E_0 (V, 3) int64.
  * Each worker has its own tmp (3 n 3 int64) and scratch (6 n binary64). */
-typedef struct {
+typedef struct GroupJob {
     const Planes *s;
     const int *key, *orders, *spatial;
     const Lists *L;
@@ -839,6 +866,7 @@ typedef struct {
     /* A rigid group split between threads (rigid_split): worker 0 takes the ranks' anchors in
      * its pass and publishes how many ranks are anchored; the others wait for each rank's. */
     int pipelined, split;     /* rigid_split's thread count */
+    Steal *steal;             /* a rigid group on one thread: the thread that may help, or NULL */
     _Alignas(64) atomic_long anchored;  /* own cache line: the other fields are read all along */
     atomic_int failed;
     char pad[64 - sizeof(atomic_long) - sizeof(atomic_int)];
@@ -979,6 +1007,8 @@ static u64 place_frames(const double *pred, const i64 *sum, i64 e0, double *xr, 
 }
 
 #define ANCHOR_BATCH 64
+/* about the work of this many frames: a rank's anchor (coefficients, E_0, motion sums) */
+#define ANCHOR_FRAMES 4
 
 /* Whether rank r's anchor is ready (rigid_split): 0 when worker 0 failed, and so stopped. The
  * wait is short (worker 0 runs ahead, its frames are fewer) unless the machine took its core:
@@ -998,21 +1028,81 @@ static int wait_anchored(GroupJob *j, Py_ssize_t r)
  * taken on the way: its motion sums (unless given), coefficients and E_0 from the prediction of
  * frame 0, computed with the others (no pass over the ranks of its own); from t0 >= 1 the
  * anchors are worker 0's (rigid_split). */
-static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
+/* The owner's check at rank r (it has placed every frame of ranks < r): whether to hand
+ * frames over now; if so, *t1 becomes keep + 1 and ranks < r are published. */
+static int steal_check(GroupJob *j, Py_ssize_t r, Py_ssize_t *t1)
 {
-    GroupJob *j = ctx;
+    Steal *st = j->steal;
+    const Py_ssize_t n = j->s->n;
+    if (st->at >= 0) {
+        if (r != st->at) return 0;
+        while (atomic_load_explicit(&st->state, memory_order_acquire) != STEAL_REQUESTED) sched_yield();
+    } else if (atomic_load_explicit(&st->state, memory_order_relaxed) != STEAL_REQUESTED) {
+        return 0;
+    } else if (j->s->V - r < STEAL_MIN_RANKS || n < 3 + ANCHOR_FRAMES) {
+        /* too late or too few frames: the helper is told at once (it is not kept waiting) */
+        int expected = STEAL_REQUESTED;
+        atomic_compare_exchange_strong(&st->state, &expected, STEAL_CLOSED);
+        return 0;
+    }
+    /* Both then have (V - r) ranks of equal work: the owner's anchors cost about ANCHOR_FRAMES frames. */
+    const Py_ssize_t keep = st->at >= 0 ? (st->keep < n - 1 ? st->keep : n - 1) : (n - 1 - ANCHOR_FRAMES) / 2;
+    st->job = j;
+    st->rank = r;
+    st->kept = keep;
+    atomic_store_explicit(&j->anchored, (long)r, memory_order_relaxed);
+    atomic_store_explicit(&st->state, STEAL_HANDED, memory_order_release);
+    *t1 = keep + 1;
+    return 1;
+}
+
+static void rigid_pass(GroupJob *j, Py_ssize_t r0, Py_ssize_t r1, Py_ssize_t t0, Py_ssize_t t1, int worker);
+
+/* The owner at rank r, STEAL_PATIENCE ranks after a handoff the helper has not taken (the
+ * machine gave its core away): the frames are the owner's again, those of the ranks since the
+ * handoff decoded now (with worker 1's buffers), and it goes on with all frames. 1 if so. */
+static int steal_reclaim(GroupJob *j, Py_ssize_t r)
+{
+    Steal *st = j->steal;
+    int expected = STEAL_HANDED;
+    if ((st->at >= 0 && st->take) || !atomic_compare_exchange_strong(&st->state, &expected, STEAL_CLOSED)) return 0;
+    atomic_store_explicit(&j->anchored, (long)r, memory_order_relaxed);  /* they wait for no one */
+    if (st->kept + 1 < j->s->n) rigid_pass(j, st->rank, r, st->kept + 1, j->s->n, 1);
+    return 1;
+}
+
+/* Rigid mode, frames t0..t1-1 of ranks r0..r1-1, level order: the predictions read those frames
+ * of earlier ranks; X = pred + E_t with E_t = E_0 + the motion sum (orders 1, 2) or the sum
+ * itself (order 0), checked, kept for later ranks and written out. From t0 = 0 each rank's
+ * anchor is taken on the way: its motion sums (unless given), coefficients and E_0 from the
+ * prediction of frame 0, computed with the others (no pass over the ranks of its own); from
+ * t0 >= 1 the anchors are worker 0's (rigid_split, or the owner of a stolen group). */
+static void rigid_pass(GroupJob *j, Py_ssize_t r0, Py_ssize_t r1, Py_ssize_t t0, Py_ssize_t t1, int worker)
+{
     const Output *o = j->o;
-    const Py_ssize_t n = j->s->n, V = j->s->V, w = t1 - t0, stride = o->rows * 3;
+    const Py_ssize_t n = j->s->n, V = j->s->V, stride = o->rows * 3;
     const int anchored = t0 == 0;
+    int publish = j->pipelined;  /* whether others wait for this thread's anchors */
     const Py_ssize_t first = anchored ? 1 : t0;  /* the first frame placed */
     double *scratch = j->scratch + 6 * n * worker;
     i64 *ipred = j->tmp + 9 * n * worker;
-    /* Motion sums computed here by one thread stay rank-sized (3 (n - 1), next to ipred); with
-     * several threads worker 0 writes them to j->sums for the others. */
-    const int own_sums = anchored && j->compute_sums && !j->pipelined;
+    /* Motion sums computed here stay rank-sized (3 (n - 1), next to ipred), one thread's own;
+     * in rigid_split worker 0 writes them to j->sums for the others. */
+    const int own_sums = j->compute_sums && !j->pipelined;
     i64 *rank_sums = j->tmp + 9 * n * worker + 3 * n;
-    for (Py_ssize_t r = 0; r < V; r++) {
-        if (j->pipelined && !anchored && !wait_anchored(j, r)) return;
+    int untaken = 0;  /* frames handed over that the helper has yet to take */
+    for (Py_ssize_t r = r0; r < r1; r++) {
+        if (!anchored && !wait_anchored(j, r)) return;
+        if (anchored && j->steal && !publish) {
+            publish = untaken = steal_check(j, r, &t1);
+        } else if (untaken && r - j->steal->rank >= STEAL_PATIENCE) {
+            untaken = 0;
+            if (steal_reclaim(j, r)) {
+                if (j->status[1]) return;
+                t1 = n;
+            }
+        }
+        const Py_ssize_t w = t1 - t0;
         if (own_sums) {
             const Planes *ps = j->s;
             for (int a = 0; a < 3; a++)
@@ -1031,7 +1121,7 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
         if (anchored) {
             for (int a = 0; a < 3; a++) j->e0[3 * r + a] = wsub(j->keyframe[3 * r + a], (i64)pred[a * w]);
             /* published every ANCHOR_BATCH ranks: each store moves the line to the other core */
-            if (j->pipelined && ((r + 1) % ANCHOR_BATCH == 0 || r + 1 == V))
+            if (publish && ((r + 1) % ANCHOR_BATCH == 0 || r + 1 == V))
                 atomic_store_explicit(&j->anchored, (long)r + 1, memory_order_release);
         }
         float *dst = o->out + o->order[r] * 3 + first * stride;
@@ -1043,9 +1133,36 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
                                 t1 - first, stride, o->lo[a], o->step, o->top);
         if (bad) {
             j->status[worker] = 2;
-            if (j->pipelined) atomic_store_explicit(&j->failed, 1, memory_order_release);
+            atomic_store_explicit(&j->failed, 1, memory_order_release);  /* stops a waiting thread */
             return;
         }
+    }
+}
+
+static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
+{
+    rigid_pass(ctx, 0, ((GroupJob *)ctx)->s->V, t0, t1, worker);
+}
+
+/* The owner's end of a steal slot: closed to a helper yet to ask, or the helper waited for. */
+static void steal_close(Steal *st)
+{
+    for (;;) {
+        int state = atomic_load_explicit(&st->state, memory_order_acquire);
+        if (state == STEAL_HANDED && (st->at < 0 || !st->take)) {
+            if (atomic_compare_exchange_strong(&st->state, &state, STEAL_CLOSED)) {
+                GroupJob *j = st->job;  /* not taken: this thread decodes them, with worker 1's buffers */
+                if (st->kept + 1 < j->s->n) rigid_pass(j, st->rank, j->s->V, st->kept + 1, j->s->n, 1);
+                return;
+            }
+            continue;
+        }
+        if (state == STEAL_TAKEN || state == STEAL_HANDED) {  /* (HANDED: forced, to be taken) */
+            while (atomic_load_explicit(&st->state, memory_order_acquire) != STEAL_DONE) sched_yield();
+            return;
+        }
+        if (state == STEAL_DONE || state == STEAL_CLOSED) return;
+        if (atomic_compare_exchange_weak(&st->state, &state, STEAL_CLOSED)) return;
     }
 }
 
@@ -1055,7 +1172,6 @@ static void rigid_frames(void *ctx, Py_ssize_t t0, Py_ssize_t t1, int worker)
  * them, and worker 0 takes fewer frames. A slice whose thread has not started when worker 0
  * is done (a new thread may wait milliseconds for a core on a busy machine) is worker 0's too,
  * with that worker's buffers: whoever claims it first decodes it. */
-#define ANCHOR_FRAMES 4
 static void rigid_slice(GroupJob *j, Py_ssize_t t0, Py_ssize_t t1, int worker)
 {
     if (worker == 0)
@@ -1108,7 +1224,14 @@ static int decode_group(GroupJob *j, int threads)
         }
         const int split = threads_for(threads, n - 1);
         if (split == 1) {
+            if (j->steal) {
+                atomic_init(&j->anchored, 0);
+                atomic_init(&j->failed, 0);
+                int idle = STEAL_IDLE;
+                if (!atomic_compare_exchange_strong(&j->steal->state, &idle, STEAL_OPEN)) j->steal = NULL;
+            }
             rigid_frames(j, 0, n, 0);
+            if (j->steal) steal_close(j->steal);
         } else {
             j->pipelined = 1;
             j->split = split;
@@ -1129,6 +1252,71 @@ static int decode_group(GroupJob *j, int threads)
     return 0;
 }
 
+/* The Steal in a steal_slot bytearray (aligned to its own cache line), or NULL with an error set. */
+static Steal *steal_of(PyObject *obj)
+{
+    if (!PyByteArray_Check(obj) || PyByteArray_GET_SIZE(obj) != (Py_ssize_t)(sizeof(Steal) + 64)) {
+        PyErr_SetString(PyExc_ValueError, "decode_group: steal must be a steal_slot()");
+        return NULL;
+    }
+    return (Steal *)(((uintptr_t)PyByteArray_AS_STRING(obj) + 63) & ~(uintptr_t)63);
+}
+
+/* steal_slot([at, keep[, take]]) -> bytearray: a slot for one decode_group call (the owner) and
+ * one steal_help call. at >= 0 (tests): the handoff is made at rank `at`, the owner keeping
+ * frames 1..keep (0 <= keep <= n - 2), and both calls wait for each other; take 0: the helper
+ * leaves the frames handed over to the owner (as when its core was taken away). */
+static PyObject *py_steal_slot(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    Py_ssize_t at = -1, keep = 0;
+    int take = 1;
+    if (!PyArg_ParseTuple(args, "|nnp", &at, &keep, &take)) return NULL;
+    if (at >= 0 && keep < 0) {
+        PyErr_SetString(PyExc_ValueError, "steal_slot: keep must be >= 0");
+        return NULL;
+    }
+    PyObject *obj = PyByteArray_FromStringAndSize(NULL, sizeof(Steal) + 64);
+    if (!obj) return NULL;
+    memset(PyByteArray_AS_STRING(obj), 0, sizeof(Steal) + 64);
+    Steal *st = steal_of(obj);
+    atomic_init(&st->state, STEAL_IDLE);
+    st->at = at;
+    st->keep = keep;
+    st->take = take;
+    return obj;
+}
+
+/* steal_help(slot) -> whether this thread decoded frames of the slot owner's group: it asks
+ * (if the owner is decoding a rigid group on one thread and has not finished), then decodes
+ * the frames handed over, with the owner's buffers of worker 1. */
+static PyObject *py_steal_help(PyObject *Py_UNUSED(self), PyObject *args)
+{
+    PyObject *obj;
+    if (!PyArg_ParseTuple(args, "O", &obj)) return NULL;
+    Steal *st = steal_of(obj);
+    if (!st) return NULL;
+    int helped = 0;
+    Py_INCREF(obj);  /* the slot outlives this call whatever the caller does with it */
+    Py_BEGIN_ALLOW_THREADS
+    int state = atomic_load_explicit(&st->state, memory_order_acquire);
+    if (st->at >= 0)
+        while ((state = atomic_load_explicit(&st->state, memory_order_acquire)) == STEAL_IDLE) sched_yield();
+    if (state == STEAL_OPEN && atomic_compare_exchange_strong(&st->state, &state, STEAL_REQUESTED)) {
+        while ((state = atomic_load_explicit(&st->state, memory_order_acquire)) == STEAL_REQUESTED) sched_yield();
+        if (st->at >= 0 && !st->take)  /* forced: the owner is to decode them (left to it) */
+            while ((state = atomic_load_explicit(&st->state, memory_order_acquire)) == STEAL_HANDED) sched_yield();
+        if (state == STEAL_HANDED && atomic_compare_exchange_strong(&st->state, &state, STEAL_TAKEN)) {
+            GroupJob *j = st->job;
+            if (st->kept + 1 < j->s->n) rigid_pass(j, st->rank, j->s->V, st->kept + 1, j->s->n, 1);
+            helped = 1;
+            atomic_store_explicit(&st->state, STEAL_DONE, memory_order_release);
+        }
+    }
+    Py_END_ALLOW_THREADS
+    Py_DECREF(obj);
+    return PyBool_FromLong(helped);
+}
+
 /* decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out[, threads[,
  * sums[, duplicates, representatives]]]) -> status: out (n, rows, 3) float32, rank r in row
  * order[r] (V ranks); 0, or 1 / 2 as decode_group above. sums: a rigid group's motion sums from
@@ -1141,10 +1329,19 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
     int P, bits, threads = 1;
     Py_ssize_t n;
     double step;
-    PyObject *key_obj, *orders_obj, *spatial_obj, *lists, *sums_obj = Py_None, *dup_obj = Py_None, *rep_obj = Py_None;
-    if (!PyArg_ParseTuple(args, "y*inOOOiOy*y*dw*|iOOO", &raw, &P, &n, &key_obj, &orders_obj, &spatial_obj, &bits,
-                          &lists, &order, &lo, &step, &out, &threads, &sums_obj, &dup_obj, &rep_obj))
+    PyObject *key_obj, *orders_obj, *spatial_obj, *lists, *sums_obj = Py_None, *dup_obj = Py_None, *rep_obj = Py_None,
+             *steal_obj = Py_None;
+    if (!PyArg_ParseTuple(args, "y*inOOOiOy*y*dw*|iOOOO", &raw, &P, &n, &key_obj, &orders_obj, &spatial_obj, &bits,
+                          &lists, &order, &lo, &step, &out, &threads, &sums_obj, &dup_obj, &rep_obj, &steal_obj))
         return NULL;
+    Steal *steal = NULL;
+    if (steal_obj != Py_None && !(steal = steal_of(steal_obj))) {
+        PyBuffer_Release(&raw);
+        PyBuffer_Release(&order);
+        PyBuffer_Release(&lo);
+        PyBuffer_Release(&out);
+        return NULL;
+    }
     PyObject *result = NULL;
     ListBuffers lb = {.held = 0};
     Lists L;
@@ -1198,13 +1395,14 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
         }
     }
     threads = threads_for(threads, MAX_THREADS);
+    const int buffers = steal && threads < 2 ? 2 : threads;  /* a helper's are worker 1's */
     /* x (or y) (V, n, 3), then the keyframe and E_0 (V, 3) each, then the rigid mode's motion
      * sums (3, V, n - 1) when they are not given */
     /* (one thread keeps each rank's sums in its own buffer while it decodes that rank) */
     const size_t sums_size = rigid && !given.buf && threads_for(threads, n - 1) > 1 ? (size_t)V * (n - 1) * 3 : 0;
     work = work_take(((size_t)V * (n + 2) * 3 + sums_size) * sizeof(i64));
-    tmp = malloc((size_t)threads * 3 * n * 3 * sizeof(i64));
-    scratch = malloc((size_t)threads * 6 * n * sizeof(double));
+    tmp = malloc((size_t)buffers * 3 * n * 3 * sizeof(i64));
+    scratch = malloc((size_t)buffers * 6 * n * sizeof(double));
     if (!work || !tmp || !scratch || (rigid && !rigid_alloc(&R, V, L.pptr[V]))) {
         PyErr_NoMemory();
         goto done;
@@ -1214,13 +1412,19 @@ static PyObject *py_decode_group(PyObject *Py_UNUSED(self), PyObject *args)
     GroupJob job = {.s = &s, .key = key, .orders = orders, .spatial = spatial, .L = &L, .o = &o, .R = &R,
                     .x = work, .y = work, .keyframe = (i64 *)work + V * n * 3, .e0 = (i64 *)work + V * (n + 1) * 3,
                     .tmp = tmp, .scratch = scratch,
-                    .sums = given.buf ? given.buf : (i64 *)work + V * (n + 2) * 3, .compute_sums = !given.buf};
+                    .sums = given.buf ? given.buf : (i64 *)work + V * (n + 2) * 3, .compute_sums = !given.buf,
+                    .steal = steal};
     int status;
     Py_BEGIN_ALLOW_THREADS
     status = decode_group(&job, threads);
     Py_END_ALLOW_THREADS
     result = PyLong_FromLong(status);
 done:
+    if (steal) {  /* on every way out: a helper waiting for the slot is released */
+        Py_BEGIN_ALLOW_THREADS
+        steal_close(steal);
+        Py_END_ALLOW_THREADS
+    }
     work_give(work);
     free(tmp);
     free(scratch);
@@ -1510,6 +1714,8 @@ static PyMethodDef methods[] = {
     {"motion_sums", py_motion_sums, METH_VARARGS, "motion_sums(raw, planes, n, orders, out): rigid motion sums"},
     {"decode_group", py_decode_group, METH_VARARGS,
      "decode_group(raw, planes, n, key, orders, spatial, bits, lists, order, lo, step, out) -> 0 ok, 1 keyframe, 2 range"},
+    {"steal_slot", py_steal_slot, METH_VARARGS, "steal_slot([at, keep]) -> a slot for decode_group and steal_help"},
+    {"steal_help", py_steal_help, METH_VARARGS, "steal_help(slot) -> whether frames of the slot owner's group were decoded"},
     {"quantize", py_quantize, METH_VARARGS, "quantize(values, is_double, lo, step, max_q, out) -> -1 or first bad index"},
     {"temporal_forward", py_temporal_forward, METH_VARARGS, "temporal_forward(x, n, orders, picks, out)"},
     {"rank_major", py_rank_major, METH_VARARGS, "rank_major(frames, order, n, out)"},
