@@ -636,9 +636,9 @@ def _linear_per_frame(plan, p, mats, *, plan_order=False, out=None):
 def _thread_count(threads):
     """``threads`` as an int >= 1 (capped to a C int: the kernels use at most 16 anyway);
     InputError otherwise."""
-    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
-        raise InputError(f"threads: expected an integer >= 1, got {threads!r}")
-    return min(int(threads), 1 << 16)
+    if threads is None:
+        raise InputError("threads: expected an integer >= 1, got None")
+    return min(native.check_threads(threads), 1 << 16)
 
 
 def lbs(points, indices, weights, skin_xforms, *, normals=None, normalize_weights=False, threads=1):

@@ -50,13 +50,8 @@ def check_level(level):
         raise InputError(f"level: expected a zstd level 1..22, got {level!r}")
 
 
-def check_threads(threads):
-    """``threads`` as an int >= 1 (None: default_threads()); InputError otherwise."""
-    if threads is None:
-        return default_threads()
-    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
-        raise InputError(f"threads: expected an integer >= 1 or None, got {threads!r}")
-    return int(threads)
+#: ``threads`` as an int >= 1 (None: default_threads()); InputError otherwise.
+check_threads = native.check_threads
 
 
 SPATIAL_BY_NAME = {name: mode for mode, name in predict.SPATIAL_NAMES.items()}

@@ -7,7 +7,10 @@ path, so a caller does ``_native = native.load("_quat")`` once and branches on i
 """
 
 import importlib
+import numbers
 import os
+
+from animkit.errors import InputError
 
 #: Set ANIMKIT_NO_NATIVE=1 to run every kernel's NumPy path (for comparison or debugging).
 DISABLED = os.environ.get("ANIMKIT_NO_NATIVE", "") not in ("", "0")
@@ -36,3 +39,12 @@ def default_threads():
     core, at most 2 (the work is split between them; on the shared 2-core machine more only adds
     contention)."""
     return min(2, os.cpu_count() or 1)
+
+
+def check_threads(threads):
+    """``threads`` as an int >= 1 (None: default_threads()); InputError otherwise."""
+    if threads is None:
+        return default_threads()
+    if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or threads < 1:
+        raise InputError(f"threads: expected an integer >= 1 or None, got {threads!r}")
+    return int(threads)

@@ -156,7 +156,7 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
         raise InputError(f"width, height: expected positive integers, got {width!r} x {height!r}") from None
     if width <= 0 or height <= 0:
         raise InputError(f"width, height: expected positive integers, got {width} x {height}")
-    threads = _check_threads(threads)
+    threads = native.check_threads(threads)
     bg = np.asarray(background, dtype=np.float32)
     if bg.shape != (3,):
         raise InputError(f"background: expected (r, g, b), got {background!r}")
@@ -214,14 +214,6 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
     _run(draw, bands)
     return RenderResult(color.reshape(height, width, 3), depth_img.reshape(height, width),
                         mask.reshape(height, width), tri_img.reshape(height, width))
-
-
-def _check_threads(threads):
-    if threads is None:
-        return native.default_threads()
-    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
-        raise InputError(f"threads: expected a positive integer, got {threads!r}")
-    return int(threads)
 
 
 _POOL = (0, None)  # (workers, executor) shared by every render call
