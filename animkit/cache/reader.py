@@ -10,40 +10,15 @@ several threads decodes two whole groups at a time, one per thread).
 import functools
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from animkit.errors import FormatError, InputError
+from animkit import workers
+from animkit.errors import InputError
 from animkit.math.mesh import vertex_normals
 
 from . import codec, container, predict, quantize, traversal
 from .faces import decode_faces
-
-#: Worker threads shared by every reader of the process, started once: a new thread costs
-#: 0.1-4 ms before it runs (the more so the busier the machine), as much as a small file's
-#: whole decode. "read" reads and parses groups ahead, "decode" decodes the second group of a
-#: pair; a reader waits for its own tasks when it closes.
-_WORKERS = {}
-_WORKERS_LOCK = threading.Lock()
-
-
-def _worker(name):
-    with _WORKERS_LOCK:
-        pool = _WORKERS.get(name)
-        if pool is None:
-            pool = _WORKERS[name] = ThreadPoolExecutor(1, thread_name_prefix=f"akc-{name}")
-        return pool
-
-
-def _forget_workers():
-    # A forked child has none of the parent's threads: it starts its own.
-    global _WORKERS_LOCK
-    _WORKERS.clear()
-    _WORKERS_LOCK = threading.Lock()
-
-
-os.register_at_fork(after_in_child=_forget_workers)
 
 
 class CacheReader:
@@ -206,7 +181,7 @@ class CacheReader:
             decode(parsed[1], out=out_b)
             codec.steal_help(slot)
 
-        second = _worker("decode").submit(decode_second)
+        second = workers.pool("akc-decode").submit(decode_second)
         try:
             decode(parsed[0], out=out_a, steal=slot)
         except BaseException:
@@ -232,7 +207,7 @@ class CacheReader:
         result, or the error it raised, which is the error a direct read would raise."""
         if self.threads < 2 or i in self._parsed or (self._cached is not None and self._cached[0] == i):
             return
-        self._parsed[i] = _worker("read").submit(self._parse, i, split)
+        self._parsed[i] = workers.pool("akc-read").submit(self._parse, i, split)
 
     def _groups_of(self, idx):
         return np.searchsorted(self._starts, idx, side="right") - 1

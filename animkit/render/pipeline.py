@@ -10,13 +10,12 @@ shaded on its own (NumPy releases the GIL inside its loops); the result does not
 number of threads.
 """
 
-import concurrent.futures
 import dataclasses
 import threading
 
 import numpy as np
 
-from animkit import native
+from animkit import native, workers
 from animkit.errors import InputError
 from animkit.math import mesh, xform
 
@@ -178,11 +177,11 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
     # It is used only once a pixel is covered (a degenerate model matrix draws nothing and
     # must not fail for want of a normal matrix).
     if parallel:
-        surface = _Once(_pool(1).submit(_Surface, *surface_args).result)
+        surface = _Once(workers.pool("render").submit(_Surface, *surface_args).result)
     else:
         surface = _Once(lambda: _Surface(*surface_args))
     tris = raster.prepare(clip, f, width, height, zero_to_one=zero_to_one, depth=depth, far=far,
-                          cull_backfaces=cull_backfaces, pool=_pool(1) if parallel else None)
+                          cull_backfaces=cull_backfaces, pool=workers.pool("render") if parallel else None)
 
     color = np.empty((height * width, 3), dtype=np.float32)
     depth_img = np.empty(height * width, dtype=np.float32)
@@ -216,19 +215,6 @@ def render(vertices, faces, *, view, projection, lights, material, width, height
                         mask.reshape(height, width), tri_img.reshape(height, width))
 
 
-_POOL = (0, None)  # (workers, executor) shared by every render call
-_POOL_LOCK = threading.Lock()
-
-
-def _pool(workers):
-    """The shared pool, grown to at least ``workers`` threads."""
-    global _POOL
-    with _POOL_LOCK:
-        if _POOL[0] < workers:
-            _POOL = (workers, concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="render"))
-        return _POOL[1]
-
-
 def _run(fn, items):
     """fn(item) for every item, on the calling thread and a shared pool (NumPy releases the
     GIL inside its loops, so the bands run in parallel). Each thread takes the next item not
@@ -247,7 +233,7 @@ def _run(fn, items):
                 item = queue.pop()
             fn(item)
 
-    futures = [_pool(len(items) - 1).submit(work) for _ in items[1:]]
+    futures = [workers.pool("render", len(items) - 1).submit(work) for _ in items[1:]]
     try:
         work()
     finally:
