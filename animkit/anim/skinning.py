@@ -25,7 +25,7 @@ when built) each call is one fused pass per vertex over its non-zero influences 
 joint is a rotation, take the transforms as given and make their own joint data (quaternions or
 dual quaternions aligned per (joint, pivot) pair: ``_compiled_cor``, ``_compiled_dqs``); LBS's
 3×4 rows, and DQS's stretches and dual quaternions when a joint scales, are prepared here. The
-kernels run AVX2 copies of their loops where the CPU has it (same bits as the baseline copies). The NumPy path below is the reference and the fallback
+kernels run AVX-512 or AVX2 copies of their loops where the CPU has them (same bits as the baseline copies). The NumPy path below is the reference and the fallback
 (``ANIMKIT_NO_NATIVE=1`` or no compiler); tests compare the two.
 
 The NumPy path: a *plan* of the influences is built once and memoized (keyed by a
@@ -247,12 +247,19 @@ class SkinPlan:
     pairs: tuple                # (joint, pivot) pairs of the multi-influence vertices' influences:
                                 # the pair of each CSR influence (nnz,) int32 (-1 for single-
                                 # influence vertices) and the pairs (P, 2) int32
-    row_slots: tuple            # the CoR kernel's shared weight rows: slot (V,) int32 (-1: none)
-                                # and the slot count (see ``_row_slots``)
 
     @property
     def multi_vertices(self) -> np.ndarray:
         return self.perm[self.multi]
+
+    @functools.cached_property
+    def row_slots(self) -> tuple:
+        """The CoR kernel's shared weight rows: slot (V,) int32 (-1: none) and the slot count
+        (``_row_slots``), made on CoR's first call (LBS and DQS never pay for it: a tenth of a
+        second on the 35k chain)."""
+        slot, count = _row_slots(self.dense, self.multi_vertices)
+        slot.flags.writeable = False
+        return slot, count
 
     def single_vertices(self, j) -> np.ndarray:
         return self.perm[self.single_bounds[j]:self.single_bounds[j + 1]]
@@ -380,10 +387,8 @@ def _new_plan(key, idx, given, joint_count, normalize_weights):
            np.ascontiguousarray(dense[rows, cols]), dense[rows, cols].astype(np.float32))
     plan = SkinPlan(key, v, joints, dense, perm, bounds, dense[single, pivot[single]],
                     slice(single.size, single.size + multi.size), tuple(groups), tuple(group_weights), weightless,
-                    inverse, multi_t, _alignment_tree(np.abs(dense[multi])), csr, _pairs(rows, cols, pivot, count),
-                    _row_slots(dense, multi))
-    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights, *csr, *plan.pairs,
-              plan.row_slots[0]):
+                    inverse, multi_t, _alignment_tree(np.abs(dense[multi])), csr, _pairs(rows, cols, pivot, count))
+    for a in (joints, dense, perm, bounds, plan.single_weight, weightless, inverse, *group_weights, *csr, *plan.pairs):
         a.flags.writeable = False
     return _remember(_PLANS, key, plan, (idx, given))
 
