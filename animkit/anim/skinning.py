@@ -404,8 +404,8 @@ def _pairs(rows, cols, pivot, count):
     return pair, np.ascontiguousarray(pairs, dtype=np.int32).reshape(-1, 2)
 
 
-#: Weight rows the CoR kernel shares at most (its cache holds 12 values per frame of a block per
-#: row and share: 6.3 MB of float32); the kernel caps it the same way (MAX_SLOTS in _skin.c).
+#: Weight rows the CoR kernel shares at most (its cache holds 8 values per frame of a block per
+#: row and share: 4.2 MB of float32); the kernel caps it the same way (MAX_SLOTS in _skin.c).
 _COR_SLOTS = 1 << 13
 
 

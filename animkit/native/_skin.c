@@ -371,6 +371,9 @@ MATH(double)
         __VA_ARGS__                                                                                 \
     }
 #define FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, padded, ...)                               \
+    FOR_FRAME_BLOCKS_AND_TILES(in, T, out, out_n, padded, VERTICES(in, __VA_ARGS__))
+/* The same loops with the body run once per tile of vertices [v0, v1) (the CoR kernel's phases). */
+#define FOR_FRAME_BLOCKS_AND_TILES(in, T, out, out_n, padded, ...)                                  \
     const Py_ssize_t F = (in)->frames, vo = (in)->vertices * 3;                                     \
     T tile[FB * VB * 3], tile_n[FB * VB * 3];                                                       \
     for (Py_ssize_t f0 = 0; f0 < F; f0 += FB) {                                                     \
@@ -379,16 +382,16 @@ MATH(double)
             const Py_ssize_t v1 = v0 + VB < vhi ? v0 + VB : vhi;                                    \
             if (fb == FB) {                                                                         \
                 const int fb = FB, lanes = FB;                                                      \
-                VERTICES(in, __VA_ARGS__)                                                           \
+                __VA_ARGS__                                                                         \
             } else if ((padded) && fb <= 8) {                                                       \
                 const int lanes = 8;                                                                \
-                VERTICES(in, __VA_ARGS__)                                                           \
+                __VA_ARGS__                                                                         \
             } else if (padded) {                                                                    \
                 const int lanes = FB;                                                               \
-                VERTICES(in, __VA_ARGS__)                                                           \
+                __VA_ARGS__                                                                         \
             } else {                                                                                \
                 const int lanes = fb;                                                               \
-                VERTICES(in, __VA_ARGS__)                                                           \
+                __VA_ARGS__                                                                         \
             }                                                                                       \
             for (int i = 0; i < fb; i++) {                                                          \
                 memcpy((out) + (f0 + i) * vo + 3 * v0, tile + i * VB * 3, (size_t)(v1 - v0) * 3 * sizeof(T)); \
@@ -477,6 +480,7 @@ typedef struct {
     const void *m, *dq, *stretch, *aligned, *normal_m;
     const int32_t *pair;
     const double *centers;
+    const void *center, *offset; /* CoR: centers in T and bind-pose offsets v - p* (cor_centers) */
     const void *p, *n;
     Py_ssize_t pstride, nstride;
     void *out, *out_n;
@@ -777,15 +781,25 @@ SAME_ROW(double)
  * ``m`` (J, NB, 16, FB) [A t] and quaternions and ``aligned`` (P, NB, 1, FB) signs come from
  * prepare_joints (width 4): influence e blends its joint's quaternion times the sign of its
  * (joint, pivot) pair ``pair[e]``, which puts it in the pivot's hemisphere, so the blend is 4
- * multiply-adds per influence and frame and no vertex-frame tests a hemisphere. R(q) is formed as a
- * matrix from the unnormalized blend scaled by 2/|q|^2 (exact for any non-zero q, no square
- * root; a q below the smallest normal number, a blend whose weights cancel, gives R = I, as in
- * the NumPy path). LBS(p*) and R depend only on the vertex's influences and center, so vertices
- * with the same weight row (``slot`` >= 0, the plan's groups; same_row confirms) share them: the
- * first one of a frame block computes them into the per-share ``cache``, the others apply them
- * (``role`` per vertex of the share, found once per call by share_roles, since every block visits
- * the vertices in the same order). The padded rows let every block compute a constant number of
- * lanes, a whole number of vectors. */
+ * multiply-adds per influence and frame and no vertex-frame tests a hemisphere. The rotation is
+ * applied to the unnormalized blend as quat.rotate does, u + s (w c + q_v × c) with c = q_v × u
+ * and s = 2/|q|^2 (exact for any non-zero q, no square root, no matrix; a q below the smallest
+ * normal number, a blend whose weights cancel, leaves u unrotated, as in the NumPy path).
+ *
+ * A tile's vertices go in two phases: first the blends (LBS(p*) and q) of its CoR vertices into
+ * ``blend``, and LBS of the others; then the rotations. The rotation hangs on a division that
+ * waits for the whole blend: done right after it, one vertex's chain left the next vertex's
+ * loads waiting; in a phase of their own the rotations of a tile are independent (CesiumMan,
+ * float32: 0.92x the time of one pass per vertex). LBS(p*), q and s depend only on the
+ * vertex's influences and center, so vertices with the same weight row (``slot`` >= 0, the
+ * plan's groups; same_row confirms) share them: the first one of a frame block computes them
+ * into the per-share ``cache``, the others read them (``role`` per vertex of the share, found
+ * once per call by share_roles, since every block visits the vertices in the same order); both
+ * then rotate alike, so a shared row gives every vertex the bits it gets alone. The job's
+ * ``center`` and ``offset`` (V, 3) hold the centers in T and the bind-pose offsets v - p* in T
+ * (made once per call by cor_centers, not once per frame block). The padded rows let every block compute a constant
+ * number of lanes, a whole number of vectors. */
+#define COR_CACHE_ROWS 8 /* per slot and frame of a block: LBS(p*) (3), q (4), s */
 #define COR_VERTICES(T, SUF, ATTR, BYTES)                                                           \
     static ATTR void cor_vertices_##T##SUF(const Job *j, T *cache, const signed char *role,        \
                                            Py_ssize_t vlo, Py_ssize_t vhi)                          \
@@ -795,89 +809,53 @@ SAME_ROW(double)
         const Influences *in = j->in;                                                               \
         const int32_t *pair = j->pair, *slot = j->slot;                                             \
         const T *m = j->m, *aligned = j->aligned, *normal_m = j->normal_m, *p = j->p, *n = j->n;    \
+        const T *center = j->center, *offset = j->offset;                                          \
         const double *centers = j->centers;                                                         \
         const Py_ssize_t pstride = j->pstride, nstride = j->nstride;                                \
         T *out = j->out, *out_n = j->out_n;                                                         \
         const T tiny = sizeof(T) == sizeof(float) ? FLT_MIN : DBL_MIN;                              \
-        T x[3 * FB] = {0}, y[3 * FB], d[3 * FB] = {0};                                \
-        T nx[3 * FB] = {0}, ny[3 * FB] = {0};                                                       \
+        T x[3 * FB] = {0}, y[3 * FB], nx[3 * FB] = {0}, ny[3 * FB] = {0};                           \
+        T blend[VB * 7 * FB]; /* per CoR vertex of the tile: LBS(p*) (3, FB), then q (4, FB) */    \
+        Py_ssize_t pending[VB];                                                                     \
         const T *wt = in->weight;                                                                   \
         const Py_ssize_t NB = BLOCKS(in->frames);                                                   \
-        FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, 1, {                                       \
-            const double *cv = centers + 3 * v;                                                     \
-            if (n != NULL) { LOAD(nx, n, nstride); }                                                \
-            if (last - first >= 2 && !isnan(cv[0])) {                                               \
-                const T c[3] = {(T)cv[0], (T)cv[1], (T)cv[2]};                                      \
-                if (pstride == 0) { /* bind pose: one offset v - p* for every frame */              \
-                    for (int k = 0; k < 3; k++) {                                                   \
-                        const T o = p[3 * v + k] - c[k];                                            \
-                        for (int i = 0; i < lanes; i++) d[k * FB + i] = o;                          \
-                    }                                                                               \
-                } else {                                                                            \
-                    LOAD(x, p, pstride);                                                            \
-                    for (int k = 0; k < 3; k++)                                                     \
-                        for (int i = 0; i < lanes; i++) d[k * FB + i] = x[k * FB + i] - c[k];       \
-                }                                                                                   \
-                T *slot_rows = NULL; /* the shared LBS(p*) (3, FB) then R row-major (9, FB) */      \
-                const int shared = role != NULL && role[v - vlo] == SHARES;                         \
-                if (role != NULL && role[v - vlo] != ALONE) slot_rows = cache + slot[v] * 12 * FB;  \
-                for (int i = 0; i < lanes; i += W) {                                                \
-                    V y0 = {0}, y1 = {0}, y2 = {0}, m0, m1, m2, m3, m4, m5, m6, m7, m8, r0, r1, r2, r3; \
-                    T *row = slot_rows != NULL ? slot_rows + i : NULL;                              \
-                    if (shared) {                                                                   \
-                        VLOAD(y0, row), VLOAD(y1, row + FB), VLOAD(y2, row + 2 * FB);               \
-                        VLOAD(m0, row + 3 * FB), VLOAD(m1, row + 4 * FB), VLOAD(m2, row + 5 * FB);  \
-                        VLOAD(m3, row + 6 * FB), VLOAD(m4, row + 7 * FB), VLOAD(m5, row + 8 * FB);  \
-                        VLOAD(m6, row + 9 * FB), VLOAD(m7, row + 10 * FB), VLOAD(m8, row + 11 * FB); \
-                    } else {                                                                        \
-                        V q0 = {0}, q1 = {0}, q2 = {0}, q3 = {0};                                   \
-                        for (int64_t e = first; e < last; e++) {                                    \
-                            const T w = wt[e], x0 = w * c[0], x1 = w * c[1], x2 = w * c[2];         \
-                            const T *r = BLOCK(m, 16, in->joint[e]) + i;                            \
-                            VLOAD(r0, r), VLOAD(r1, r + FB), VLOAD(r2, r + 2 * FB), VLOAD(r3, r + 3 * FB); \
-                            y0 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
-                            VLOAD(r0, r + 4 * FB), VLOAD(r1, r + 5 * FB), VLOAD(r2, r + 6 * FB);    \
-                            VLOAD(r3, r + 7 * FB);                                                  \
-                            y1 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
-                            VLOAD(r0, r + 8 * FB), VLOAD(r1, r + 9 * FB), VLOAD(r2, r + 10 * FB);   \
-                            VLOAD(r3, r + 11 * FB);                                                 \
-                            y2 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
-                            V ws;                                                                   \
-                            VLOAD(ws, BLOCK(aligned, 1, pair[e]) + i);                              \
-                            ws *= w; /* the weight, negated where the pair's hemispheres differ */  \
-                            VLOAD(r0, r + 12 * FB), VLOAD(r1, r + 13 * FB), VLOAD(r2, r + 14 * FB); \
-                            VLOAD(r3, r + 15 * FB);                                                 \
-                            q0 += ws * r0, q1 += ws * r1, q2 += ws * r2, q3 += ws * r3;             \
-                        }                                                                           \
-                        const V n2 = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3;                         \
-                        const V sc = 2 / (n2 - __builtin_convertvector(n2 < tiny, V)); /* n2 + 1 if tiny */ \
-                        const V xs = q0 * sc, ys = q1 * sc, zs = q2 * sc;                           \
-                        const V wx = q3 * xs, wy = q3 * ys, wz = q3 * zs, xx = q0 * xs, xy = q0 * ys; \
-                        const V xz = q0 * zs, yy = q1 * ys, yz = q1 * zs, zz = q2 * zs;             \
-                        m0 = 1 - (yy + zz), m1 = xy - wz, m2 = xz + wy;                             \
-                        m3 = xy + wz, m4 = 1 - (xx + zz), m5 = yz - wx;                             \
-                        m6 = xz - wy, m7 = yz + wx, m8 = 1 - (xx + yy);                             \
-                        if (slot_rows != NULL) {                                                    \
-                            VSTORE(row, y0), VSTORE(row + FB, y1), VSTORE(row + 2 * FB, y2);        \
-                            VSTORE(row + 3 * FB, m0), VSTORE(row + 4 * FB, m1), VSTORE(row + 5 * FB, m2); \
-                            VSTORE(row + 6 * FB, m3), VSTORE(row + 7 * FB, m4), VSTORE(row + 8 * FB, m5); \
-                            VSTORE(row + 9 * FB, m6), VSTORE(row + 10 * FB, m7), VSTORE(row + 11 * FB, m8); \
+        FOR_FRAME_BLOCKS_AND_TILES(in, T, out, out_n, 1, {                                          \
+            int count = 0;                                                                          \
+            for (Py_ssize_t v = v0; v < v1; v++) { /* phase 1: blends, and LBS of the others */     \
+                const int64_t first = in->start[v], last = in->start[v + 1];                        \
+                if (last - first >= 2 && !isnan(centers[3 * v])) {                                  \
+                    if (role == NULL || role[v - vlo] != SHARES) {                                  \
+                        const T *c = center + 3 * v;                                        \
+                        T *b = blend + count * 7 * FB;                                              \
+                        for (int i = 0; i < lanes; i += W) {                                        \
+                            V y0 = {0}, y1 = {0}, y2 = {0}, q0 = {0}, q1 = {0}, q2 = {0}, q3 = {0}; \
+                            V r0, r1, r2, r3, ws;                                                   \
+                            for (int64_t e = first; e < last; e++) {                                \
+                                const T w = wt[e], x0 = w * c[0], x1 = w * c[1], x2 = w * c[2];     \
+                                const T *r = BLOCK(m, 16, in->joint[e]) + i;                        \
+                                VLOAD(r0, r), VLOAD(r1, r + FB), VLOAD(r2, r + 2 * FB), VLOAD(r3, r + 3 * FB); \
+                                y0 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                         \
+                                VLOAD(r0, r + 4 * FB), VLOAD(r1, r + 5 * FB), VLOAD(r2, r + 6 * FB); \
+                                VLOAD(r3, r + 7 * FB);                                              \
+                                y1 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                         \
+                                VLOAD(r0, r + 8 * FB), VLOAD(r1, r + 9 * FB), VLOAD(r2, r + 10 * FB); \
+                                VLOAD(r3, r + 11 * FB);                                             \
+                                y2 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                         \
+                                VLOAD(ws, BLOCK(aligned, 1, pair[e]) + i);                          \
+                                ws *= w; /* the weight, negated where the pair's hemispheres differ */ \
+                                VLOAD(r0, r + 12 * FB), VLOAD(r1, r + 13 * FB), VLOAD(r2, r + 14 * FB); \
+                                VLOAD(r3, r + 15 * FB);                                             \
+                                q0 += ws * r0, q1 += ws * r1, q2 += ws * r2, q3 += ws * r3;         \
+                            }                                                                       \
+                            VSTORE(b + i, y0), VSTORE(b + FB + i, y1), VSTORE(b + 2 * FB + i, y2);  \
+                            VSTORE(b + 3 * FB + i, q0), VSTORE(b + 4 * FB + i, q1);                 \
+                            VSTORE(b + 5 * FB + i, q2), VSTORE(b + 6 * FB + i, q3);                 \
                         }                                                                           \
                     }                                                                               \
-                    VLOAD(r0, d + i), VLOAD(r1, d + FB + i), VLOAD(r2, d + 2 * FB + i);             \
-                    y0 += m0 * r0 + m1 * r1 + m2 * r2;                                              \
-                    y1 += m3 * r0 + m4 * r1 + m5 * r2;                                              \
-                    y2 += m6 * r0 + m7 * r1 + m8 * r2;                                              \
-                    VSTORE(y + i, y0), VSTORE(y + FB + i, y1), VSTORE(y + 2 * FB + i, y2);          \
-                    if (n != NULL) {                                                                \
-                        VLOAD(r0, nx + i), VLOAD(r1, nx + FB + i), VLOAD(r2, nx + 2 * FB + i);      \
-                        y0 = m0 * r0 + m1 * r1 + m2 * r2;                                           \
-                        y1 = m3 * r0 + m4 * r1 + m5 * r2;                                           \
-                        y2 = m6 * r0 + m7 * r1 + m8 * r2;                                           \
-                        VSTORE(ny + i, y0), VSTORE(ny + FB + i, y1), VSTORE(ny + 2 * FB + i, y2);   \
-                    }                                                                               \
+                    pending[count++] = v;                                                           \
+                    continue;                                                                       \
                 }                                                                                   \
-            } else {                                                                                \
+                if (n != NULL) { LOAD(nx, n, nstride); }                                            \
                 zero_##T(y, 3);                                                                     \
                 if (pstride == 0) {                                                                 \
                     const T at[3] = {p[3 * v], p[3 * v + 1], p[3 * v + 2]};                         \
@@ -893,13 +871,63 @@ SAME_ROW(double)
                     for (int64_t e = first; e < last; e++)                                          \
                         add_linear_##T(ny, JOINT(normal_m, 9, in->joint[e]), F, 3, wt[e], nx, fb);  \
                 }                                                                                   \
+                STORE_RESULTS(T, y, ny);                                                            \
             }                                                                                       \
-            STORE_RESULTS(T, y, ny);                                                                \
+            for (int t = 0; t < count; t++) { /* phase 2: v' = LBS(p*) + R(q) (v - p*) */           \
+                const Py_ssize_t v = pending[t];                                                    \
+                const T *c = center + 3 * v, *b = blend + t * 7 * FB;                       \
+                if (pstride != 0) LOAD(x, p, pstride);                                              \
+                if (n != NULL) { LOAD(nx, n, nstride); }                                            \
+                T *row = role != NULL && role[v - vlo] != ALONE ? cache + slot[v] * COR_CACHE_ROWS * FB : NULL; \
+                const int shared = row != NULL && role[v - vlo] == SHARES;                          \
+                for (int i = 0; i < lanes; i += W) {                                                \
+                    V y0, y1, y2, q0, q1, q2, q3, s, u0, u1, u2;                                    \
+                    if (shared) {                                                                   \
+                        VLOAD(y0, row + i), VLOAD(y1, row + FB + i), VLOAD(y2, row + 2 * FB + i);   \
+                        VLOAD(q0, row + 3 * FB + i), VLOAD(q1, row + 4 * FB + i);                   \
+                        VLOAD(q2, row + 5 * FB + i), VLOAD(q3, row + 6 * FB + i);                   \
+                        VLOAD(s, row + 7 * FB + i);                                                 \
+                    } else {                                                                        \
+                        VLOAD(y0, b + i), VLOAD(y1, b + FB + i), VLOAD(y2, b + 2 * FB + i);         \
+                        VLOAD(q0, b + 3 * FB + i), VLOAD(q1, b + 4 * FB + i);                       \
+                        VLOAD(q2, b + 5 * FB + i), VLOAD(q3, b + 6 * FB + i);                       \
+                        const V n2 = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3;                         \
+                        s = 2 / (n2 - __builtin_convertvector(n2 < tiny, V)); /* n2 + 1 if tiny */  \
+                        if (row != NULL) {                                                          \
+                            VSTORE(row + i, y0), VSTORE(row + FB + i, y1), VSTORE(row + 2 * FB + i, y2); \
+                            VSTORE(row + 3 * FB + i, q0), VSTORE(row + 4 * FB + i, q1);             \
+                            VSTORE(row + 5 * FB + i, q2), VSTORE(row + 6 * FB + i, q3);             \
+                            VSTORE(row + 7 * FB + i, s);                                            \
+                        }                                                                           \
+                    }                                                                               \
+                    if (pstride == 0) { /* bind pose: one offset for every frame */                 \
+                        const T *o = offset + 3 * v;                                        \
+                        u0 = o[0] + (V){0}, u1 = o[1] + (V){0}, u2 = o[2] + (V){0};                 \
+                    } else {                                                                        \
+                        VLOAD(u0, x + i), VLOAD(u1, x + FB + i), VLOAD(u2, x + 2 * FB + i);         \
+                        u0 -= c[0], u1 -= c[1], u2 -= c[2];                                         \
+                    }                                                                               \
+                    V c0 = q1 * u2 - q2 * u1, c1 = q2 * u0 - q0 * u2, c2 = q0 * u1 - q1 * u0;       \
+                    y0 += u0 + s * (q3 * c0 + (q1 * c2 - q2 * c1));                                 \
+                    y1 += u1 + s * (q3 * c1 + (q2 * c0 - q0 * c2));                                 \
+                    y2 += u2 + s * (q3 * c2 + (q0 * c1 - q1 * c0));                                 \
+                    VSTORE(y + i, y0), VSTORE(y + FB + i, y1), VSTORE(y + 2 * FB + i, y2);          \
+                    if (n != NULL) {                                                                \
+                        VLOAD(u0, nx + i), VLOAD(u1, nx + FB + i), VLOAD(u2, nx + 2 * FB + i);      \
+                        c0 = q1 * u2 - q2 * u1, c1 = q2 * u0 - q0 * u2, c2 = q0 * u1 - q1 * u0;     \
+                        u0 += s * (q3 * c0 + (q1 * c2 - q2 * c1));                                  \
+                        u1 += s * (q3 * c1 + (q2 * c0 - q0 * c2));                                  \
+                        u2 += s * (q3 * c2 + (q0 * c1 - q1 * c0));                                  \
+                        VSTORE(ny + i, u0), VSTORE(ny + FB + i, u1), VSTORE(ny + 2 * FB + i, u2);   \
+                    }                                                                               \
+                }                                                                                   \
+                STORE_RESULTS(T, y, ny);                                                            \
+            }                                                                                       \
         })                                                                                          \
     }
 
-/* The largest group cache a share allocates (slots of 12 FB values: 12.6 MB of doubles); weight
- * rows beyond it are not shared. */
+/* The largest group cache a share allocates (slots of COR_CACHE_ROWS FB values: 8.4 MB of
+ * doubles); weight rows beyond it are not shared. */
 #define MAX_SLOTS (1 << 13)
 
 /* A CoR vertex's part in its share's group cache: it computes alone, fills its row's slot (the
@@ -936,7 +964,7 @@ enum { ALONE, FILLS, SHARES };
         const Job *j = job;                                                                         \
         (void)worker;                                                                               \
         Py_ssize_t slots = j->slots < MAX_SLOTS ? j->slots : MAX_SLOTS;                             \
-        T *cache = slots > 0 ? malloc(sizeof(T) * (size_t)slots * 12 * FB) : NULL;                  \
+        T *cache = slots > 0 ? malloc(sizeof(T) * (size_t)slots * COR_CACHE_ROWS * FB) : NULL;      \
         Py_ssize_t *first = slots > 0 ? malloc(sizeof(Py_ssize_t) * (size_t)slots) : NULL;         \
         signed char *role = slots > 0 ? malloc((size_t)(vhi - vlo)) : NULL;                         \
         const int sharing = cache != NULL && share_roles_##T(j, slots, vlo, vhi, role, first);     \
@@ -1214,6 +1242,24 @@ static PyObject *status_result(Blend *k, Py_ssize_t status)
     {16, 'j', sizeof(double), "xforms", 0}, {4, 'j', sizeof(double), "quats", 1},                   \
     {1, 'e', sizeof(int32_t), "pair", 0}, {2, 'n', sizeof(int32_t), "pairs", 0}
 
+/* The CoR kernel's per-call center data (V, 3) each, in the points' type: the centers, and
+ * with bind-pose points (``pstride`` 0) the offsets v - p* (each vertex and frame block read
+ * them converted, instead of converting and subtracting anew). NULL without memory. */
+#define COR_CENTERS(T)                                                                              \
+    static T *cor_centers_##T(const double *centers, const T *p, Py_ssize_t pstride, Py_ssize_t vertices) \
+    {                                                                                               \
+        T *c = malloc(sizeof(T) * (size_t)(6 * vertices) + 1);                                      \
+        if (c == NULL) return NULL;                                                                 \
+        T *o = c + 3 * vertices;                                                                    \
+        for (Py_ssize_t k = 0; k < 3 * vertices; k++) {                                            \
+            c[k] = (T)centers[k];                                                                   \
+            o[k] = pstride == 0 ? p[k] - c[k] : 0;                                                  \
+        }                                                                                           \
+        return c;                                                                                   \
+    }
+COR_CENTERS(float)
+COR_CENTERS(double)
+
 /* center_of_rotation(<shared>, xforms, quats or None, pair, pairs, normal_mats (None without
  * normals), centers, slot or None, slots, tolerance, threads) -> -1 when done; -2 when quats is
  * None and a joint is not a rotation within ``tolerance`` (the caller passes the polar
@@ -1244,9 +1290,18 @@ static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
     Py_ssize_t status;
     Py_BEGIN_ALLOW_THREADS
     status = first_bad_center(d[5], k.in.vertices);
-    if (status == -1)
-        status = prepared_call(&k.in, &joints, &job, k.is_double ? cor_share_double : cor_share_float, threads,
-                               k.is_double);
+    void *center = NULL;
+    if (status == -1) {
+        const Py_ssize_t V = k.in.vertices;
+        center = k.is_double ? (void *)cor_centers_double(d[5], k.x.p, k.x.pstride, V)
+                             : (void *)cor_centers_float(d[5], k.x.p, k.x.pstride, V);
+        job.center = center;
+        job.offset = center == NULL ? NULL : (char *)center + 3 * V * k.item;
+        status = center == NULL ? -3
+                                : prepared_call(&k.in, &joints, &job, k.is_double ? cor_share_double : cor_share_float,
+                                                threads, k.is_double);
+    }
+    free(center);
     Py_END_ALLOW_THREADS
     return status_result(&k, status);
 }
