@@ -81,14 +81,22 @@ def _gather_lbs(points, indices, weights, xforms):
 
 def _interleaved(fns, *, rounds, repeat, min_time=0.02):
     """Median time of each callable of ``fns`` (name → fn), measured in alternating rounds so
-    that a change of machine load mid-run hits every column alike (medians of medians). Each
-    median takes at least ``min_time`` seconds of samples: a 0.1 ms call judged on 3 samples
-    swung by 3x between runs on the shared machine."""
+    that a change of machine load mid-run hits every column alike (medians of medians), and
+    each round's medians (name → list). Each median takes at least ``min_time`` seconds of
+    samples: a 0.1 ms call judged on 3 samples swung by 3x between runs on the shared machine."""
     samples = {name: [] for name in fns}
     for _ in range(rounds):
         for name, fn in fns.items():
             samples[name].append(median_time(fn, repeat=repeat, min_time=min_time))
-    return {name: float(np.median(v)) for name, v in samples.items()}
+    return {name: float(np.median(v)) for name, v in samples.items()}, samples
+
+
+def _paired_ratio(samples, name, baseline):
+    """Median over rounds of ``name``'s time over ``baseline``'s in the same round: the two are
+    timed back to back, so a swing of the shared machine's load that lasts a round or two (one
+    made CoR's median of medians 1.6x its usual value in one run of three) moves both sides of
+    a pair, not one."""
+    return float(np.median(np.asarray(samples[name]) / np.asarray(samples[baseline])))
 
 
 def run(*, data_dir, quick, report):
@@ -105,17 +113,17 @@ def run(*, data_dir, quick, report):
     for name, points, faces, indices, weights, xforms in rigs:
         frames, v = xforms.shape[0], points.shape[0]
         centers[name] = cor_module.centers_of_rotation(points, faces, indices, weights)
-        fns = {
+        fns = {  # CoR right after its baseline LBS: they are compared round by round
             "lbs": lambda: lbs(points, indices, weights, xforms),
-            "dqs": lambda: dqs(points, indices, weights, xforms),
             "cor": lambda: cor(points, indices, weights, xforms, centers[name]),
+            "dqs": lambda: dqs(points, indices, weights, xforms),
         }
         if anchor is not None:
             for method in ("lbs", "dqs"):
                 fns[f"usd {method} serial"] = anchor(method, points, indices, weights, xforms, serial=True)
                 fns[f"usd {method} threaded"] = anchor(method, points, indices, weights, xforms, serial=False)
-        times = _interleaved(fns, rounds=3, repeat=repeat)
-        cor_ratio[name] = times["cor"] / times["lbs"]
+        times, rounds = _interleaved(fns, rounds=3 if quick else 7, repeat=repeat)
+        cor_ratio[name] = _paired_ratio(rounds, "cor", "lbs")
         for method in ("lbs", "dqs", "cor"):
             t = times[method]
             mvfs = v * frames / t / 1e6
@@ -132,7 +140,9 @@ def run(*, data_dir, quick, report):
     throughput.notes.append("Mvf/s = million vertex-frames per second; animkit skins all frames in one call, "
                             "UsdSkel.SkinPoints one frame per call (its API), inSerial=True and False. "
                             "All columns of a rig are timed in alternating rounds (median of round medians).")
-    throughput.notes.append("CoR excludes its one-time precomputation (see the CoR precompute table).")
+    throughput.notes.append("CoR excludes its one-time precomputation (see the CoR precompute table). Its time "
+                            "against our LBS is the median over the rounds of CoR's median over LBS's median "
+                            "of the same round (timed back to back).")
     throughput.notes.append(
         "Same work and threads: both sides skin float32 bind-pose points only (no normals) with the same "
         "float64 transforms and influences (USD gets all k slots and skips zero weights itself); animkit "
