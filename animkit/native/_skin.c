@@ -371,9 +371,6 @@ MATH(double)
         __VA_ARGS__                                                                                 \
     }
 #define FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, padded, ...)                               \
-    FOR_FRAME_BLOCKS_AND_TILES(in, T, out, out_n, padded, VERTICES(in, __VA_ARGS__))
-/* The same loops with the body run once per tile of vertices [v0, v1) (the CoR kernel's phases). */
-#define FOR_FRAME_BLOCKS_AND_TILES(in, T, out, out_n, padded, ...)                                  \
     const Py_ssize_t F = (in)->frames, vo = (in)->vertices * 3;                                     \
     T tile[FB * VB * 3], tile_n[FB * VB * 3];                                                       \
     for (Py_ssize_t f0 = 0; f0 < F; f0 += FB) {                                                     \
@@ -382,16 +379,16 @@ MATH(double)
             const Py_ssize_t v1 = v0 + VB < vhi ? v0 + VB : vhi;                                    \
             if (fb == FB) {                                                                         \
                 const int fb = FB, lanes = FB;                                                      \
-                __VA_ARGS__                                                                         \
+                VERTICES(in, __VA_ARGS__)                                                           \
             } else if ((padded) && fb <= 8) {                                                       \
                 const int lanes = 8;                                                                \
-                __VA_ARGS__                                                                         \
+                VERTICES(in, __VA_ARGS__)                                                           \
             } else if (padded) {                                                                    \
                 const int lanes = FB;                                                               \
-                __VA_ARGS__                                                                         \
+                VERTICES(in, __VA_ARGS__)                                                           \
             } else {                                                                                \
                 const int lanes = fb;                                                               \
-                __VA_ARGS__                                                                         \
+                VERTICES(in, __VA_ARGS__)                                                           \
             }                                                                                       \
             for (int i = 0; i < fb; i++) {                                                          \
                 memcpy((out) + (f0 + i) * vo + 3 * v0, tile + i * VB * 3, (size_t)(v1 - v0) * 3 * sizeof(T)); \
@@ -784,21 +781,17 @@ SAME_ROW(double)
  * multiply-adds per influence and frame and no vertex-frame tests a hemisphere. The rotation is
  * applied to the unnormalized blend as quat.rotate does, u + s (w c + q_v × c) with c = q_v × u
  * and s = 2/|q|^2 (exact for any non-zero q, no square root, no matrix; a q below the smallest
- * normal number, a blend whose weights cancel, leaves u unrotated, as in the NumPy path).
- *
- * A tile's vertices go in two phases: first the blends (LBS(p*) and q) of its CoR vertices into
- * ``blend``, and LBS of the others; then the rotations. The rotation hangs on a division that
- * waits for the whole blend: done right after it, one vertex's chain left the next vertex's
- * loads waiting; in a phase of their own the rotations of a tile are independent (CesiumMan,
- * float32: 0.92x the time of one pass per vertex). LBS(p*), q and s depend only on the
- * vertex's influences and center, so vertices with the same weight row (``slot`` >= 0, the
- * plan's groups; same_row confirms) share them: the first one of a frame block computes them
- * into the per-share ``cache``, the others read them (``role`` per vertex of the share, found
- * once per call by share_roles, since every block visits the vertices in the same order); both
- * then rotate alike, so a shared row gives every vertex the bits it gets alone. The job's
- * ``center`` and ``offset`` (V, 3) hold the centers in T and the bind-pose offsets v - p* in T
- * (made once per call by cor_centers, not once per frame block). The padded rows let every block compute a constant
- * number of lanes, a whole number of vectors. */
+ * normal number, a blend whose weights cancel, leaves u unrotated, as in the NumPy path). The
+ * blends stay in registers from the influences to the rotated point: staging them in memory for
+ * a second pass over the tile's vertices took CesiumMan's CoR from 1.24x to ~1.45x our LBS. The
+ * job's ``center`` and ``offset`` (V, 3) hold the centers and the bind-pose offsets v - p* in T
+ * (cor_centers, once per call). LBS(p*), q and s depend only on the vertex's influences and
+ * center, so vertices with the same weight row (``slot`` >= 0, the plan's groups; same_row
+ * confirms) share them: the first one of a frame block computes them into the per-share
+ * ``cache``, the others read them (``role`` per vertex of the share, found once per call by
+ * share_roles, since every block visits the vertices in the same order); both then rotate alike,
+ * so a shared row gives every vertex the bits it gets alone. The padded rows let every block
+ * compute a constant number of lanes, a whole number of vectors. */
 #define COR_CACHE_ROWS 8 /* per slot and frame of a block: LBS(p*) (3), q (4), s */
 #define COR_VERTICES(T, SUF, ATTR, BYTES)                                                           \
     static ATTR void cor_vertices_##T##SUF(const Job *j, T *cache, const signed char *role,        \
@@ -810,87 +803,46 @@ SAME_ROW(double)
         const int32_t *pair = j->pair, *slot = j->slot;                                             \
         const T *m = j->m, *aligned = j->aligned, *normal_m = j->normal_m, *p = j->p, *n = j->n;    \
         const T *center = j->center, *offset = j->offset;                                          \
-        const double *centers = j->centers;                                                         \
         const Py_ssize_t pstride = j->pstride, nstride = j->nstride;                                \
         T *out = j->out, *out_n = j->out_n;                                                         \
         const T tiny = sizeof(T) == sizeof(float) ? FLT_MIN : DBL_MIN;                              \
         T x[3 * FB] = {0}, y[3 * FB], nx[3 * FB] = {0}, ny[3 * FB] = {0};                           \
-        T blend[VB * 7 * FB]; /* per CoR vertex of the tile: LBS(p*) (3, FB), then q (4, FB) */    \
-        Py_ssize_t pending[VB];                                                                     \
         const T *wt = in->weight;                                                                   \
         const Py_ssize_t NB = BLOCKS(in->frames);                                                   \
-        FOR_FRAME_BLOCKS_AND_TILES(in, T, out, out_n, 1, {                                          \
-            int count = 0;                                                                          \
-            for (Py_ssize_t v = v0; v < v1; v++) { /* phase 1: blends, and LBS of the others */     \
-                const int64_t first = in->start[v], last = in->start[v + 1];                        \
-                if (last - first >= 2 && !isnan(centers[3 * v])) {                                  \
-                    if (role == NULL || role[v - vlo] != SHARES) {                                  \
-                        const T *c = center + 3 * v;                                        \
-                        T *b = blend + count * 7 * FB;                                              \
-                        for (int i = 0; i < lanes; i += W) {                                        \
-                            V y0 = {0}, y1 = {0}, y2 = {0}, q0 = {0}, q1 = {0}, q2 = {0}, q3 = {0}; \
-                            V r0, r1, r2, r3, ws;                                                   \
-                            for (int64_t e = first; e < last; e++) {                                \
-                                const T w = wt[e], x0 = w * c[0], x1 = w * c[1], x2 = w * c[2];     \
-                                const T *r = BLOCK(m, 16, in->joint[e]) + i;                        \
-                                VLOAD(r0, r), VLOAD(r1, r + FB), VLOAD(r2, r + 2 * FB), VLOAD(r3, r + 3 * FB); \
-                                y0 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                         \
-                                VLOAD(r0, r + 4 * FB), VLOAD(r1, r + 5 * FB), VLOAD(r2, r + 6 * FB); \
-                                VLOAD(r3, r + 7 * FB);                                              \
-                                y1 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                         \
-                                VLOAD(r0, r + 8 * FB), VLOAD(r1, r + 9 * FB), VLOAD(r2, r + 10 * FB); \
-                                VLOAD(r3, r + 11 * FB);                                             \
-                                y2 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                         \
-                                VLOAD(ws, BLOCK(aligned, 1, pair[e]) + i);                          \
-                                ws *= w; /* the weight, negated where the pair's hemispheres differ */ \
-                                VLOAD(r0, r + 12 * FB), VLOAD(r1, r + 13 * FB), VLOAD(r2, r + 14 * FB); \
-                                VLOAD(r3, r + 15 * FB);                                             \
-                                q0 += ws * r0, q1 += ws * r1, q2 += ws * r2, q3 += ws * r3;         \
-                            }                                                                       \
-                            VSTORE(b + i, y0), VSTORE(b + FB + i, y1), VSTORE(b + 2 * FB + i, y2);  \
-                            VSTORE(b + 3 * FB + i, q0), VSTORE(b + 4 * FB + i, q1);                 \
-                            VSTORE(b + 5 * FB + i, q2), VSTORE(b + 6 * FB + i, q3);                 \
-                        }                                                                           \
-                    }                                                                               \
-                    pending[count++] = v;                                                           \
-                    continue;                                                                       \
-                }                                                                                   \
-                if (n != NULL) { LOAD(nx, n, nstride); }                                            \
-                zero_##T(y, 3);                                                                     \
-                if (pstride == 0) {                                                                 \
-                    const T at[3] = {p[3 * v], p[3 * v + 1], p[3 * v + 2]};                         \
-                    for (int64_t e = first; e < last; e++)                                          \
-                        add_affine_at_##T(y, BLOCK(m, 16, in->joint[e]), FB, wt[e], at, lanes);     \
-                } else {                                                                            \
-                    LOAD(x, p, pstride);                                                            \
-                    for (int64_t e = first; e < last; e++)                                          \
-                        add_affine_##T(y, BLOCK(m, 16, in->joint[e]), FB, wt[e], x, lanes);         \
-                }                                                                                   \
-                if (n != NULL) {                                                                    \
-                    zero_##T(ny, 3);                                                                \
-                    for (int64_t e = first; e < last; e++)                                          \
-                        add_linear_##T(ny, JOINT(normal_m, 9, in->joint[e]), F, 3, wt[e], nx, fb);  \
-                }                                                                                   \
-                STORE_RESULTS(T, y, ny);                                                            \
-            }                                                                                       \
-            for (int t = 0; t < count; t++) { /* phase 2: v' = LBS(p*) + R(q) (v - p*) */           \
-                const Py_ssize_t v = pending[t];                                                    \
-                const T *c = center + 3 * v, *b = blend + t * 7 * FB;                       \
+        FOR_FRAME_BLOCKS_AND_VERTICES(in, T, out, out_n, 1, {                                       \
+            const T *c = center + 3 * v;                                                            \
+            if (n != NULL) { LOAD(nx, n, nstride); }                                                \
+            if (last - first >= 2 && !isnan(c[0])) {                                                \
                 if (pstride != 0) LOAD(x, p, pstride);                                              \
-                if (n != NULL) { LOAD(nx, n, nstride); }                                            \
                 T *row = role != NULL && role[v - vlo] != ALONE ? cache + slot[v] * COR_CACHE_ROWS * FB : NULL; \
                 const int shared = row != NULL && role[v - vlo] == SHARES;                          \
                 for (int i = 0; i < lanes; i += W) {                                                \
-                    V y0, y1, y2, q0, q1, q2, q3, s, u0, u1, u2;                                    \
+                    V y0 = {0}, y1 = {0}, y2 = {0}, q0 = {0}, q1 = {0}, q2 = {0}, q3 = {0}, s;      \
+                    V r0, r1, r2, r3;                                                               \
                     if (shared) {                                                                   \
                         VLOAD(y0, row + i), VLOAD(y1, row + FB + i), VLOAD(y2, row + 2 * FB + i);   \
                         VLOAD(q0, row + 3 * FB + i), VLOAD(q1, row + 4 * FB + i);                   \
                         VLOAD(q2, row + 5 * FB + i), VLOAD(q3, row + 6 * FB + i);                   \
                         VLOAD(s, row + 7 * FB + i);                                                 \
                     } else {                                                                        \
-                        VLOAD(y0, b + i), VLOAD(y1, b + FB + i), VLOAD(y2, b + 2 * FB + i);         \
-                        VLOAD(q0, b + 3 * FB + i), VLOAD(q1, b + 4 * FB + i);                       \
-                        VLOAD(q2, b + 5 * FB + i), VLOAD(q3, b + 6 * FB + i);                       \
+                        for (int64_t e = first; e < last; e++) {                                    \
+                            const T w = wt[e], x0 = w * c[0], x1 = w * c[1], x2 = w * c[2];         \
+                            const T *r = BLOCK(m, 16, in->joint[e]) + i;                            \
+                            VLOAD(r0, r), VLOAD(r1, r + FB), VLOAD(r2, r + 2 * FB), VLOAD(r3, r + 3 * FB); \
+                            y0 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
+                            VLOAD(r0, r + 4 * FB), VLOAD(r1, r + 5 * FB), VLOAD(r2, r + 6 * FB);    \
+                            VLOAD(r3, r + 7 * FB);                                                  \
+                            y1 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
+                            VLOAD(r0, r + 8 * FB), VLOAD(r1, r + 9 * FB), VLOAD(r2, r + 10 * FB);   \
+                            VLOAD(r3, r + 11 * FB);                                                 \
+                            y2 += r0 * x0 + r1 * x1 + r2 * x2 + r3 * w;                             \
+                            V ws;                                                                   \
+                            VLOAD(ws, BLOCK(aligned, 1, pair[e]) + i);                              \
+                            ws *= w; /* the weight, negated where the pair's hemispheres differ */  \
+                            VLOAD(r0, r + 12 * FB), VLOAD(r1, r + 13 * FB), VLOAD(r2, r + 14 * FB); \
+                            VLOAD(r3, r + 15 * FB);                                                 \
+                            q0 += ws * r0, q1 += ws * r1, q2 += ws * r2, q3 += ws * r3;             \
+                        }                                                                           \
                         const V n2 = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3;                         \
                         s = 2 / (n2 - __builtin_convertvector(n2 < tiny, V)); /* n2 + 1 if tiny */  \
                         if (row != NULL) {                                                          \
@@ -900,8 +852,9 @@ SAME_ROW(double)
                             VSTORE(row + 7 * FB + i, s);                                            \
                         }                                                                           \
                     }                                                                               \
-                    if (pstride == 0) { /* bind pose: one offset for every frame */                 \
-                        const T *o = offset + 3 * v;                                        \
+                    V u0, u1, u2;                                                                   \
+                    if (pstride == 0) { /* bind pose: one offset v - p* for every frame */          \
+                        const T *o = offset + 3 * v;                                                \
                         u0 = o[0] + (V){0}, u1 = o[1] + (V){0}, u2 = o[2] + (V){0};                 \
                     } else {                                                                        \
                         VLOAD(u0, x + i), VLOAD(u1, x + FB + i), VLOAD(u2, x + 2 * FB + i);         \
@@ -921,8 +874,24 @@ SAME_ROW(double)
                         VSTORE(ny + i, u0), VSTORE(ny + FB + i, u1), VSTORE(ny + 2 * FB + i, u2);   \
                     }                                                                               \
                 }                                                                                   \
-                STORE_RESULTS(T, y, ny);                                                            \
+            } else {                                                                                \
+                zero_##T(y, 3);                                                                     \
+                if (pstride == 0) {                                                                 \
+                    const T at[3] = {p[3 * v], p[3 * v + 1], p[3 * v + 2]};                         \
+                    for (int64_t e = first; e < last; e++)                                          \
+                        add_affine_at_##T(y, BLOCK(m, 16, in->joint[e]), FB, wt[e], at, lanes);     \
+                } else {                                                                            \
+                    LOAD(x, p, pstride);                                                            \
+                    for (int64_t e = first; e < last; e++)                                          \
+                        add_affine_##T(y, BLOCK(m, 16, in->joint[e]), FB, wt[e], x, lanes);         \
+                }                                                                                   \
+                if (n != NULL) {                                                                    \
+                    zero_##T(ny, 3);                                                                \
+                    for (int64_t e = first; e < last; e++)                                          \
+                        add_linear_##T(ny, JOINT(normal_m, 9, in->joint[e]), F, 3, wt[e], nx, fb);  \
+                }                                                                                   \
             }                                                                                       \
+            STORE_RESULTS(T, y, ny);                                                                \
         })                                                                                          \
     }
 
