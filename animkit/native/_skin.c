@@ -781,11 +781,13 @@ SAME_ROW(double)
  * multiply-adds per influence and frame and no vertex-frame tests a hemisphere. The rotation is
  * applied to the unnormalized blend as quat.rotate does, u + s (w c + q_v × c) with c = q_v × u
  * and s = 2/|q|^2 (exact for any non-zero q, no square root, no matrix; a q below the smallest
- * normal number, a blend whose weights cancel, leaves u unrotated, as in the NumPy path). The
- * blends stay in registers from the influences to the rotated point: staging them in memory for
- * a second pass over the tile's vertices took CesiumMan's CoR from 1.24x to ~1.45x our LBS. The
- * job's ``center`` and ``offset`` (V, 3) hold the centers and the bind-pose offsets v - p* in T
- * (cor_centers, once per call). LBS(p*), q and s depend only on the vertex's influences and
+ * normal number, a blend whose weights cancel, leaves u unrotated, as in the NumPy path): 33
+ * operations a point and frame against 42 for forming R and applying it (63 against 57 with a
+ * normal too, the rarer call). The blends stay in
+ * registers from the influences to the rotated point (a second pass over a tile's vertices for
+ * the rotations, the blends staged in memory, measured no faster). The job's ``center`` and
+ * ``offset`` (V, 3) hold the centers and the bind-pose offsets v - p* in T (cor_centers, once
+ * per call, not once per vertex and frame block). LBS(p*), q and s depend only on the vertex's influences and
  * center, so vertices with the same weight row (``slot`` >= 0, the plan's groups; same_row
  * confirms) share them: the first one of a frame block computes them into the per-share
  * ``cache``, the others read them (``role`` per vertex of the share, found once per call by
@@ -855,7 +857,7 @@ SAME_ROW(double)
                     V u0, u1, u2;                                                                   \
                     if (pstride == 0) { /* bind pose: one offset v - p* for every frame */          \
                         const T *o = offset + 3 * v;                                                \
-                        u0 = o[0] + (V){0}, u1 = o[1] + (V){0}, u2 = o[2] + (V){0};                 \
+                        u0 = o[0] - (V){0}, u1 = o[1] - (V){0}, u2 = o[2] - (V){0}; /* keeps -0 */ \
                     } else {                                                                        \
                         VLOAD(u0, x + i), VLOAD(u1, x + FB + i), VLOAD(u2, x + 2 * FB + i);         \
                         u0 -= c[0], u1 -= c[1], u2 -= c[2];                                         \
