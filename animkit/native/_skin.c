@@ -694,6 +694,80 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
     return 1;
 }
 
+/* GCC keeps a loop of sqrt (errno) or of floating-point selects (traps assumed) scalar; neither
+ * matters to a kernel that reads no errno and runs with traps off (the results are the same
+ * bits), so the loops of joint_quaternions are compiled without both assumptions. */
+#if defined(__GNUC__) && !defined(__clang__)
+#define VECTORIZABLE_MATH __attribute__((optimize("no-math-errno", "no-trapping-math")))
+#else
+#define VECTORIZABLE_MATH
+#endif
+
+/* Frames per pass of joint_quaternions (its work space: 11 QCH doubles). */
+#define QCH 64
+
+/* The rotation quaternions (4, F) frame-minor into ``q`` of joint j's frames of (F, J, 4, 4)
+ * ``xforms``, each by rotation_quaternion's arithmetic (the same bits), or 0 if a frame's
+ * matrix is not a rotation within ``tolerance``. Each pass of frames is branch-free (every
+ * candidate computed, then selected: with traps assumed, a computation inside a ?: keeps the
+ * loop scalar), so each instruction-set copy runs it in its vectors; rotation_quaternion one
+ * joint-frame at a time took ~1.6% of a CoR call on CesiumMan. The rare determinant too far
+ * from 1 for cbrt_near_one's series gets its frame redone by rotation_quaternion. */
+#define JOINT_QUATERNIONS(SUF, ATTR)                                                                \
+    static ATTR VECTORIZABLE_MATH int joint_quaternions##SUF(const double *xforms, Py_ssize_t J, Py_ssize_t j,        \
+                                           Py_ssize_t F, double tolerance, double *q)               \
+    {                                                                                               \
+        double a[9][QCH], norm2[QCH];                                                               \
+        int bad = 0, far[QCH];                                                                      \
+        for (Py_ssize_t f0 = 0; f0 < F; f0 += QCH) {                                                \
+            const int count = F - f0 < QCH ? (int)(F - f0) : QCH;                                   \
+            for (int i = 0; i < count; i++) {                                                       \
+                const double *x = xforms + ((f0 + i) * J + j) * 16;                                 \
+                for (int r = 0; r < 3; r++)                                                         \
+                    for (int c = 0; c < 3; c++) a[3 * r + c][i] = x[4 * r + c];                     \
+            }                                                                                       \
+            for (int i = 0; i < count; i++) {                                                       \
+                const double m00 = a[0][i], m01 = a[1][i], m02 = a[2][i], m10 = a[3][i], m11 = a[4][i]; \
+                const double m12 = a[5][i], m20 = a[6][i], m21 = a[7][i], m22 = a[8][i];            \
+                const double g00 = m00 * m00 + m10 * m10 + m20 * m20, g11 = m01 * m01 + m11 * m11 + m21 * m21; \
+                const double g22 = m02 * m02 + m12 * m12 + m22 * m22, g01 = m00 * m01 + m10 * m11 + m20 * m21; \
+                const double g02 = m00 * m02 + m10 * m12 + m20 * m22, g12 = m01 * m02 + m11 * m12 + m21 * m22; \
+                const double det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) +   \
+                                   m02 * (m10 * m21 - m11 * m20);                                   \
+                bad |= !(fabs(g00 - 1) <= tolerance) | !(fabs(g11 - 1) <= tolerance) |              \
+                       !(fabs(g22 - 1) <= tolerance) | !(fabs(g01) <= tolerance) |                  \
+                       !(fabs(g02) <= tolerance) | !(fabs(g12) <= tolerance) | !(det > 0);          \
+                const double e = det - 1;                                                           \
+                far[i] = !(fabs(e) < 1e-4);                                                         \
+                const double one = 1 + e * (1.0 / 3 + e * (-1.0 / 9 + e * (5.0 / 81))), trace = m00 + m11 + m22; \
+                const double wx = m21 - m12, wy = m02 - m20, wz = m10 - m01, xy = m01 + m10, xz = m02 + m20; \
+                const double yz = m12 + m21, ax = one + m00 - m11 - m22, ay = one - m00 + m11 - m22; \
+                const double az = one - m00 - m11 + m22, aw = one + trace;                         \
+                const int bx = (m00 > m11) & (m00 > m22) & (m00 > trace);                           \
+                const int by = !bx & (m11 > m22) & (m11 > trace), bz = !bx & !by & (m22 > trace);   \
+                const double q0 = bx ? ax : by ? xy : bz ? xz : wx, q1 = bx ? xy : by ? ay : bz ? yz : wy; \
+                const double q2 = bx ? xz : by ? yz : bz ? az : wz, q3 = bx ? wx : by ? wy : bz ? wz : aw; \
+                norm2[i] = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3;                                   \
+                q[f0 + i] = q0, q[F + f0 + i] = q1, q[2 * F + f0 + i] = q2, q[3 * F + f0 + i] = q3; \
+            }                                                                                       \
+            if (bad) return 0;                                                                      \
+            for (int i = 0; i < count; i++) {                                                       \
+                const double inverse = 1 / sqrt(norm2[i]);                                          \
+                for (int c = 0; c < 4; c++) q[c * F + f0 + i] *= inverse;                           \
+            }                                                                                       \
+            for (int i = 0; i < count; i++) {                                                       \
+                double r[4];                                                                        \
+                if (!far[i]) continue;                                                              \
+                if (!rotation_quaternion(xforms + ((f0 + i) * J + j) * 16, tolerance, r)) return 0; \
+                for (int c = 0; c < 4; c++) q[c * F + f0 + i] = r[c];                               \
+            }                                                                                       \
+        }                                                                                           \
+        return 1;                                                                                   \
+    }
+JOINT_QUATERNIONS(, )
+JOINT_QUATERNIONS(_avx2, AVX2_TARGET)
+JOINT_QUATERNIONS(_avx512, AVX512_TARGET)
+
 /* Joint data by blocks of FB frames (NB = BLOCKS(F), the last one padded with zeros), in T: the
  * entries a vertex reads in a block are at constant offsets from one pointer per influence.
  * Width 4 (CoR): ``m`` (J, NB, 16, FB) holds each joint's [A t] rows and its rotation quaternion,
@@ -713,27 +787,30 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
         const int rows = JOINT_ROWS(width), per_pair = PAIR_ROWS(width);                            \
         memset(m, 0, sizeof(T) * (size_t)(J * rows * NB * FB));                                     \
         memset(aligned, 0, sizeof(T) * (size_t)(jd->count * per_pair * NB * FB));                   \
-        for (Py_ssize_t f = 0; f < F; f++)                                                          \
-            for (Py_ssize_t j = 0; j < J; j++) {                                                    \
+        for (Py_ssize_t j = 0; j < J; j++) { /* a joint's frames at a time: contiguous rows */      \
+            double *qj = rot + j * width * F;                                                       \
+            const int quaternions = jd->quats != NULL || jd->count || every;                        \
+            if (jd->quats != NULL) {                                                                \
+                for (Py_ssize_t f = 0; f < F; f++)                                                  \
+                    for (int c = 0; c < 4; c++) qj[c * F + f] = jd->quats[(f * J + j) * 4 + c];     \
+            } else if (quaternions && !PICK(joint_quaternions)(jd->xforms, J, j, F, jd->tolerance, qj)) { \
+                return 0;                                                                           \
+            }                                                                                       \
+            for (Py_ssize_t f = 0; f < F; f++) {                                                    \
                 const double *a = jd->xforms + (f * J + j) * 16;                                    \
                 T *mj = m + (j * NB + f / FB) * rows * FB + f % FB;                                 \
                 for (int c = 0; c < 12; c++) mj[c * FB] = (T)a[c];                                  \
-                double q[8] = {0, 0, 0, 0, 0, 0, 0, 0};                                             \
-                if (jd->quats != NULL) {                                                            \
-                    for (int c = 0; c < 4; c++) q[c] = jd->quats[(f * J + j) * 4 + c];              \
-                } else if ((jd->count || every) && !rotation_quaternion(a, jd->tolerance, q)) {     \
-                    return 0;                                                                       \
-                }                                                                                   \
                 if (every) { /* ½ (t, 0) q: vector ½ (w t + t × q_v), scalar -½ t · q_v */          \
                     const double tx = a[3], ty = a[7], tz = a[11];                                  \
-                    q[4] = 0.5 * (q[3] * tx + (ty * q[2] - tz * q[1]));                             \
-                    q[5] = 0.5 * (q[3] * ty + (tz * q[0] - tx * q[2]));                             \
-                    q[6] = 0.5 * (q[3] * tz + (tx * q[1] - ty * q[0]));                             \
-                    q[7] = 0.5 * -(tx * q[0] + ty * q[1] + tz * q[2]);                              \
+                    const double x = qj[f], y = qj[F + f], z = qj[2 * F + f], w = qj[3 * F + f];   \
+                    qj[4 * F + f] = 0.5 * (w * tx + (ty * z - tz * y));                             \
+                    qj[5 * F + f] = 0.5 * (w * ty + (tz * x - tx * z));                             \
+                    qj[6 * F + f] = 0.5 * (w * tz + (tx * y - ty * x));                             \
+                    qj[7 * F + f] = 0.5 * -(tx * x + ty * y + tz * z);                              \
                 }                                                                                   \
-                for (int c = 0; c < width && jd->count; c++) rot[(j * width + c) * F + f] = q[c];   \
-                for (int c = 0; c < 4 && rows == 16; c++) mj[(12 + c) * FB] = (T)q[c];              \
+                for (int c = 0; c < 4 && rows == 16; c++) mj[(12 + c) * FB] = quaternions ? (T)qj[c * F + f] : 0; \
             }                                                                                       \
+        }                                                                                           \
         for (Py_ssize_t p = 0; p < jd->count; p++) {                                                \
             const double *q = rot + jd->pairs[2 * p] * width * F, *r = rot + jd->pairs[2 * p + 1] * width * F; \
             T *out = aligned + p * NB * per_pair * FB;                                              \

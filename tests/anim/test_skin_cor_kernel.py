@@ -264,3 +264,41 @@ def test_rigid_dqs_kernel_refuses_a_scaling_joint():
                                                     False, out, None, False, m, None, *plan.pairs,
                                                     skinning.RIGID_TOLERANCE, 1)
     assert status == -2
+
+
+def _numpy_path(fn, *args, **kwargs):
+    saved, skinning._native = skinning._native, None
+    try:
+        return fn(*args, **kwargs)
+    finally:
+        skinning._native = saved
+
+
+@pytest.mark.parametrize("frames", [1, 63, 64, 65, 130])  # the kernel makes quaternions 64 frames a pass
+@pytest.mark.parametrize("method", ["cor", "dqs"])
+def test_joint_quaternions_made_by_passes_of_frames_match_the_numpy_path(method, frames):
+    # The kernel's quaternions (joint_quaternions: a branch-free pass over up to 64 frames of a
+    # joint) against the NumPy path's quat.from_matrix: float64 round-off of ~50 operations on
+    # terms <= 20, as in test_rigid_dqs_prepared_in_the_kernel_matches_the_prepared_path: 1e-11.
+    points, normals, indices, weights, xforms, centers = _rig(8, dtype=np.float64, frames=frames, repeat=False)
+    extra = (centers,) if method == "cor" else ()
+    fn = getattr(skinning, method)
+    got = fn(points, indices, weights, xforms, *extra, normals=normals)
+    want = _numpy_path(fn, points, indices, weights, xforms, *extra, normals=normals)
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-11)
+
+
+@pytest.mark.parametrize("frame", [0, 63, 64, 129])
+def test_a_joint_scaled_in_one_late_frame_sends_cor_to_the_polar_rotations(frame):
+    # A joint that is not a rotation in a single frame of a later pass: the kernel must notice it
+    # there (not only in the first 64 frames) and hand back to the polar decomposition, whose
+    # results the NumPy path gives too. A stretch of determinant 1, so that only the test of
+    # A^T A = I finds it (a determinant off 1 is redone one frame at a time).
+    points, normals, indices, weights, xforms, centers = _rig(9, dtype=np.float64, frames=130, repeat=False)
+    xforms = xforms.copy()
+    xforms[frame, 1, :3, :3] = xforms[frame, 1, :3, :3] @ np.diag([1.05, 1 / 1.05, 1.0])
+    got = skinning.cor(points, indices, weights, xforms, centers, normals=normals)
+    want = _numpy_path(skinning.cor, points, indices, weights, xforms, centers, normals=normals)
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-11)
