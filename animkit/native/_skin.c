@@ -637,61 +637,12 @@ static int check_pairs(const Influences *in, const Joints *j)
     return 1;
 }
 
-/* The first vertex whose center is neither finite nor all NaN (a NaN row means "no center"), or -1. */
-static Py_ssize_t first_bad_center(const double *c, Py_ssize_t vertices)
+/* Whether center ``c`` (3 values) is neither finite nor all NaN (a NaN row means "no center"). */
+static inline int bad_center(const double *c)
 {
-    for (Py_ssize_t v = 0; v < vertices; v++) {
-        if (isfinite(c[3 * v] + c[3 * v + 1] + c[3 * v + 2])) continue; /* all three finite: the usual case */
-        const int nans = isnan(c[3 * v]) + isnan(c[3 * v + 1]) + isnan(c[3 * v + 2]);
-        if ((nans != 0 && nans != 3) || isinf(c[3 * v]) || isinf(c[3 * v + 1]) || isinf(c[3 * v + 2])) return v;
-    }
-    return -1;
-}
-
-/* cbrt(x) for the determinant of a rotation within tolerance (|x - 1| < 1e-4 here, far less in
- * practice): the Taylor series to e^3, whose remainder (10/243) e^4 is below double round-off for
- * |e| < 1e-4; libm's cbrt cost a fifth of a small CoR call (~40 ns a joint-frame). */
-static inline double cbrt_near_one(double x)
-{
-    const double e = x - 1;
-    if (!(fabs(e) < 1e-4)) return cbrt(x);
-    return 1 + e * (1.0 / 3 + e * (-1.0 / 9 + e * (5.0 / 81)));
-}
-
-/* The rotation quaternion of the 3x3 part of a row-major 4x4 ``a`` that is a rotation within
- * ``tolerance`` (max |A^T A - I|, the test of skinning._joint_rotations, and det > 0), by
- * quat.from_matrix's arithmetic: the largest component from its square (eqs. 4.47-4.51, the
- * "1" taken as cbrt(det)), the others from off-diagonal sums and differences, normalized.
- * Returns 0 (q untouched) for any other matrix, NaN included. */
-static int rotation_quaternion(const double *a, double tolerance, double q[4])
-{
-    const double m00 = a[0], m01 = a[1], m02 = a[2], m10 = a[4], m11 = a[5], m12 = a[6];
-    const double m20 = a[8], m21 = a[9], m22 = a[10];
-    const double g00 = m00 * m00 + m10 * m10 + m20 * m20, g11 = m01 * m01 + m11 * m11 + m21 * m21;
-    const double g22 = m02 * m02 + m12 * m12 + m22 * m22, g01 = m00 * m01 + m10 * m11 + m20 * m21;
-    const double g02 = m00 * m02 + m10 * m12 + m20 * m22, g12 = m01 * m02 + m11 * m12 + m21 * m22;
-    if (!(fabs(g00 - 1) <= tolerance && fabs(g11 - 1) <= tolerance && fabs(g22 - 1) <= tolerance &&
-          fabs(g01) <= tolerance && fabs(g02) <= tolerance && fabs(g12) <= tolerance))
-        return 0;
-    const double det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) + m02 * (m10 * m21 - m11 * m20);
-    if (!(det > 0)) return 0; /* a reflection: quat.from_matrix names it */
-    const double one = cbrt_near_one(det), trace = m00 + m11 + m22;
-    const double wx = m21 - m12, wy = m02 - m20, wz = m10 - m01, xy = m01 + m10, xz = m02 + m20, yz = m12 + m21;
-    const int big_x = m00 > m11 && m00 > m22 && m00 > trace;
-    const int big_y = !big_x && m11 > m22 && m11 > trace;
-    const int big_z = !big_x && !big_y && m22 > trace;
-    if (big_x) {
-        q[0] = one + m00 - m11 - m22, q[1] = xy, q[2] = xz, q[3] = wx;
-    } else if (big_y) {
-        q[0] = xy, q[1] = one - m00 + m11 - m22, q[2] = yz, q[3] = wy;
-    } else if (big_z) {
-        q[0] = xz, q[1] = yz, q[2] = one - m00 - m11 + m22, q[3] = wz;
-    } else {
-        q[0] = wx, q[1] = wy, q[2] = wz, q[3] = one + trace;
-    }
-    const double inverse = 1 / sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
-    for (int c = 0; c < 4; c++) q[c] *= inverse;
-    return 1;
+    if (isfinite(c[0] + c[1] + c[2])) return 0; /* all three finite: the usual case */
+    const int nans = isnan(c[0]) + isnan(c[1]) + isnan(c[2]);
+    return (nans != 0 && nans != 3) || isinf(c[0]) || isinf(c[1]) || isinf(c[2]);
 }
 
 /* GCC keeps a loop of sqrt (errno) or of floating-point selects (traps assumed) scalar; neither
@@ -703,22 +654,26 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
 #define VECTORIZABLE_MATH
 #endif
 
-/* Frames per pass of joint_quaternions (its work space: 11 QCH doubles). */
+/* Frames per pass of joint_quaternions (its work space: 12 QCH doubles). */
 #define QCH 64
 
 /* The rotation quaternions (4, F) frame-minor into ``q`` of joint j's frames of (F, J, 4, 4)
- * ``xforms``, each by rotation_quaternion's arithmetic (the same bits), or 0 if a frame's
- * matrix is not a rotation within ``tolerance``. Each pass of frames is branch-free (every
- * candidate computed, then selected: with traps assumed, a computation inside a ?: keeps the
- * loop scalar), so each instruction-set copy runs it in its vectors; rotation_quaternion one
- * joint-frame at a time took ~1.6% of a CoR call on CesiumMan. The rare determinant too far
- * from 1 for cbrt_near_one's series gets its frame redone by rotation_quaternion. */
+ * ``xforms``, or 0 if a frame's 3x3 part is not a rotation within ``tolerance`` (max |A^T A - I|,
+ * the test of skinning._joint_rotations, and det > 0; NaN included), by quat.from_matrix's
+ * arithmetic: the largest component from its square (eqs. 4.47-4.51, the "1" taken as
+ * cbrt(det)), the others from off-diagonal sums and differences, normalized. cbrt(det) is the
+ * Taylor series to e^3 for |det - 1| < 1e-4 (its remainder (10/243) e^4 is below double
+ * round-off; libm's cbrt cost a fifth of a small CoR call), libm's otherwise. The passes over a
+ * joint's frames are branch-free (every candidate computed, then selected: with traps assumed,
+ * a computation inside a ?: keeps the loop scalar), so each instruction-set copy runs them in
+ * its vectors (one joint-frame at a time this took ~1.6% of a CoR call on CesiumMan). */
 #define JOINT_QUATERNIONS(SUF, ATTR)                                                                \
-    static ATTR VECTORIZABLE_MATH int joint_quaternions##SUF(const double *xforms, Py_ssize_t J, Py_ssize_t j,        \
-                                           Py_ssize_t F, double tolerance, double *q)               \
+    static ATTR VECTORIZABLE_MATH int joint_quaternions##SUF(const double *xforms, Py_ssize_t J,     \
+                                                             Py_ssize_t j, Py_ssize_t F,            \
+                                                             double tolerance, double *q)           \
     {                                                                                               \
-        double a[9][QCH], norm2[QCH];                                                               \
-        int bad = 0, far[QCH];                                                                      \
+        double a[9][QCH], det[QCH], one[QCH], norm2[QCH];                                           \
+        int bad = 0, far = 0;                                                                       \
         for (Py_ssize_t f0 = 0; f0 < F; f0 += QCH) {                                                \
             const int count = F - f0 < QCH ? (int)(F - f0) : QCH;                                   \
             for (int i = 0; i < count; i++) {                                                       \
@@ -726,23 +681,30 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
                 for (int r = 0; r < 3; r++)                                                         \
                     for (int c = 0; c < 3; c++) a[3 * r + c][i] = x[4 * r + c];                     \
             }                                                                                       \
-            for (int i = 0; i < count; i++) {                                                       \
+            for (int i = 0; i < count; i++) { /* the rotation test and the series for cbrt(det) */ \
                 const double m00 = a[0][i], m01 = a[1][i], m02 = a[2][i], m10 = a[3][i], m11 = a[4][i]; \
                 const double m12 = a[5][i], m20 = a[6][i], m21 = a[7][i], m22 = a[8][i];            \
                 const double g00 = m00 * m00 + m10 * m10 + m20 * m20, g11 = m01 * m01 + m11 * m11 + m21 * m21; \
                 const double g22 = m02 * m02 + m12 * m12 + m22 * m22, g01 = m00 * m01 + m10 * m11 + m20 * m21; \
                 const double g02 = m00 * m02 + m10 * m12 + m20 * m22, g12 = m01 * m02 + m11 * m12 + m21 * m22; \
-                const double det = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) +   \
-                                   m02 * (m10 * m21 - m11 * m20);                                   \
+                const double d = m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20) +     \
+                                 m02 * (m10 * m21 - m11 * m20), e = d - 1;                          \
                 bad |= !(fabs(g00 - 1) <= tolerance) | !(fabs(g11 - 1) <= tolerance) |              \
                        !(fabs(g22 - 1) <= tolerance) | !(fabs(g01) <= tolerance) |                  \
-                       !(fabs(g02) <= tolerance) | !(fabs(g12) <= tolerance) | !(det > 0);          \
-                const double e = det - 1;                                                           \
-                far[i] = !(fabs(e) < 1e-4);                                                         \
-                const double one = 1 + e * (1.0 / 3 + e * (-1.0 / 9 + e * (5.0 / 81))), trace = m00 + m11 + m22; \
+                       !(fabs(g02) <= tolerance) | !(fabs(g12) <= tolerance) | !(d > 0);            \
+                far |= !(fabs(e) < 1e-4);                                                           \
+                det[i] = d, one[i] = 1 + e * (1.0 / 3 + e * (-1.0 / 9 + e * (5.0 / 81)));           \
+            }                                                                                       \
+            if (bad) return 0; /* a reflection: quat.from_matrix names it */                        \
+            for (int i = 0; i < count && far; i++) /* rare: a determinant the series does not fit */ \
+                if (!(fabs(det[i] - 1) < 1e-4)) one[i] = cbrt(det[i]);                             \
+            for (int i = 0; i < count; i++) {                                                       \
+                const double m00 = a[0][i], m01 = a[1][i], m02 = a[2][i], m10 = a[3][i], m11 = a[4][i]; \
+                const double m12 = a[5][i], m20 = a[6][i], m21 = a[7][i], m22 = a[8][i];            \
+                const double o = one[i], trace = m00 + m11 + m22;                                   \
                 const double wx = m21 - m12, wy = m02 - m20, wz = m10 - m01, xy = m01 + m10, xz = m02 + m20; \
-                const double yz = m12 + m21, ax = one + m00 - m11 - m22, ay = one - m00 + m11 - m22; \
-                const double az = one - m00 - m11 + m22, aw = one + trace;                         \
+                const double yz = m12 + m21, ax = o + m00 - m11 - m22, ay = o - m00 + m11 - m22;    \
+                const double az = o - m00 - m11 + m22, aw = o + trace;                              \
                 const int bx = (m00 > m11) & (m00 > m22) & (m00 > trace);                           \
                 const int by = !bx & (m11 > m22) & (m11 > trace), bz = !bx & !by & (m22 > trace);   \
                 const double q0 = bx ? ax : by ? xy : bz ? xz : wx, q1 = bx ? xy : by ? ay : bz ? yz : wy; \
@@ -750,16 +712,9 @@ static int rotation_quaternion(const double *a, double tolerance, double q[4])
                 norm2[i] = q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3;                                   \
                 q[f0 + i] = q0, q[F + f0 + i] = q1, q[2 * F + f0 + i] = q2, q[3 * F + f0 + i] = q3; \
             }                                                                                       \
-            if (bad) return 0;                                                                      \
             for (int i = 0; i < count; i++) {                                                       \
                 const double inverse = 1 / sqrt(norm2[i]);                                          \
                 for (int c = 0; c < 4; c++) q[c * F + f0 + i] *= inverse;                           \
-            }                                                                                       \
-            for (int i = 0; i < count; i++) {                                                       \
-                double r[4];                                                                        \
-                if (!far[i]) continue;                                                              \
-                if (!rotation_quaternion(xforms + ((f0 + i) * J + j) * 16, tolerance, r)) return 0; \
-                for (int c = 0; c < 4; c++) q[c * F + f0 + i] = r[c];                               \
             }                                                                                       \
         }                                                                                           \
         return 1;                                                                                   \
@@ -1292,16 +1247,27 @@ static PyObject *status_result(Blend *k, Py_ssize_t status)
 
 /* The CoR kernel's per-call center data (V, 3) each, in the points' type: the centers, and
  * with bind-pose points (``pstride`` 0) the offsets v - p* (each vertex and frame block read
- * them converted, instead of converting and subtracting anew). NULL without memory. */
+ * them converted, instead of converting and subtracting anew), the centers checked in the same
+ * pass. NULL with ``*bad`` the first vertex whose center is neither finite nor all NaN, or
+ * with ``*bad`` -1 without memory. */
 #define COR_CENTERS(T)                                                                              \
-    static T *cor_centers_##T(const double *centers, const T *p, Py_ssize_t pstride, Py_ssize_t vertices) \
+    static T *cor_centers_##T(const double *centers, const T *p, Py_ssize_t pstride, Py_ssize_t vertices, \
+                              Py_ssize_t *bad)                                                      \
     {                                                                                               \
         T *c = malloc(sizeof(T) * (size_t)(6 * vertices) + 1);                                      \
+        *bad = -1;                                                                                  \
         if (c == NULL) return NULL;                                                                 \
         T *o = c + 3 * vertices;                                                                    \
-        for (Py_ssize_t k = 0; k < 3 * vertices; k++) {                                            \
-            c[k] = (T)centers[k];                                                                   \
-            o[k] = pstride == 0 ? p[k] - c[k] : 0;                                                  \
+        for (Py_ssize_t v = 0; v < vertices; v++) {                                                 \
+            if (bad_center(centers + 3 * v)) {                                                      \
+                *bad = v;                                                                           \
+                free(c);                                                                            \
+                return NULL;                                                                        \
+            }                                                                                       \
+            for (Py_ssize_t k = 3 * v; k < 3 * v + 3; k++) {                                        \
+                c[k] = (T)centers[k];                                                               \
+                o[k] = pstride == 0 ? p[k] - c[k] : 0;                                              \
+            }                                                                                       \
         }                                                                                           \
         return c;                                                                                   \
     }
@@ -1337,17 +1303,16 @@ static PyObject *py_center_of_rotation(PyObject *self, PyObject *args)
                .pstride = k.x.pstride, .n = k.x.n, .nstride = k.x.nstride, .out = k.x.o, .out_n = k.x.on};
     Py_ssize_t status;
     Py_BEGIN_ALLOW_THREADS
-    status = first_bad_center(d[5], k.in.vertices);
-    void *center = NULL;
-    if (status == -1) {
-        const Py_ssize_t V = k.in.vertices;
-        center = k.is_double ? (void *)cor_centers_double(d[5], k.x.p, k.x.pstride, V)
-                             : (void *)cor_centers_float(d[5], k.x.p, k.x.pstride, V);
-        job.center = center;
-        job.offset = center == NULL ? NULL : (char *)center + 3 * V * k.item;
-        status = center == NULL ? -3
-                                : prepared_call(&k.in, &joints, &job, k.is_double ? cor_share_double : cor_share_float,
-                                                threads, k.is_double);
+    const Py_ssize_t V = k.in.vertices;
+    Py_ssize_t bad;
+    void *center = k.is_double ? (void *)cor_centers_double(d[5], k.x.p, k.x.pstride, V, &bad)
+                               : (void *)cor_centers_float(d[5], k.x.p, k.x.pstride, V, &bad);
+    if (center == NULL) {
+        status = bad >= 0 ? bad : -3;
+    } else {
+        job.center = center, job.offset = (char *)center + 3 * V * k.item;
+        status = prepared_call(&k.in, &joints, &job, k.is_double ? cor_share_double : cor_share_float, threads,
+                               k.is_double);
     }
     free(center);
     Py_END_ALLOW_THREADS

@@ -238,7 +238,7 @@ def test_zero_weight_slots_change_no_bit(method):
 
 
 def test_rigid_dqs_prepared_in_the_kernel_matches_the_prepared_path():
-    # Rigid joints: the kernel makes the dual quaternions itself (rotation_quaternion, the
+    # Rigid joints: the kernel makes the dual quaternions itself (joint_quaternions, the
     # from_rigid formula) and aligns them per (joint, pivot) pair; the NumPy path makes them by
     # quat.from_matrix and dualquat.from_rigid and aligns per vertex. float64 round-off of ~50
     # operations on terms <= 20, as in test_skin_native: 1e-11.
